@@ -13,7 +13,7 @@ pub struct BenchConvArgs {
     /// Run only cases whose name contains one of these (comma-separated); default all.
     #[arg(long)]
     pub case: Option<String>,
-    /// Force an algorithm: direct_1x1, im2col, im2col_explicit, winograd_f43 (default: the automatic choice;
+    /// Force an algorithm: direct_1x1, im2col, direct, im2col_explicit, winograd_f43 (default: the automatic choice;
     /// cases it cannot compute are skipped).
     #[arg(long)]
     pub algo: Option<String>,
@@ -29,6 +29,9 @@ pub struct BenchConvArgs {
     /// One JSON line per case.
     #[arg(long)]
     pub json: bool,
+    /// After the timed runs, print the time of each stage of the algorithm (to stderr).
+    #[arg(long)]
+    pub profile: bool,
 }
 
 /// (name, in_c, out_c, k, stride, pad, h, w).
@@ -50,15 +53,22 @@ pub const CASES: &[Case] = &[
     ("resnet18_layer2_conv3x3s2", 64, 128, 3, 2, 1, 56, 56),
     ("resnet18_layer2_conv3x3", 128, 128, 3, 1, 1, 28, 28),
     ("resnet18_layer2_downsample_1x1s2", 64, 128, 1, 2, 0, 56, 56),
+    ("resnet18_layer3_conv3x3s2", 128, 256, 3, 2, 1, 28, 28),
     ("resnet18_layer3_conv3x3", 256, 256, 3, 1, 1, 14, 14),
+    ("resnet18_layer4_conv3x3s2", 256, 512, 3, 2, 1, 14, 14),
     ("resnet18_layer4_conv3x3", 512, 512, 3, 1, 1, 7, 7),
     ("yolov5n_stem_6x6s2", 3, 16, 6, 2, 2, 640, 640),
     ("yolov5n_conv3x3s2_16to32", 16, 32, 3, 2, 1, 320, 320),
+    ("yolov5n_conv3x3s2_32to64", 32, 64, 3, 2, 1, 160, 160),
+    ("yolov5n_conv3x3s2_64to128", 64, 128, 3, 2, 1, 80, 80),
+    ("yolov5n_conv3x3s2_128to256", 128, 256, 3, 2, 1, 40, 40),
     ("yolov5n_c3_1x1_32to16", 32, 16, 1, 1, 0, 160, 160),
     ("yolov5n_c3_bottleneck_3x3", 16, 16, 3, 1, 1, 160, 160),
     ("yolov5n_c3_bottleneck_3x3_32", 32, 32, 3, 1, 1, 80, 80),
     ("yolov5n_c3_bottleneck_3x3_64", 64, 64, 3, 1, 1, 40, 40),
+    ("yolov5n_c3_bottleneck_3x3_128", 128, 128, 3, 1, 1, 20, 20),
     ("yolov5n_c3_1x1_128to128", 128, 128, 1, 1, 0, 40, 40),
+    ("yolov5n_detect_1x1_64to255", 64, 255, 1, 1, 0, 80, 80),
     ("yolov5n_sppf_1x1_256to128", 256, 128, 1, 1, 0, 20, 20),
 ];
 
@@ -132,6 +142,14 @@ pub fn bench_conv(args: BenchConvArgs, threads: usize) -> Result<()> {
         r.print(args.json);
         if !args.json {
             eprintln!("  ({})", conv.algo().name());
+        }
+        if args.profile {
+            twinchange::nn::profile::set_enabled(true);
+            for _ in 0..20 {
+                conv.forward(&x, &mut out, Act::Relu)?;
+            }
+            twinchange::nn::profile::print(20);
+            twinchange::nn::profile::set_enabled(false);
         }
         ran += 1;
     }

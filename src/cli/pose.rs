@@ -178,6 +178,10 @@ pub struct BenchArgs {
     /// One JSON line per case.
     #[arg(long)]
     json: bool,
+    /// After the timed runs of resnet18_224, print where its time goes, layer by layer
+    /// (to stderr).
+    #[arg(long)]
+    profile: bool,
 }
 
 pub fn bench(args: BenchArgs, threads: usize) -> Result<()> {
@@ -220,6 +224,14 @@ pub fn bench(args: BenchArgs, threads: usize) -> Result<()> {
         },
     ));
     err?;
+    if args.profile {
+        twinchange::nn::profile::set_enabled(true);
+        for _ in 0..20 {
+            r18.forward(&x, &mut bufs, &mut out)?;
+        }
+        twinchange::nn::profile::print(20);
+        twinchange::nn::profile::set_enabled(false);
+    }
 
     let mut ws = PoseWorkspace::new();
     let mut shape = None;

@@ -190,6 +190,9 @@ pub struct BenchArgs {
     /// One JSON line per case.
     #[arg(long)]
     pub json: bool,
+    /// After the timed runs, print where the time goes, layer by layer (to stderr).
+    #[arg(long)]
+    pub profile: bool,
 }
 
 fn parse_hw(s: &str) -> Result<[usize; 2]> {
@@ -256,6 +259,14 @@ pub fn bench(args: BenchArgs, threads: usize) -> Result<()> {
             return Err(e);
         }
         r.print(args.json);
+        if args.profile {
+            twinchange::nn::profile::set_enabled(true);
+            for _ in 0..20 {
+                model.forward(&x)?;
+            }
+            twinchange::nn::profile::print(20);
+            twinchange::nn::profile::set_enabled(false);
+        }
         if !args.json {
             eprintln!(
                 "  {}: {:.0} MFLOP, weights {:.1} MB (f32, BN folded), activation buffers {:.1} MB",

@@ -57,6 +57,8 @@ pub enum ConvAlgo {
     Direct1x1,
     /// Implicit im2col: one GEMM whose B rows are produced while packing (any shape).
     Im2col,
+    /// Direct: one GEMM reading the zero-padded, phase-split input in place (any shape).
+    Direct,
     /// im2col materialised in a scratch buffer, then one GEMM (any shape).
     Im2colExplicit,
     /// Winograd F(4x4, 3x3) (3x3 stride 1 only).
@@ -64,9 +66,10 @@ pub enum ConvAlgo {
 }
 
 impl ConvAlgo {
-    pub const ALL: [ConvAlgo; 4] = [
+    pub const ALL: [ConvAlgo; 5] = [
         ConvAlgo::Direct1x1,
         ConvAlgo::Im2col,
+        ConvAlgo::Direct,
         ConvAlgo::Im2colExplicit,
         ConvAlgo::WinogradF43,
     ];
@@ -75,6 +78,7 @@ impl ConvAlgo {
         match self {
             ConvAlgo::Direct1x1 => "direct_1x1",
             ConvAlgo::Im2col => "im2col",
+            ConvAlgo::Direct => "direct",
             ConvAlgo::Im2colExplicit => "im2col_explicit",
             ConvAlgo::WinogradF43 => "winograd_f43",
         }
@@ -85,11 +89,12 @@ impl ConvAlgo {
         Ok(match s {
             "direct_1x1" => ConvAlgo::Direct1x1,
             "im2col" => ConvAlgo::Im2col,
+            "direct" => ConvAlgo::Direct,
             "im2col_explicit" => ConvAlgo::Im2colExplicit,
             "winograd_f43" => ConvAlgo::WinogradF43,
             _ => {
                 return Err(Error::invalid(format!(
-                    "unknown conv algorithm '{s}' (direct_1x1, im2col, im2col_explicit, winograd_f43)"
+                    "unknown conv algorithm '{s}' (direct_1x1, im2col, direct, im2col_explicit, winograd_f43)"
                 )));
             }
         })
@@ -99,19 +104,41 @@ impl ConvAlgo {
     pub fn supports(self, g: &ConvGeom) -> bool {
         match self {
             ConvAlgo::Direct1x1 => g.is_pointwise(),
-            ConvAlgo::Im2col | ConvAlgo::Im2colExplicit => true,
+            ConvAlgo::Im2col | ConvAlgo::Im2colExplicit | ConvAlgo::Direct => true,
             ConvAlgo::WinogradF43 => g.kh == 3 && g.kw == 3 && g.sh == 1 && g.sw == 1,
         }
     }
 
-    /// The default choice for `g`.
+    /// The default choice for `g` at load time (what weights to prepare): Winograd for
+    /// 3x3 stride-1 layers with at least 64 channels each side, where its transforms pay off;
+    /// the direct implicit GEMM otherwise. Per call, [`ConvAlgo::pick`] refines it with the
+    /// image size.
     pub fn auto(g: &ConvGeom) -> ConvAlgo {
         if g.is_pointwise() {
             ConvAlgo::Direct1x1
-        } else if ConvAlgo::WinogradF43.supports(g) && g.in_c >= 16 && g.out_c >= 16 {
+        } else if ConvAlgo::WinogradF43.supports(g) && g.in_c >= 64 && g.out_c >= 64 {
             ConvAlgo::WinogradF43
         } else {
-            ConvAlgo::Im2col
+            ConvAlgo::Direct
+        }
+    }
+
+    /// The algorithm an automatically configured layer (load-time choice `chosen`) runs for
+    /// an `oh x ow` output, with `lanes` floats per vector of the kernel family: Winograd
+    /// needs at least [`WINOGRAD_MIN_TILES`] tiles (else reading its 4x larger weights
+    /// costs more than the multiplies saved); the direct GEMM tiles each output row on its
+    /// own, so for rows that fill less than 3/4 of their vectors (20 columns in two 16-lane
+    /// vectors, a 7x7 map) the packed implicit im2col is faster. Measured per layer with
+    /// `twinchange bench conv --algo ...`.
+    pub fn pick(chosen: ConvAlgo, oh: usize, ow: usize, lanes: usize) -> ConvAlgo {
+        let row_fill = ow as f64 / (ow.div_ceil(lanes) * lanes) as f64;
+        match chosen {
+            ConvAlgo::WinogradF43 if oh.div_ceil(4) * ow.div_ceil(4) >= WINOGRAD_MIN_TILES => {
+                ConvAlgo::WinogradF43
+            }
+            ConvAlgo::WinogradF43 | ConvAlgo::Direct if row_fill < 0.75 => ConvAlgo::Im2col,
+            ConvAlgo::WinogradF43 => ConvAlgo::Direct,
+            a => a,
         }
     }
 }
@@ -162,9 +189,8 @@ pub struct Conv2d {
     winograd: Option<conv::winograd_f43::WinogradF43>,
     /// Implicit-im2col row table.
     taps: Vec<conv::im2col::Tap>,
-    /// The algorithm was chosen automatically: per call, Winograd falls back to im2col for
-    /// outputs of fewer than [`WINOGRAD_MIN_TILES`] tiles (where reading its 4x larger
-    /// transformed weights costs more than the multiplies it saves).
+    /// The algorithm was chosen automatically: per call, [`ConvAlgo::pick`] refines it for
+    /// the output size.
     auto: bool,
 }
 
@@ -244,8 +270,8 @@ impl Conv2d {
         Ok(self)
     }
 
-    /// The algorithm this layer runs (an automatic Winograd choice still runs im2col for
-    /// outputs below [`WINOGRAD_MIN_TILES`] tiles).
+    /// The algorithm chosen at load (an automatic choice is refined per call for the
+    /// output size, see [`ConvAlgo::pick`]).
     pub fn algo(&self) -> ConvAlgo {
         self.algo
     }
@@ -433,16 +459,30 @@ impl Conv2d {
             residual: rb.map(|r| (r, ohw)),
             residual_after_act,
         };
-        let mut algo = self.algo;
-        if self.auto
-            && algo == ConvAlgo::WinogradF43
-            && oh.div_ceil(4) * ow.div_ceil(4) < WINOGRAD_MIN_TILES
-        {
-            algo = ConvAlgo::Im2col;
-        }
+        let algo = if self.auto {
+            ConvAlgo::pick(self.algo, oh, ow, self.packed.family().lanes())
+        } else {
+            self.algo
+        };
+        let _span = crate::nn::profile::span(|| {
+            format!(
+                "conv {}x{}s{} {:>4}->{:<4} @{}x{} {}",
+                g.kh,
+                g.kw,
+                g.sh,
+                g.in_c,
+                g.out_c,
+                h,
+                w,
+                algo.name()
+            )
+        });
         match (algo, &self.winograd) {
             (ConvAlgo::Direct1x1, _) => conv::direct_1x1::forward(&self.packed, xb, ohw, ob, &ep),
             (ConvAlgo::WinogradF43, Some(wg)) => wg.forward(g, xb, h, w, oh, ow, ob, &ep),
+            (ConvAlgo::Direct, _) => {
+                conv::direct_nchw::forward(g, &self.packed, xb, h, w, oh, ow, ob, &ep)
+            }
             (ConvAlgo::Im2col, _) if g.sh == 1 && g.sw == 1 => {
                 let src = conv::im2col::Im2colSource {
                     g,
@@ -688,6 +728,12 @@ mod tests {
             (3, 8, 7, 2, 3, 15, 9),
             (4, 3, 1, 2, 0, 7, 7),
             (2, 3, 5, 1, 2, 6, 5),
+            // Rows wider than one microkernel tile (several tiles per output row, the last
+            // partial), stride 3, pad larger than the stride.
+            (4, 9, 3, 2, 1, 5, 67),
+            (3, 4, 3, 3, 1, 10, 50),
+            (8, 17, 3, 1, 1, 3, 100),
+            (2, 5, 5, 2, 3, 9, 61),
         ] {
             let g = ConvGeom {
                 in_c: ci,

@@ -5,6 +5,7 @@ pub mod conv;
 pub mod kernels;
 pub mod layers;
 pub mod ops;
+pub mod profile;
 pub mod rng;
 pub mod tensor;
 pub mod weights;

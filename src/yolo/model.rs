@@ -892,6 +892,7 @@ impl YoloModel {
                 ));
             }
         }
+        let _s = crate::nn::profile::span(|| "detect decode".to_string());
         let stride_l = &plan.strides;
         let anchors = &self.detect.anchors;
         jobs.into_par_iter().for_each(|(chunk, lg, l, a, ny, nx)| {
@@ -992,13 +993,18 @@ unsafe fn run_op(
         }
         Op::Pool { src, k, .. } => {
             let (c, h, w) = plan.shapes[*src];
+            let _s = crate::nn::profile::span(|| format!("maxpool {k}x{k} {c} @{h}x{w}"));
             max_pool_s1(src_slice(*src)?, dslice, c, h, w, *k);
         }
         Op::Up { src, .. } => {
             let (c, h, w) = plan.shapes[*src];
+            let _s = crate::nn::profile::span(|| format!("upsample2x {c} @{h}x{w}"));
             upsample2x(src_slice(*src)?, dslice, c, h, w);
         }
-        Op::Copy { src, .. } => dslice.copy_from_slice(src_slice(*src)?),
+        Op::Copy { src, .. } => {
+            let _s = crate::nn::profile::span(|| "copy".to_string());
+            dslice.copy_from_slice(src_slice(*src)?)
+        }
     }
     Ok(())
 }

@@ -3,6 +3,8 @@
 //!
 //! - `direct_1x1`: 1x1 stride 1 pad 0, a GEMM straight on the NCHW plane
 //!   (`W[out, in] * X[in, h*w]`).
+//! - `direct_nchw`: any shape, an implicit GEMM reading the zero-padded, phase-split input
+//!   in place (no B packing: for few output channels and large images).
 //! - `im2col`: every other shape, lowering the receptive fields to a `[in*kh*kw, oh*ow]`
 //!   matrix (kept in a reused scratch buffer) and one GEMM with a fused epilogue.
 //! - `winograd_f43`: Winograd F(4x4, 3x3) for 3x3 stride 1 (36 GEMMs, 4x fewer multiplies).
@@ -45,6 +47,7 @@ macro_rules! multiversion {
 pub(crate) use multiversion;
 
 pub mod direct_1x1;
+pub mod direct_nchw;
 pub mod im2col;
 pub mod winograd_f43;
 

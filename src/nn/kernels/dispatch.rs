@@ -1,7 +1,7 @@
 //! Choosing the kernel family: once per process from the CPU's features, overridable with
 //! `TWINCHANGE_KERNEL=scalar|avx2|avx512|neon`.
 
-use super::simd::{DotFn, GemvFn, MicroFn};
+use super::simd::{DotFn, GemvFn, MicroFn, MicroRowsFn};
 use crate::{Error, Result};
 use std::sync::OnceLock;
 
@@ -65,6 +65,16 @@ impl Family {
         }
     }
 
+    /// Floats per vector register.
+    pub fn lanes(self) -> usize {
+        match self {
+            Family::Scalar => 1,
+            Family::Avx2 => 8,
+            Family::Avx512 => 16,
+            Family::Neon => 4,
+        }
+    }
+
     /// Cache block sizes `(KC, MC, NC)` of the five-loop GEMM for this family.
     pub fn blocks(self) -> (usize, usize, usize) {
         kernels(self).map(|k| k.blocks()).unwrap_or((256, 64, 1024))
@@ -107,6 +117,7 @@ pub(crate) struct Kernels {
     mc: usize,
     nc: usize,
     pub micro: MicroFn,
+    pub micro_rows: MicroRowsFn,
     pub gemv: GemvFn,
     pub dot: DotFn,
 }
@@ -139,6 +150,7 @@ static SCALAR: Kernels = Kernels {
     mc: 64,
     nc: 1024,
     micro: super::scalar::micro,
+    micro_rows: super::scalar::micro_rows,
     gemv: super::scalar::gemv,
     dot: super::scalar::dot,
 };
@@ -153,6 +165,7 @@ static AVX2: Kernels = Kernels {
     mc: 144,
     nc: 3072,
     micro: super::x86_64::avx2::micro,
+    micro_rows: super::x86_64::avx2::micro_rows,
     gemv: super::x86_64::avx2::gemv,
     dot: super::x86_64::avx2::dot,
 };
@@ -167,6 +180,7 @@ static AVX512: Kernels = Kernels {
     mc: 128,
     nc: 3072,
     micro: super::x86_64::avx512::micro,
+    micro_rows: super::x86_64::avx512::micro_rows,
     gemv: super::x86_64::avx512::gemv,
     dot: super::x86_64::avx512::dot,
 };
@@ -181,6 +195,7 @@ static NEON: Kernels = Kernels {
     mc: 128,
     nc: 2048,
     micro: super::aarch64::neon::micro,
+    micro_rows: super::aarch64::neon::micro_rows,
     gemv: super::aarch64::neon::gemv,
     dot: super::aarch64::neon::dot,
 };

@@ -299,3 +299,95 @@ pub(crate) fn dot_unpacked(
     }
     BT.set(bt);
 }
+
+/// `C = ep(A * B)` for packed `A` and a B whose rows are read in place (see
+/// [`super::RowsB`]): no B packing at all. Columns are tiled output row by output row
+/// (tiles of at most `NR` columns that never cross a row), K in `KC` blocks so that a tile's B rows stay
+/// in L1 while every A panel passes over them; tiles (then A panels, when there are few
+/// tiles) are split over the threads. The caller has checked every size.
+pub(crate) fn run_rows(
+    kern: &Kernels,
+    a: &PackedA,
+    b: &super::RowsB,
+    c: *mut f32,
+    ldc: usize,
+    ep: &Epilogue,
+) {
+    let (m, k) = (a.m(), a.k());
+    // Rows that follow each other in memory form one long row.
+    let (rows, cols) = if b.rows == 1 || b.row_stride == b.cols {
+        (1, b.rows * b.cols)
+    } else {
+        (b.rows, b.cols)
+    };
+    let n = rows * cols;
+    if m == 0 || n == 0 {
+        return;
+    }
+    let c = SendPtr(c);
+    let (mr, nr, w) = (kern.mr, kern.nr, kern.w);
+    let (kc_max, _, _) = kern.blocks();
+    // Tiles per row, with the row's vectors spread evenly over them (160 columns of 16-lane
+    // vectors: 3+3+2+2 vectors rather than 3+3+3+1).
+    let tpr = cols.div_ceil(nr);
+    let vecs = cols.div_ceil(w);
+    let tiles = rows * tpr;
+    let mp = m.div_ceil(mr);
+    let threads = rayon::current_num_threads();
+    let (mut mt, mut nt) = (1, 1);
+    if threads > 1 && 2 * m * n * k >= PARALLEL_MIN_FLOPS {
+        nt = threads.min(tiles);
+        mt = (threads / nt).min(mp).max(1);
+    }
+    let apanel = a.data();
+    let task = |t: usize| {
+        let (ti, tj) = (t / nt, t % nt);
+        let (p0, p1) = (mp * ti / mt, mp * (ti + 1) / mt);
+        for tile in tiles * tj / nt..tiles * (tj + 1) / nt {
+            let (y, tx) = (tile / tpr, tile % tpr);
+            let (v0, v1) = (vecs * tx / tpr, vecs * (tx + 1) / tpr);
+            let x0 = v0 * w;
+            let tcols = (v1 * w).min(cols) - x0;
+            let nv = v1 - v0;
+            let j0 = y * cols + x0;
+            // SAFETY: the caller checked that every row read lies inside `b.data` and
+            // that the C tile lies inside C; tasks write disjoint tiles / panels of C.
+            unsafe {
+                let bp = b.data.as_ptr().add(y * b.row_stride + x0);
+                let mut pc = 0;
+                while pc < k {
+                    let kc = kc_max.min(k - pc);
+                    let last = pc + kc == k;
+                    for q in p0..p1 {
+                        let i = q * mr;
+                        let tail = Tail {
+                            load_c: pc > 0,
+                            ep: if last { Some(ep) } else { None },
+                            i0: i,
+                            j0,
+                        };
+                        (kern.micro_rows)(
+                            nv,
+                            kc,
+                            apanel.as_ptr().add(q * k * mr + pc * mr),
+                            bp,
+                            b.offs.as_ptr().add(pc),
+                            c.ptr().add(i * ldc + j0),
+                            ldc,
+                            mr.min(m - i),
+                            tcols,
+                            &tail,
+                        );
+                    }
+                    pc += kc;
+                }
+            }
+        }
+    };
+    let tasks = mt * nt;
+    if tasks == 1 {
+        task(0);
+    } else {
+        (0..tasks).into_par_iter().for_each(task);
+    }
+}

@@ -168,6 +168,20 @@ impl BSource for MatSource<'_> {
     }
 }
 
+/// A B operand whose rows are read in place, for [`sgemm_packed_rows`]: `B` has
+/// `k = offs.len()` rows and `n = rows * cols` columns, and
+/// `B[p, y * cols + x] = data[offs[p] + y * row_stride + x]` (`y < rows`, `x < cols`).
+/// A convolution passes its zero-padded (for strides, phase-split) input, with one offset
+/// per tap `(c, ky, kx)`: every tap of an output row is then a contiguous run.
+#[derive(Clone, Copy, Debug)]
+pub struct RowsB<'a> {
+    pub data: &'a [f32],
+    pub offs: &'a [usize],
+    pub rows: usize,
+    pub cols: usize,
+    pub row_stride: usize,
+}
+
 /// Floats spare at the end of packed A (the GEMV path reads up to one vector past a panel).
 const A_SLACK: usize = 16;
 
@@ -391,4 +405,53 @@ fn packed(a: &PackedA, n: usize, b: BIn, c: &mut [f32], ldc: usize, ep: &Epilogu
     check_ep(a.m, n, ep);
     let kern = dispatch::kernels(a.family).expect("PackedA is only built for supported families");
     gemm::run_packed(kern, a, n, b, c.as_mut_ptr(), ldc, ep);
+}
+
+/// `C = epilogue(A * B)` for a pre-packed `A` and a B read in place ([`RowsB`],
+/// `b.offs.len() == a.k()`, `n = b.rows * b.cols`), with A's family. B is never packed:
+/// the right product when A has few rows (few output channels), where packing B would
+/// cost more than the multiplies.
+///
+/// # Panics
+/// If a row of B runs past `b.data`, `b.offs.len() != a.k()`, or C / the epilogue are too
+/// small (a programming error).
+pub fn sgemm_packed_rows(a: &PackedA, b: &RowsB, c: &mut [f32], ldc: usize, ep: &Epilogue) {
+    assert_eq!(
+        b.offs.len(),
+        a.k,
+        "sgemm_packed_rows: B has {} rows, A has {} columns",
+        b.offs.len(),
+        a.k
+    );
+    let n = b.rows * b.cols;
+    check_mat("C", a.m, n, c.len(), ldc);
+    check_ep(a.m, n, ep);
+    if n == 0 || a.m == 0 {
+        return;
+    }
+    assert!(
+        b.rows <= 1 || b.row_stride >= b.cols,
+        "sgemm_packed_rows: row stride {} < {} columns",
+        b.row_stride,
+        b.cols
+    );
+    let kern = dispatch::kernels(a.family).expect("PackedA is only built for supported families");
+    if a.k == 0 {
+        let none = MatSource {
+            b: &[],
+            k: 0,
+            n,
+            ldb: n,
+        };
+        return packed(a, n, BIn::Src(&none), c, ldc, ep);
+    }
+    let reach = (b.rows - 1) * b.row_stride + b.cols;
+    let far = b.offs.iter().copied().max().unwrap_or(0);
+    assert!(
+        far + reach <= b.data.len(),
+        "sgemm_packed_rows: a row at offset {far} reaches {} past {} floats of B",
+        far + reach,
+        b.data.len()
+    );
+    gemm::run_rows(kern, a, b, c.as_mut_ptr(), ldc, ep);
 }

@@ -42,6 +42,11 @@ pub(crate) trait Simd: Copy {
     unsafe fn pow2i(n: Self::V) -> Self::V;
     /// Sum of the lanes.
     unsafe fn hsum(v: Self::V) -> f32;
+    /// Hint that the cache line at `p` will be read soon (no-op where unsupported).
+    #[inline(always)]
+    unsafe fn prefetch(p: *const f32) {
+        let _ = p;
+    }
 }
 
 /// What the microkernel does with its accumulators when it stores the tile.
@@ -110,6 +115,81 @@ pub(crate) unsafe fn micro<S: Simd, const MR: usize, const NV: usize>(
             }
             a = a.add(MR);
             b = b.add(bs);
+        }
+        store_tile::<S, MR, NV>(&acc, c, ldc, rows, cols, tail);
+    }
+}
+
+/// The in-place-B microkernel signature: as [`MicroFn`], but row `p` of the B panel starts
+/// at `b + offs[p]` (rows anywhere in memory: the taps of a convolution read straight from
+/// the zero-padded input). Exactly `cols` columns of each row are read (the last vector
+/// with a masked load), so nothing past the rows is touched.
+pub(crate) type MicroRowsFn = unsafe fn(
+    nv: usize,
+    kc: usize,
+    a: *const f32,
+    b: *const f32,
+    offs: *const usize,
+    c: *mut f32,
+    ldc: usize,
+    rows: usize,
+    cols: usize,
+    tail: &Tail,
+);
+
+/// `MR x (NV*W)` microkernel over B rows given by offsets (see [`MicroRowsFn`]).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn micro_rows<S: Simd, const MR: usize, const NV: usize>(
+    kc: usize,
+    a: *const f32,
+    b: *const f32,
+    offs: *const usize,
+    c: *mut f32,
+    ldc: usize,
+    rows: usize,
+    cols: usize,
+    tail: &Tail,
+) {
+    unsafe {
+        let mut acc = [[S::zero(); NV]; MR];
+        let mut a = a;
+        if cols >= NV * S::W {
+            for p in 0..kc {
+                let bp = b.add(*offs.add(p));
+                // The next tile of the same output row reads the rows' next columns.
+                for v in 0..NV {
+                    S::prefetch(bp.add((NV + v) * S::W));
+                }
+                let mut bv = [S::zero(); NV];
+                for (v, x) in bv.iter_mut().enumerate() {
+                    *x = S::load(bp.add(v * S::W));
+                }
+                for (r, accr) in acc.iter_mut().enumerate() {
+                    let ar = S::splat(*a.add(r));
+                    for v in 0..NV {
+                        accr[v] = S::fma(ar, bv[v], accr[v]);
+                    }
+                }
+                a = a.add(MR);
+            }
+        } else {
+            let last = cols - (NV - 1) * S::W;
+            for p in 0..kc {
+                let bp = b.add(*offs.add(p));
+                let mut bv = [S::zero(); NV];
+                for (v, x) in bv.iter_mut().enumerate().take(NV - 1) {
+                    *x = S::load(bp.add(v * S::W));
+                }
+                bv[NV - 1] = S::load_part(bp.add((NV - 1) * S::W), last);
+                for (r, accr) in acc.iter_mut().enumerate() {
+                    let ar = S::splat(*a.add(r));
+                    for v in 0..NV {
+                        accr[v] = S::fma(ar, bv[v], accr[v]);
+                    }
+                }
+                a = a.add(MR);
+            }
         }
         store_tile::<S, MR, NV>(&acc, c, ldc, rows, cols, tail);
     }
@@ -403,9 +483,32 @@ macro_rules! family_entries {
             }
         }
 
-        $crate::nn::kernels::simd::family_entries!(@rest $s, $mr, $tn, [$($tf),*]);
+        $crate::nn::kernels::simd::family_entries!(@rest $s, $mr, $tn, $nvmax, [$($tf),*]);
     };
-    (@rest $s:ty, $mr:expr, $tn:expr, [$($tf:literal),*]) => {
+    (@rest $s:ty, $mr:expr, $tn:expr, $nvmax:tt, [$($tf:literal),*]) => {
+        /// The family's in-place-B microkernel (see `simd::MicroRowsFn`).
+        #[allow(clippy::too_many_arguments)]
+        $(#[target_feature(enable = $tf)])*
+        pub(crate) unsafe fn micro_rows(
+            nv: usize,
+            kc: usize,
+            a: *const f32,
+            b: *const f32,
+            offs: *const usize,
+            c: *mut f32,
+            ldc: usize,
+            rows: usize,
+            cols: usize,
+            tail: &$crate::nn::kernels::simd::Tail,
+        ) {
+            use $crate::nn::kernels::simd::micro_rows as m;
+            unsafe {
+                crate::nn::kernels::simd::seq_nv!($nvmax, nv, |NV| m::<$s, { $mr }, NV>(
+                    kc, a, b, offs, c, ldc, rows, cols, tail
+                ))
+            }
+        }
+
         /// The family's small-`n` packed-A product (see `simd::gemv_panel`), `n <= 4`.
         $(#[target_feature(enable = $tf)])*
         pub(crate) unsafe fn gemv(n: usize, k: usize, a: *const f32, bt: *const f32, out: *mut f32) {

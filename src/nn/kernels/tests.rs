@@ -21,6 +21,35 @@ enum Path {
     Plain,
     Packed,
     Source,
+    /// B read in place through row offsets ([`RowsB`]), split into output rows.
+    Rows,
+}
+
+const PATHS: [Path; 4] = [Path::Plain, Path::Packed, Path::Source, Path::Rows];
+
+/// `B` (`k x n` at `ldb`) re-laid out for [`sgemm_packed_rows`]: `n = rows * cols` with
+/// `rows` the largest divisor of `n` up to 4, each B row at its own (misaligned) offset and
+/// a gap after each output row.
+fn rows_layout(
+    b: &[f32],
+    k: usize,
+    n: usize,
+    ldb: usize,
+) -> (Vec<f32>, Vec<usize>, usize, usize, usize) {
+    let rows = (1..=4).rev().find(|r| n % r == 0).unwrap_or(1);
+    let cols = n / rows;
+    let rs = cols + 5;
+    let offs: Vec<usize> = (0..k).map(|p| p * rows * rs + 5 * rs + p % 5).collect();
+    let len = offs.last().map_or(0, |o| o + rows * rs);
+    let mut data = vec![f32::NAN; len];
+    for p in 0..k {
+        for y in 0..rows {
+            for x in 0..cols {
+                data[offs[p] + y * rs + x] = b[p * ldb + y * cols + x];
+            }
+        }
+    }
+    (data, offs, rows, cols, rs)
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -112,6 +141,19 @@ fn check(family: Family, path: Path, m: usize, n: usize, k: usize, e: EpCase, se
             let src = MatSource { b: &b, k, n, ldb };
             sgemm_packed_src(&pa, &src, &mut got, ldc, &ep);
         }
+        Path::Rows => {
+            let pa = PackedA::new_for(family, m, k, &a, lda).unwrap();
+            // NaN in the gaps: a read outside the rows would poison C.
+            let (data, offs, rows, cols, row_stride) = rows_layout(&b, k, n, ldb);
+            let rb = RowsB {
+                data: &data,
+                offs: &offs,
+                rows,
+                cols,
+                row_stride,
+            };
+            sgemm_packed_rows(&pa, &rb, &mut got, ldc, &ep);
+        }
     }
     for i in 0..m {
         for j in 0..ldc {
@@ -186,8 +228,7 @@ fn tile_edges_every_family() {
                 for &n in &around(nr) {
                     for &k in &[1, 2, 7, 17] {
                         let e = EPS[(seed as usize) % EPS.len()];
-                        let path =
-                            [Path::Plain, Path::Packed, Path::Source][(seed as usize / 3) % 3];
+                        let path = PATHS[(seed as usize / 3) % PATHS.len()];
                         check(f, path, m, n, k, e, seed);
                         seed += 1;
                         count += 1;
@@ -204,7 +245,7 @@ fn every_epilogue_every_path() {
     for f in families() {
         let (mr, nr) = f.tile();
         for (s, &e) in EPS.iter().enumerate() {
-            for path in [Path::Plain, Path::Packed, Path::Source] {
+            for path in PATHS {
                 check(f, path, 2 * mr + 3, 2 * nr + 5, 33, e, 100 + s as u64);
                 // Small n: the GEMV-like paths.
                 for n in 1..=5 {
@@ -244,7 +285,7 @@ fn blocks_and_threads_every_family() {
         for threads in [1, 3] {
             pool(threads).install(|| {
                 for (s, &(m, n, k, e)) in cases.iter().enumerate() {
-                    for path in [Path::Plain, Path::Packed, Path::Source] {
+                    for path in PATHS {
                         check(f, path, m, n, k, EPS[e], 1000 + s as u64);
                     }
                 }
@@ -257,7 +298,7 @@ fn blocks_and_threads_every_family() {
 #[test]
 fn zero_sizes() {
     for f in families() {
-        for path in [Path::Plain, Path::Packed, Path::Source] {
+        for path in PATHS {
             check(f, path, 5, 7, 0, EPS[4], 7); // k = 0: C = ep(0)
             check(f, path, 0, 7, 3, EPS[1], 7);
             check(f, path, 5, 0, 3, EPS[1], 7);

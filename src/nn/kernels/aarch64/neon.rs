@@ -155,4 +155,4 @@ pub(crate) unsafe fn micro(
     }
 }
 
-family_entries!(@rest Neon, MR, 2, ["neon"]);
+family_entries!(@rest Neon, MR, 2, 3, ["neon"]);

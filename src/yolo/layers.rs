@@ -106,40 +106,73 @@ impl PConv {
 /// Max pool `k x k`, stride 1, padding `k / 2` (-inf padding, as torch), per channel:
 /// `src`, `dst` `[c, h, w]`. Separable (row max then column max), exact for max.
 pub fn max_pool_s1(src: &[f32], dst: &mut [f32], c: usize, h: usize, w: usize, k: usize) {
-    let r = k / 2;
     let hw = h * w;
+    if hw == 0 || c == 0 {
+        return;
+    }
+    // A few channels per task: one 20x20 plane is far too little work for a task of its own.
+    let per = c.div_ceil(4 * rayon::current_num_threads()).max(1);
     dst[..c * hw]
-        .par_chunks_mut(hw)
-        .zip(src[..c * hw].par_chunks(hw))
-        .for_each_init(
-            || vec![0f32; hw],
-            |tmp, (d, s)| {
-                for y in 0..h {
-                    let line = &s[y * w..(y + 1) * w];
-                    let t = &mut tmp[y * w..(y + 1) * w];
-                    for x in 0..w {
-                        let lo = x.saturating_sub(r);
-                        let hi = (x + r + 1).min(w);
-                        let mut m = f32::NEG_INFINITY;
-                        for &v in &line[lo..hi] {
-                            m = m.max(v);
-                        }
-                        t[x] = m;
-                    }
+        .par_chunks_mut(per * hw)
+        .zip(src[..c * hw].par_chunks(per * hw))
+        .for_each(|(d, s)| {
+            crate::nn::layers::with_small_scratch(hw, |tmp| {
+                for (dp, sp) in d.chunks_exact_mut(hw).zip(s.chunks_exact(hw)) {
+                    pool_plane(sp, dp, tmp, h, w, k / 2);
                 }
-                for y in 0..h {
-                    let lo = y.saturating_sub(r);
-                    let hi = (y + r + 1).min(h);
-                    let out = &mut d[y * w..(y + 1) * w];
-                    out.copy_from_slice(&tmp[lo * w..(lo + 1) * w]);
-                    for yy in lo + 1..hi {
-                        for (o, &v) in out.iter_mut().zip(&tmp[yy * w..(yy + 1) * w]) {
-                            *o = o.max(v);
-                        }
-                    }
-                }
-            },
-        );
+            })
+        });
+}
+
+crate::nn::conv::multiversion! {
+    /// Separable `(2r+1)^2` max pool of one plane (`tmp` holds the row pass).
+    fn pool_plane => pool_plane_body(
+        s: &[f32], d: &mut [f32], tmp: &mut [f32], h: usize, w: usize, r: usize,
+    )
+}
+
+/// `out[x] = max(src[x - r ..= x + r])` clipped to the line; `out`, `src` of one length `n`
+/// (for the column pass, `src` and `out` are whole rows: see `pool_plane_body`).
+#[inline(always)]
+fn window_max(out: &mut [f32], src: &[f32], r: usize) {
+    let n = src.len();
+    for x in 0..n.min(r) {
+        out[x] = src[..(x + r + 1).min(n)]
+            .iter()
+            .fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+    }
+    if n > 2 * r {
+        // Interior: the max of 2r+1 shifted slices (vectorises).
+        let inner = &mut out[r..n - r];
+        inner.copy_from_slice(&src[..n - 2 * r]);
+        for j in 1..=2 * r {
+            for (o, &v) in inner.iter_mut().zip(&src[j..j + n - 2 * r]) {
+                *o = o.max(v);
+            }
+        }
+    }
+    for x in r.max(n.saturating_sub(r))..n {
+        out[x] = src[x.saturating_sub(r)..]
+            .iter()
+            .fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+    }
+}
+
+#[inline(always)]
+fn pool_plane_body(s: &[f32], d: &mut [f32], tmp: &mut [f32], h: usize, w: usize, r: usize) {
+    for y in 0..h {
+        window_max(&mut tmp[y * w..(y + 1) * w], &s[y * w..(y + 1) * w], r);
+    }
+    for y in 0..h {
+        let (lo, hi) = (y.saturating_sub(r), (y + r + 1).min(h));
+        let out = &mut d[y * w..(y + 1) * w];
+        out.copy_from_slice(&tmp[lo * w..(lo + 1) * w]);
+        for yy in lo + 1..hi {
+            for (o, &v) in out.iter_mut().zip(&tmp[yy * w..(yy + 1) * w]) {
+                *o = o.max(v);
+            }
+        }
+    }
 }
 
 /// Nearest-neighbour 2x upsample per channel: `src` `[c, h, w]` -> `dst` `[c, 2h, 2w]`.
@@ -233,25 +266,45 @@ mod tests {
 
     #[test]
     fn pool_and_upsample() {
-        let x: Vec<f32> = (0..2 * 4 * 5).map(|i| ((i * 37) % 11) as f32).collect();
-        let mut y = vec![0f32; 40];
-        max_pool_s1(&x, &mut y, 2, 4, 5, 3);
-        for c in 0..2 {
-            for yy in 0..4 {
-                for xx in 0..5 {
-                    let mut m = f32::NEG_INFINITY;
-                    for dy in -1i32..=1 {
-                        for dx in -1i32..=1 {
-                            let (a, b) = (yy as i32 + dy, xx as i32 + dx);
-                            if (0..4).contains(&a) && (0..5).contains(&b) {
-                                m = m.max(x[c * 20 + a as usize * 5 + b as usize]);
+        // Every plane size around the window (edges overlapping, interior empty or not).
+        for &(h, w, k) in &[
+            (4, 5, 3),
+            (1, 1, 5),
+            (2, 3, 5),
+            (5, 4, 5),
+            (7, 20, 5),
+            (9, 13, 9),
+            (20, 20, 13),
+        ] {
+            let c = 3;
+            let x: Vec<f32> = (0..c * h * w)
+                .map(|i| ((i * 37) % 11) as f32 - 5.0)
+                .collect();
+            let mut y = vec![0f32; c * h * w];
+            max_pool_s1(&x, &mut y, c, h, w, k);
+            let r = (k / 2) as i32;
+            for ch in 0..c {
+                for yy in 0..h {
+                    for xx in 0..w {
+                        let mut m = f32::NEG_INFINITY;
+                        for dy in -r..=r {
+                            for dx in -r..=r {
+                                let (a, b) = (yy as i32 + dy, xx as i32 + dx);
+                                if (0..h as i32).contains(&a) && (0..w as i32).contains(&b) {
+                                    m = m.max(x[ch * h * w + a as usize * w + b as usize]);
+                                }
                             }
                         }
+                        assert_eq!(
+                            y[ch * h * w + yy * w + xx],
+                            m,
+                            "{h}x{w} k{k} at {ch},{yy},{xx}"
+                        );
                     }
-                    assert_eq!(y[c * 20 + yy * 5 + xx], m);
                 }
             }
         }
+        let x: Vec<f32> = (0..2 * 4 * 5).map(|i| ((i * 37) % 11) as f32).collect();
         let mut u = vec![0f32; 2 * 8 * 10];
         upsample2x(&x, &mut u, 2, 4, 5);
         assert_eq!(u[10 * 3 + 5], x[5 + 2]);

@@ -455,7 +455,8 @@ impl YoloModel {
                         let ci = b.convs.len() - 1;
                         let src = src_of(f);
                         inputs.push(src);
-                        douts.push(b.conv_op(ci, src, None, Act::None));
+                        // Detect applies sigmoid to every output: fused into the conv's store.
+                        douts.push(b.conv_op(ci, src, None, Act::Sigmoid));
                     }
                     let anchors = (0..nl)
                         .map(|l| {
@@ -900,19 +901,30 @@ impl YoloModel {
             let aw = anchors[l][a][0] * s;
             let ah = anchors[l][a][1] * s;
             let nyx = ny * nx;
-            for y in 0..ny {
-                for xg in 0..nx {
-                    let cell = y * nx + xg;
-                    let row = &mut chunk[cell * no..(cell + 1) * no];
-                    for (k, r) in row.iter_mut().enumerate() {
-                        *r = 1.0 / (1.0 + (-lg[k * nyx + cell]).exp());
+            // The logits arrive sigmoid-ed (fused into the Detect convs) as `[no][cells]`;
+            // transpose to `[cells][no]` in blocks of cells (reads contiguous, writes inside
+            // one L1-sized block), then decode xywh in place.
+            const BLOCK: usize = 16;
+            let mut c0 = 0;
+            while c0 < nyx {
+                let nb = BLOCK.min(nyx - c0);
+                let rows = &mut chunk[c0 * no..(c0 + nb) * no];
+                for k in 0..no {
+                    let src = &lg[k * nyx + c0..k * nyx + c0 + nb];
+                    for (c, &v) in src.iter().enumerate() {
+                        rows[c * no + k] = v;
                     }
+                }
+                for (c, row) in rows.chunks_exact_mut(no).enumerate() {
+                    let cell = c0 + c;
+                    let (y, xg) = (cell / nx, cell % nx);
                     row[0] = (row[0] * 2.0 + (xg as f32 - 0.5)) * s;
                     row[1] = (row[1] * 2.0 + (y as f32 - 0.5)) * s;
                     let (tw, th) = (row[2] * 2.0, row[3] * 2.0);
                     row[2] = tw * tw * aw;
                     row[3] = th * th * ah;
                 }
+                c0 += nb;
             }
         });
         Ok(&self.out)

@@ -68,6 +68,9 @@ pub const CASES: &[Case] = &[
     ("yolov5n_c3_bottleneck_3x3_64", 64, 64, 3, 1, 1, 40, 40),
     ("yolov5n_c3_bottleneck_3x3_128", 128, 128, 3, 1, 1, 20, 20),
     ("yolov5n_c3_1x1_128to128", 128, 128, 1, 1, 0, 40, 40),
+    ("yolov5s_c3_bottleneck_3x3_64", 64, 64, 3, 1, 1, 80, 80),
+    ("yolov5s_c3_bottleneck_3x3_128", 128, 128, 3, 1, 1, 40, 40),
+    ("yolov5s_c3_bottleneck_3x3_256", 256, 256, 3, 1, 1, 20, 20),
     ("yolov5n_detect_1x1_64to255", 64, 255, 1, 1, 0, 80, 80),
     ("yolov5n_sppf_1x1_256to128", 256, 128, 1, 1, 0, 20, 20),
 ];

@@ -112,6 +112,16 @@ pub fn max_pool_s1(src: &[f32], dst: &mut [f32], c: usize, h: usize, w: usize, k
     }
     // A few channels per task: one 20x20 plane is far too little work for a task of its own.
     let per = c.div_ceil(4 * rayon::current_num_threads()).max(1);
+    if c * hw < 1 << 14 || rayon::current_num_threads() == 1 {
+        return crate::nn::layers::with_small_scratch(hw, |tmp| {
+            for (dp, sp) in dst[..c * hw]
+                .chunks_exact_mut(hw)
+                .zip(src[..c * hw].chunks_exact(hw))
+            {
+                pool_plane(sp, dp, tmp, h, w, k / 2);
+            }
+        });
+    }
     dst[..c * hw]
         .par_chunks_mut(per * hw)
         .zip(src[..c * hw].par_chunks(per * hw))
@@ -131,39 +141,44 @@ crate::nn::conv::multiversion! {
     )
 }
 
-/// `out[x] = max(src[x - r ..= x + r])` clipped to the line; `out`, `src` of one length `n`
-/// (for the column pass, `src` and `out` are whole rows: see `pool_plane_body`).
+/// `out[i] = max(src[i - r*step ..= i + r*step])` (every `step`-th value) for
+/// `i` in `r*step .. len - r*step`: the max of `2r+1` shifted slices, long vector loops over
+/// the whole plane.
 #[inline(always)]
-fn window_max(out: &mut [f32], src: &[f32], r: usize) {
+fn shifted_max(out: &mut [f32], src: &[f32], r: usize, step: usize) {
     let n = src.len();
-    for x in 0..n.min(r) {
-        out[x] = src[..(x + r + 1).min(n)]
-            .iter()
-            .fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+    if n <= 2 * r * step {
+        return;
     }
-    if n > 2 * r {
-        // Interior: the max of 2r+1 shifted slices (vectorises).
-        let inner = &mut out[r..n - r];
-        inner.copy_from_slice(&src[..n - 2 * r]);
-        for j in 1..=2 * r {
-            for (o, &v) in inner.iter_mut().zip(&src[j..j + n - 2 * r]) {
-                *o = o.max(v);
-            }
+    let len = n - 2 * r * step;
+    let inner = &mut out[r * step..r * step + len];
+    inner.copy_from_slice(&src[..len]);
+    for j in 1..=2 * r {
+        for (o, &v) in inner.iter_mut().zip(&src[j * step..j * step + len]) {
+            // One `max` instruction (f32::max's NaN rule costs two more per lane).
+            *o = if v > *o { v } else { *o };
         }
-    }
-    for x in r.max(n.saturating_sub(r))..n {
-        out[x] = src[x.saturating_sub(r)..]
-            .iter()
-            .fold(f32::NEG_INFINITY, |m, &v| m.max(v));
     }
 }
 
 #[inline(always)]
 fn pool_plane_body(s: &[f32], d: &mut [f32], tmp: &mut [f32], h: usize, w: usize, r: usize) {
+    // Row pass over the flattened plane, then the 2r edge columns of each row again with
+    // the window clipped to the row.
+    shifted_max(tmp, s, r, 1);
     for y in 0..h {
-        window_max(&mut tmp[y * w..(y + 1) * w], &s[y * w..(y + 1) * w], r);
+        let line = &s[y * w..(y + 1) * w];
+        let t = &mut tmp[y * w..(y + 1) * w];
+        for x in (0..r.min(w)).chain(w.saturating_sub(r).max(r.min(w))..w) {
+            let (lo, hi) = (x.saturating_sub(r), (x + r + 1).min(w));
+            t[x] = line[lo..hi]
+                .iter()
+                .fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+        }
     }
-    for y in 0..h {
+    // Column pass: interior rows as one long slice max, then the r top and bottom rows.
+    shifted_max(d, tmp, r, w);
+    for y in (0..r.min(h)).chain(h.saturating_sub(r).max(r.min(h))..h) {
         let (lo, hi) = (y.saturating_sub(r), (y + r + 1).min(h));
         let out = &mut d[y * w..(y + 1) * w];
         out.copy_from_slice(&tmp[lo * w..(lo + 1) * w]);
@@ -309,5 +324,22 @@ mod tests {
         upsample2x(&x, &mut u, 2, 4, 5);
         assert_eq!(u[10 * 3 + 5], x[5 + 2]);
         assert_eq!(u[80 + 10 * 7 + 9], x[20 + 3 * 5 + 4]);
+    }
+}
+#[cfg(test)]
+mod tmp_bench {
+    #[test]
+    #[ignore]
+    fn time_pool() {
+        let (c, h, w) = (128, 20, 20);
+        let x: Vec<f32> = (0..c * h * w).map(|i| ((i * 37) % 11) as f32).collect();
+        let mut y = vec![0f32; c * h * w];
+        for _ in 0..3 {
+            let t = std::time::Instant::now();
+            for _ in 0..100 {
+                super::max_pool_s1(&x, &mut y, c, h, w, 5);
+            }
+            eprintln!("pool {:?}", t.elapsed() / 100);
+        }
     }
 }

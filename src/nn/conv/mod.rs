@@ -162,57 +162,6 @@ pub fn conv2d_reference(
     }
 }
 
-/// `dst[j] = epilogue(src[j])` for one run of columns `j0 ..` of output row (channel) `i`,
-/// with the activation chosen once per run (so the loop vectorises where the activation
-/// allows).
-#[inline]
-pub fn epilogue_row(dst: &mut [f32], src: &[f32], i: usize, j0: usize, ep: &crate::nn::Epilogue) {
-    use crate::nn::Act;
-    let b = ep.bias.map_or(0.0, |b| b[i]);
-    let n = dst.len();
-    let res = ep.residual.map(|(r, ld)| &r[i * ld + j0..i * ld + j0 + n]);
-    fn run(
-        dst: &mut [f32],
-        src: &[f32],
-        b: f32,
-        res: Option<&[f32]>,
-        after: bool,
-        f: impl Fn(f32) -> f32,
-    ) {
-        match (res, after) {
-            (None, _) => {
-                for (d, &s) in dst.iter_mut().zip(src) {
-                    *d = f(s + b);
-                }
-            }
-            (Some(r), false) => {
-                for ((d, &s), &r) in dst.iter_mut().zip(src).zip(r) {
-                    *d = f(s + b + r);
-                }
-            }
-            (Some(r), true) => {
-                for ((d, &s), &r) in dst.iter_mut().zip(src).zip(r) {
-                    *d = f(s + b) + r;
-                }
-            }
-        }
-    }
-    let after = ep.residual_after_act;
-    match ep.act {
-        Act::None => run(dst, src, b, res, after, |x| x),
-        Act::Relu => run(dst, src, b, res, after, |x| x.max(0.0)),
-        Act::LeakyRelu(a) => run(
-            dst,
-            src,
-            b,
-            res,
-            after,
-            |x| if x >= 0.0 { x } else { a * x },
-        ),
-        act => run(dst, src, b, res, after, |x| act.apply(x)),
-    }
-}
-
 /// Copy without a call to `memcpy` for the short runs of a GEMM panel.
 #[inline(always)]
 pub(crate) fn copy_short(dst: &mut [f32], src: &[f32]) {

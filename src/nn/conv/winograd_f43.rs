@@ -83,11 +83,13 @@ impl WinogradF43 {
         ep: &Epilogue,
     ) {
         let (th, tw) = (oh.div_ceil(4), ow.div_ceil(4));
-        let t = th * tw;
+        // Columns of V and M: one spare tile per tile row (see `input_transform_body`).
+        let t = th * (tw + 1);
         let (ic, oc) = (self.in_c, self.out_c);
         with_scratch(ic * 36 * t + 36 * oc * t, |buf| {
             let (v, m) = buf.split_at_mut(ic * 36 * t);
             // Input transform, one channel per task.
+            let span = crate::nn::profile::span(|| "  winograd: input transform".into());
             let tr_in = |c: usize, vc: &mut [f32]| {
                 let plane = &x[c * h * w..(c + 1) * h * w];
                 let len = input_scratch_len(th, tw);
@@ -104,17 +106,30 @@ impl WinogradF43 {
                     .enumerate()
                     .for_each(|(c, vc)| tr_in(c, vc));
             }
+            drop(span);
             // 36 GEMMs.
+            let span = crate::nn::profile::span(|| "  winograd: 36 gemms".into());
+            // B = V[xi] (`[c][T]` at leading dimension 36T) is read in place: no packing.
             let v = &*v;
             let none = Epilogue::default();
+            let offs: Vec<usize> = (0..ic).map(|c| c * 36 * t).collect();
             m.par_chunks_mut(oc * t).enumerate().for_each(|(xi, mx)| {
-                kernels::sgemm_packed(&self.u[xi], t, &v[xi * t..], 36 * t, mx, t, &none);
+                let b = kernels::RowsB {
+                    data: &v[xi * t..],
+                    offs: &offs,
+                    rows: 1,
+                    cols: t,
+                    row_stride: t,
+                };
+                kernels::sgemm_packed_rows(&self.u[xi], &b, mx, t, &none);
             });
+            drop(span);
             // Output transform with the fused epilogue, one output channel per task.
+            let _span = crate::nn::profile::span(|| "  winograd: output transform".into());
             let m = &*m;
             let ohw = oh * ow;
             let tr_out = |o: usize, op: &mut [f32]| {
-                with_small_scratch(40 * t + 4 * tw, |s| {
+                with_small_scratch(40 * t + 4 * (tw + 1), |s| {
                     output_transform(m, o, oc, t, th, tw, oh, ow, op, ep, s)
                 });
             };
@@ -148,19 +163,20 @@ macro_rules! bt {
 
 /// Scratch floats of [`input_transform`] for a `th x tw` tile grid.
 fn input_scratch_len(th: usize, tw: usize) -> usize {
-    let (qy, q) = (th + 2, tw + 1);
-    let plane = qy * q;
-    16 * plane + 24 * plane + 6 * plane + 4 * q
+    let q = tw + 1;
+    12 * 4 * q + 24 * (th * q + 1)
 }
 
 super::multiversion! {
-    /// Transform one input channel into `vc` `[36][T]`.
+    /// Transform one input channel into `vc` `[36][th*(tw+1)]`.
     ///
-    /// The zero-padded channel is split by row and column phase (`pp[ky][kx][qy][qx] =
-    /// padded[4qy + ky][4qx + kx]`), so that tap `(r, k)` of every tile is one contiguous
-    /// run `pp[r % 4][k % 4][ty + r / 4][tx + k / 4]`: both passes run as long vector loops
-    /// over all tiles of the image (with one spare column per tile row, dropped when `V` is
-    /// written).
+    /// Per tile row: the 6 zero-padded input rows it reads, the vertical `B^T` pass over
+    /// whole rows, and a 4-way de-interleave of each result row by column phase
+    /// (`P[i][k][ty][qx] = R_i[4qx + k]`). Then the horizontal pass: tap `k` of every tile
+    /// is the contiguous run `P[i][k % 4][.. + k / 4]`, one long vector loop over all tiles
+    /// of the image. Each tile row carries one spare tile (column `tw`), computed from the
+    /// neighbouring row's values and dropped by the output transform: the price of never
+    /// copying short runs.
     fn input_transform => input_transform_body(
         plane: &[f32], h: usize, w: usize, ph: usize, pw: usize, th: usize, tw: usize, vc: &mut [f32],
         scratch: &mut [f32],
@@ -198,6 +214,18 @@ fn six_mut(s: &mut [f32], n: usize) -> [&mut [f32]; 6] {
 }
 
 #[inline(always)]
+fn six(s: &[f32], n: usize) -> [&[f32]; 6] {
+    [
+        &s[..n],
+        &s[n..2 * n],
+        &s[2 * n..3 * n],
+        &s[3 * n..4 * n],
+        &s[4 * n..5 * n],
+        &s[5 * n..6 * n],
+    ]
+}
+
+#[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn input_transform_body(
     plane: &[f32],
@@ -210,77 +238,58 @@ fn input_transform_body(
     vc: &mut [f32],
     scratch: &mut [f32],
 ) {
-    let t = th * tw;
-    let (qy, q) = (th + 2, tw + 1);
-    let pq = qy * q; // one phase plane
-    let (pp, rest) = scratch.split_at_mut(16 * pq);
-    let (rr, rest) = rest.split_at_mut(24 * pq);
-    let (vt, rest) = rest.split_at_mut(6 * pq);
-    let padrow = &mut rest[..4 * q];
-    // Phase split of the zero-padded plane (rows 0 .. 4*qy, columns 0 .. 4*q).
-    for yy in 0..4 * qy {
-        let (ky, qyy) = (yy & 3, yy >> 2);
-        let iy = yy as isize - ph as isize;
-        let inside = iy >= 0 && (iy as usize) < h;
-        if inside {
-            padrow.fill(0.0);
-            let src = &plane[iy as usize * w..(iy as usize + 1) * w];
-            let n = w.min(4 * q - pw);
-            super::copy_short(&mut padrow[pw..pw + n], &src[..n]);
-        }
-        for kx in 0..4 {
-            let dst = &mut pp[(ky * 4 + kx) * pq + qyy * q..(ky * 4 + kx) * pq + (qyy + 1) * q];
-            if inside {
-                for (d, ch) in dst.iter_mut().zip(padrow.chunks_exact(4)) {
-                    *d = ch[kx];
-                }
-            } else {
+    let q = tw + 1;
+    let l = 4 * q; // padded row length (>= 4*tw + 2)
+    let t = th * q;
+    let ps = t + 1; // one phase plane, plus the float the last spare tile reads
+    let (rows, rest) = scratch.split_at_mut(6 * l);
+    let (rr, rest) = rest.split_at_mut(6 * l);
+    let pp = &mut rest[..24 * ps];
+    for ty in 0..th {
+        // The 6 padded input rows of this tile row.
+        for i in 0..6 {
+            let dst = &mut rows[i * l..(i + 1) * l];
+            let iy = (4 * ty + i) as isize - ph as isize;
+            if iy < 0 || iy as usize >= h {
                 dst.fill(0.0);
+                continue;
+            }
+            let src = &plane[iy as usize * w..(iy as usize + 1) * w];
+            let n = w.min(l.saturating_sub(pw));
+            dst[..pw.min(l)].fill(0.0);
+            dst[pw..pw + n].copy_from_slice(&src[..n]);
+            dst[pw + n..].fill(0.0);
+        }
+        // Vertical pass over whole rows.
+        bt_pass(six(rows, l), six_mut(rr, l), l);
+        // De-interleave each result row by column phase.
+        for i in 0..6 {
+            let r = &rr[i * l..(i + 1) * l];
+            let base = i * 4 * ps + ty * q;
+            let (p0, rest) = pp[base..].split_at_mut(ps);
+            let (p1, rest) = rest.split_at_mut(ps);
+            let (p2, p3) = rest.split_at_mut(ps);
+            let (p0, p1, p2, p3) = (&mut p0[..q], &mut p1[..q], &mut p2[..q], &mut p3[..q]);
+            for (e, ch) in r.chunks_exact(4).enumerate() {
+                p0[e] = ch[0];
+                p1[e] = ch[1];
+                p2[e] = ch[2];
+                p3[e] = ch[3];
             }
         }
     }
-    // Vertical pass: R[i][kx][u] = sum_r BT[i][r] pp[r%4][kx][u + (r/4)*q], u < th*q.
-    let n = th * q;
-    for kx in 0..4 {
-        let src = |r: usize| {
-            let o = ((r & 3) * 4 + kx) * pq + (r >> 2) * q;
-            &pp[o..o + n]
-        };
-        let d = [src(0), src(1), src(2), src(3), src(4), src(5)];
-        // R layout [i][kx][u] with stride pq per (i, kx).
-        let (r0, rest) = rr.split_at_mut(4 * pq);
-        let (r1, rest) = rest.split_at_mut(4 * pq);
-        let (r2, rest) = rest.split_at_mut(4 * pq);
-        let (r3, rest) = rest.split_at_mut(4 * pq);
-        let (r4, r5) = rest.split_at_mut(4 * pq);
-        let o = kx * pq;
-        bt_pass(
-            d,
-            [
-                &mut r0[o..o + n],
-                &mut r1[o..o + n],
-                &mut r2[o..o + n],
-                &mut r3[o..o + n],
-                &mut r4[o..o + n],
-                &mut r5[o..o + n],
-            ],
-            n,
-        );
-    }
-    // Horizontal pass per row i of the tile: vt[j][u] = sum_k BT[j][k] R[i][k%4][u + k/4],
-    // then drop the spare column of each tile row while writing V[i*6 + j].
-    let nh = n - 1;
     for i in 0..6 {
-        let ri = &rr[i * 4 * pq..(i + 1) * 4 * pq];
-        let p = |k: usize| &ri[(k & 3) * pq + (k >> 2)..(k & 3) * pq + (k >> 2) + nh];
-        bt_pass([p(0), p(1), p(2), p(3), p(4), p(5)], six_mut(vt, pq), nh);
-        for j in 0..6 {
-            let src = &vt[j * pq..j * pq + nh];
-            let dst = &mut vc[(i * 6 + j) * t..(i * 6 + j + 1) * t];
-            for ty in 0..th {
-                super::copy_short(&mut dst[ty * tw..(ty + 1) * tw], &src[ty * q..ty * q + tw]);
-            }
-        }
+        pp[(i * 4 + 1) * ps - 1..(i * 4 + 4) * ps]
+            .iter_mut()
+            .step_by(ps)
+            .for_each(|x| *x = 0.0);
+    }
+    // Horizontal pass: V[i*6 + j][u] = sum_k BT[j][k] P[i][k % 4][u + k / 4], all tiles.
+    for i in 0..6 {
+        let pi = &pp[i * 4 * ps..(i + 1) * 4 * ps];
+        let p = |k: usize| &pi[(k & 3) * ps + (k >> 2)..(k & 3) * ps + (k >> 2) + t];
+        let out = &mut vc[i * 6 * t..(i + 1) * 6 * t];
+        bt_pass([p(0), p(1), p(2), p(3), p(4), p(5)], six_mut(out, t), t);
     }
 }
 
@@ -334,8 +343,8 @@ fn output_transform_body(
     ep: &Epilogue,
     scratch: &mut [f32],
 ) {
-    // m is [36][oc][t]; position xi of channel o starts at (xi*oc + o)*t.
-    debug_assert_eq!(t, th * tw);
+    // m is [36][oc][t]; position xi of channel o starts at (xi*oc + o)*t, t = th*(tw+1).
+    debug_assert_eq!(t, th * (tw + 1));
     let (tmp, rest) = scratch.split_at_mut(24 * t);
     let (y, rest) = rest.split_at_mut(16 * t);
     let row = &mut rest[..4 * tw];
@@ -382,17 +391,23 @@ fn output_transform_body(
         let (y2, y3) = rest.split_at_mut(t);
         at_pass(d, [y0, y1, y2, y3], t);
     }
-    // Interleave the tiles into output rows, then the epilogue row by row.
+    // Interleave the tiles into output rows (skipping each tile row's spare tile), then the
+    // epilogue row by row.
+    let q = tw + 1;
     for oy in 0..oh {
         let (ty, r) = (oy >> 2, oy & 3);
-        let base = ty * tw;
-        for s in 0..4 {
-            let ys = &y[(r * 4 + s) * t + base..(r * 4 + s) * t + base + tw];
-            for (d, &v) in row.iter_mut().skip(s).step_by(4).zip(ys) {
-                *d = v;
-            }
+        let base = ty * q;
+        let y0 = &y[(r * 4) * t + base..(r * 4) * t + base + tw];
+        let y1 = &y[(r * 4 + 1) * t + base..(r * 4 + 1) * t + base + tw];
+        let y2 = &y[(r * 4 + 2) * t + base..(r * 4 + 2) * t + base + tw];
+        let y3 = &y[(r * 4 + 3) * t + base..(r * 4 + 3) * t + base + tw];
+        for (e, ch) in row[..4 * tw].chunks_exact_mut(4).enumerate() {
+            ch[0] = y0[e];
+            ch[1] = y1[e];
+            ch[2] = y2[e];
+            ch[3] = y3[e];
         }
         let j0 = oy * ow;
-        super::epilogue_row(&mut op[j0..j0 + ow], &row[..ow], o, j0, ep);
+        kernels::epilogue_row(&mut op[j0..j0 + ow], &row[..ow], o, j0, ep);
     }
 }

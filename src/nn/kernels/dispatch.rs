@@ -1,7 +1,7 @@
 //! Choosing the kernel family: once per process from the CPU's features, overridable with
 //! `TWINCHANGE_KERNEL=scalar|avx2|avx512|neon`.
 
-use super::simd::{DotFn, GemvFn, MicroFn, MicroRowsFn};
+use super::simd::{DotFn, EpilogueFn, GemvFn, MicroFn, MicroRowsFn};
 use crate::{Error, Result};
 use std::sync::OnceLock;
 
@@ -118,6 +118,7 @@ pub(crate) struct Kernels {
     nc: usize,
     pub micro: MicroFn,
     pub micro_rows: MicroRowsFn,
+    pub epilogue: EpilogueFn,
     pub gemv: GemvFn,
     pub dot: DotFn,
 }
@@ -151,6 +152,7 @@ static SCALAR: Kernels = Kernels {
     nc: 1024,
     micro: super::scalar::micro,
     micro_rows: super::scalar::micro_rows,
+    epilogue: super::scalar::epilogue,
     gemv: super::scalar::gemv,
     dot: super::scalar::dot,
 };
@@ -166,6 +168,7 @@ static AVX2: Kernels = Kernels {
     nc: 3072,
     micro: super::x86_64::avx2::micro,
     micro_rows: super::x86_64::avx2::micro_rows,
+    epilogue: super::x86_64::avx2::epilogue,
     gemv: super::x86_64::avx2::gemv,
     dot: super::x86_64::avx2::dot,
 };
@@ -181,6 +184,7 @@ static AVX512: Kernels = Kernels {
     nc: 3072,
     micro: super::x86_64::avx512::micro,
     micro_rows: super::x86_64::avx512::micro_rows,
+    epilogue: super::x86_64::avx512::epilogue,
     gemv: super::x86_64::avx512::gemv,
     dot: super::x86_64::avx512::dot,
 };
@@ -196,6 +200,7 @@ static NEON: Kernels = Kernels {
     nc: 2048,
     micro: super::aarch64::neon::micro,
     micro_rows: super::aarch64::neon::micro_rows,
+    epilogue: super::aarch64::neon::epilogue,
     gemv: super::aarch64::neon::gemv,
     dot: super::aarch64::neon::dot,
 };

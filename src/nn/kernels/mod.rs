@@ -455,3 +455,43 @@ pub fn sgemm_packed_rows(a: &PackedA, b: &RowsB, c: &mut [f32], ldc: usize, ep: 
     );
     gemm::run_rows(kern, a, b, c.as_mut_ptr(), ldc, ep);
 }
+
+/// `dst[e] = epilogue(src[e])` for row `i` (output channel), columns `j0 .. j0 + dst.len()`
+/// of C, vectorised with the process's kernel family: for algorithms that produce C
+/// outside the microkernel (the Winograd output transform).
+///
+/// # Panics
+/// If `src` is shorter than `dst`, or the bias / residual do not cover row `i` and those
+/// columns (a programming error).
+pub fn epilogue_row(dst: &mut [f32], src: &[f32], i: usize, j0: usize, ep: &Epilogue) {
+    let kern =
+        dispatch::kernels(family()).unwrap_or_else(|| dispatch::kernels(Family::Scalar).unwrap());
+    epilogue_row_kern(kern, dst, src, i, j0, ep)
+}
+
+fn epilogue_row_kern(
+    kern: &dispatch::Kernels,
+    dst: &mut [f32],
+    src: &[f32],
+    i: usize,
+    j0: usize,
+    ep: &Epilogue,
+) {
+    let n = dst.len();
+    assert!(
+        src.len() >= n,
+        "epilogue_row: source shorter than destination"
+    );
+    if let Some(b) = ep.bias {
+        assert!(i < b.len(), "epilogue_row: no bias for row {i}");
+    }
+    if let Some((r, ld)) = ep.residual {
+        assert!(
+            n == 0 || i * ld + j0 + n <= r.len(),
+            "epilogue_row: residual too short for row {i}, columns {j0}..{}",
+            j0 + n
+        );
+    }
+    // SAFETY: bounds checked above; dst and src are distinct borrows.
+    unsafe { (kern.epilogue)(dst.as_mut_ptr(), src.as_ptr(), n, i, j0, ep) }
+}

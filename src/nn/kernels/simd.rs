@@ -356,6 +356,36 @@ pub(crate) unsafe fn exp_vec<S: Simd>(x: S::V) -> S::V {
     }
 }
 
+/// The epilogue alone over one run of a row: `dst[e] = ep(src[e])` at row `i`, columns
+/// `j0 + e`, `e < n` (for algorithms that produce C outside the microkernel, e.g. the
+/// Winograd output transform).
+pub(crate) type EpilogueFn =
+    unsafe fn(dst: *mut f32, src: *const f32, n: usize, i: usize, j0: usize, ep: &Epilogue);
+
+#[inline(always)]
+pub(crate) unsafe fn epilogue_run<S: Simd>(
+    dst: *mut f32,
+    src: *const f32,
+    n: usize,
+    i: usize,
+    j0: usize,
+    ep: &Epilogue,
+) {
+    unsafe {
+        let mut e = 0;
+        while e + S::W <= n {
+            let x = epilogue_vec::<S>(ep, i, j0 + e, S::W, S::load(src.add(e)));
+            S::store(dst.add(e), x);
+            e += S::W;
+        }
+        if e < n {
+            let nl = n - e;
+            let x = epilogue_vec::<S>(ep, i, j0 + e, nl, S::load_part(src.add(e), nl));
+            S::store_part(dst.add(e), x, nl);
+        }
+    }
+}
+
 /// Small-`n` product over one packed A panel of `MR` rows and full depth `k`:
 /// `out[j * MR + r] = sum_p A[r, p] * bt[p * N + j]` for `j < N`, `r < MR`.
 /// `bt` is B's `k x N` block, row-major and compact. Memory bound on A, so it streams the
@@ -507,6 +537,19 @@ macro_rules! family_entries {
                     kc, a, b, offs, c, ldc, rows, cols, tail
                 ))
             }
+        }
+
+        /// The family's epilogue over a row run (see `simd::EpilogueFn`).
+        $(#[target_feature(enable = $tf)])*
+        pub(crate) unsafe fn epilogue(
+            dst: *mut f32,
+            src: *const f32,
+            n: usize,
+            i: usize,
+            j0: usize,
+            ep: &$crate::nn::kernels::Epilogue,
+        ) {
+            unsafe { $crate::nn::kernels::simd::epilogue_run::<$s>(dst, src, n, i, j0, ep) }
         }
 
         /// The family's small-`n` packed-A product (see `simd::gemv_panel`), `n <= 4`.

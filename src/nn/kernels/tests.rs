@@ -419,3 +419,37 @@ fn vector_activations_match_scalar() {
         }
     }
 }
+
+#[test]
+fn epilogue_row_every_family() {
+    let mut rng = SplitMix64::new(77);
+    let (m, ld) = (3, 70);
+    let src = rand_vec(&mut rng, 70);
+    let bias = rand_vec(&mut rng, m);
+    let res = rand_vec(&mut rng, m * ld);
+    for f in families() {
+        let kern = dispatch::kernels(f).unwrap();
+        for (s, e) in EPS.iter().enumerate() {
+            let ep = Epilogue {
+                bias: e.bias.then_some(&bias[..]),
+                act: e.act,
+                residual: e.residual.then_some((&res[..], ld)),
+                residual_after_act: e.after,
+            };
+            // Every run length up to a few vectors, at an odd start column.
+            for n in 0..=(3 * f.lanes() + 1).min(60) {
+                let (i, j0) = (s % m, 7);
+                let mut got = vec![PAD; n + 1];
+                epilogue_row_kern(kern, &mut got[..n], &src[..n], i, j0, &ep);
+                assert_eq!(got[n], PAD, "{f}: wrote past the run");
+                for (j, g) in got[..n].iter().enumerate() {
+                    let w = ep.apply(i, j0 + j, src[j]);
+                    assert!(
+                        (g - w).abs() <= 2e-6 * (1.0 + w.abs()),
+                        "{f} {e:?} n={n} col {j}: {g} vs {w}"
+                    );
+                }
+            }
+        }
+    }
+}

@@ -83,8 +83,16 @@ impl WinogradF43 {
         ep: &Epilogue,
     ) {
         let (th, tw) = (oh.div_ceil(4), ow.div_ceil(4));
-        // Columns of V and M: one spare tile per tile row (see `input_transform_body`).
-        let t = th * (tw + 1);
+        // Columns of V and M: tile (ty, tx) at ty * ts + tx. With one spare tile per tile
+        // row (ts = tw + 1, see `input_transform_body`) unless that costs the GEMMs more than
+        // 1/8 extra vectors of columns; compact (ts = tw) then (4x4 tiles: 16 vs 20 columns).
+        let lanes = kernels::family().lanes();
+        let ts = if (th * (tw + 1)).div_ceil(lanes) * 8 <= (th * tw).div_ceil(lanes) * 9 {
+            tw + 1
+        } else {
+            tw
+        };
+        let t = th * ts;
         let (ic, oc) = (self.in_c, self.out_c);
         with_scratch(ic * 36 * t + 36 * oc * t, |buf| {
             let (v, m) = buf.split_at_mut(ic * 36 * t);
@@ -94,7 +102,7 @@ impl WinogradF43 {
                 let plane = &x[c * h * w..(c + 1) * h * w];
                 let len = input_scratch_len(th, tw);
                 with_small_scratch(len, |s| {
-                    input_transform(plane, h, w, g.ph, g.pw, th, tw, vc, s)
+                    input_transform(plane, h, w, g.ph, g.pw, th, tw, ts, vc, s)
                 });
             };
             if rayon::current_num_threads() > 1 && ic > 1 {
@@ -130,7 +138,7 @@ impl WinogradF43 {
             let ohw = oh * ow;
             let tr_out = |o: usize, op: &mut [f32]| {
                 with_small_scratch(40 * t + 4 * (tw + 1), |s| {
-                    output_transform(m, o, oc, t, th, tw, oh, ow, op, ep, s)
+                    output_transform(m, o, oc, t, th, tw, ts, oh, ow, op, ep, s)
                 });
             };
             if rayon::current_num_threads() > 1 && oc > 1 {
@@ -164,11 +172,12 @@ macro_rules! bt {
 /// Scratch floats of [`input_transform`] for a `th x tw` tile grid.
 fn input_scratch_len(th: usize, tw: usize) -> usize {
     let q = tw + 1;
-    12 * 4 * q + 24 * (th * q + 1)
+    12 * 4 * q + 24 * (th * q + 1) + 6 * th * q
 }
 
 super::multiversion! {
-    /// Transform one input channel into `vc` `[36][th*(tw+1)]`.
+    /// Transform one input channel into `vc` `[36][th*ts]` (tile `(ty, tx)` at column
+    /// `ty*ts + tx`, `ts` = `tw + 1` or `tw`).
     ///
     /// Per tile row: the 6 zero-padded input rows it reads, the vertical `B^T` pass over
     /// whole rows, and a 4-way de-interleave of each result row by column phase
@@ -176,10 +185,10 @@ super::multiversion! {
     /// is the contiguous run `P[i][k % 4][.. + k / 4]`, one long vector loop over all tiles
     /// of the image. Each tile row carries one spare tile (column `tw`), computed from the
     /// neighbouring row's values and dropped by the output transform: the price of never
-    /// copying short runs.
+    /// copying short runs. With `ts == tw` the spare tiles are dropped while copying out.
     fn input_transform => input_transform_body(
-        plane: &[f32], h: usize, w: usize, ph: usize, pw: usize, th: usize, tw: usize, vc: &mut [f32],
-        scratch: &mut [f32],
+        plane: &[f32], h: usize, w: usize, ph: usize, pw: usize, th: usize, tw: usize, ts: usize,
+        vc: &mut [f32], scratch: &mut [f32],
     )
 }
 
@@ -235,6 +244,7 @@ fn input_transform_body(
     pw: usize,
     th: usize,
     tw: usize,
+    ts: usize,
     vc: &mut [f32],
     scratch: &mut [f32],
 ) {
@@ -244,7 +254,8 @@ fn input_transform_body(
     let ps = t + 1; // one phase plane, plus the float the last spare tile reads
     let (rows, rest) = scratch.split_at_mut(6 * l);
     let (rr, rest) = rest.split_at_mut(6 * l);
-    let pp = &mut rest[..24 * ps];
+    let (pp, rest) = rest.split_at_mut(24 * ps);
+    let vt = &mut rest[..6 * t];
     for ty in 0..th {
         // The 6 padded input rows of this tile row.
         for i in 0..6 {
@@ -288,8 +299,20 @@ fn input_transform_body(
     for i in 0..6 {
         let pi = &pp[i * 4 * ps..(i + 1) * 4 * ps];
         let p = |k: usize| &pi[(k & 3) * ps + (k >> 2)..(k & 3) * ps + (k >> 2) + t];
-        let out = &mut vc[i * 6 * t..(i + 1) * 6 * t];
-        bt_pass([p(0), p(1), p(2), p(3), p(4), p(5)], six_mut(out, t), t);
+        let d = [p(0), p(1), p(2), p(3), p(4), p(5)];
+        if ts == q {
+            bt_pass(d, six_mut(&mut vc[i * 6 * t..(i + 1) * 6 * t], t), t);
+        } else {
+            bt_pass(d, six_mut(vt, t), t);
+            let tc = th * ts;
+            for j in 0..6 {
+                let dst = &mut vc[(i * 6 + j) * tc..(i * 6 + j + 1) * tc];
+                for ty in 0..th {
+                    let src = &vt[j * t + ty * q..j * t + ty * q + tw];
+                    super::copy_short(&mut dst[ty * tw..(ty + 1) * tw], src);
+                }
+            }
+        }
     }
 }
 
@@ -307,8 +330,8 @@ super::multiversion! {
     /// Output channel `o`: `Y = A^T M A` per tile (both passes over all tiles at once),
     /// then the tiles are interleaved into output rows with the fused epilogue.
     fn output_transform => output_transform_body(
-        m: &[f32], o: usize, oc: usize, t: usize, th: usize, tw: usize, oh: usize, ow: usize,
-        op: &mut [f32], ep: &Epilogue, scratch: &mut [f32],
+        m: &[f32], o: usize, oc: usize, t: usize, th: usize, tw: usize, ts: usize, oh: usize,
+        ow: usize, op: &mut [f32], ep: &Epilogue, scratch: &mut [f32],
     )
 }
 
@@ -337,14 +360,15 @@ fn output_transform_body(
     t: usize,
     th: usize,
     tw: usize,
+    ts: usize,
     oh: usize,
     ow: usize,
     op: &mut [f32],
     ep: &Epilogue,
     scratch: &mut [f32],
 ) {
-    // m is [36][oc][t]; position xi of channel o starts at (xi*oc + o)*t, t = th*(tw+1).
-    debug_assert_eq!(t, th * (tw + 1));
+    // m is [36][oc][t]; position xi of channel o starts at (xi*oc + o)*t, t = th*ts.
+    debug_assert_eq!(t, th * ts);
     let (tmp, rest) = scratch.split_at_mut(24 * t);
     let (y, rest) = rest.split_at_mut(16 * t);
     let row = &mut rest[..4 * tw];
@@ -393,10 +417,9 @@ fn output_transform_body(
     }
     // Interleave the tiles into output rows (skipping each tile row's spare tile), then the
     // epilogue row by row.
-    let q = tw + 1;
     for oy in 0..oh {
         let (ty, r) = (oy >> 2, oy & 3);
-        let base = ty * q;
+        let base = ty * ts;
         let y0 = &y[(r * 4) * t + base..(r * 4) * t + base + tw];
         let y1 = &y[(r * 4 + 1) * t + base..(r * 4 + 1) * t + base + tw];
         let y2 = &y[(r * 4 + 2) * t + base..(r * 4 + 2) * t + base + tw];

@@ -269,10 +269,11 @@ pub fn bench(args: BenchArgs, threads: usize) -> Result<()> {
         }
         if !args.json {
             eprintln!(
-                "  {}: {:.0} MFLOP, weights {:.1} MB (f32, BN folded), activation buffers {:.1} MB",
+                "  {}: {:.0} MFLOP, weights {:.1} MB (f32, BN folded; {:.1} MB held packed/transformed), activation buffers {:.1} MB",
                 r.case,
                 flops / 1e6,
                 model.num_params() as f64 * 4.0 / 1e6,
+                model.weight_bytes() as f64 / 1e6,
                 model.activation_bytes() as f64 / 1e6
             );
         }

@@ -181,8 +181,8 @@ fn fold_bn(
 #[derive(Clone, Debug)]
 pub struct Conv2d {
     geom: ConvGeom,
-    /// `[out_c, in_c*kh*kw]`, row-major (kept for the reference path and tests).
-    weight: Vec<f32>,
+    /// The weights `[out_c, in_c*kh*kw]` (BN folded), packed for the GEMM: the only copy
+    /// kept besides an algorithm's own transformed form.
     packed: PackedA,
     bias: Option<Vec<f32>>,
     algo: ConvAlgo,
@@ -233,9 +233,9 @@ impl Conv2d {
             return Err(Error::shape("Conv2d bias", [out_c], [b.len()]));
         }
         let packed = PackedA::new(out_c, k, &weight, k);
+        drop(weight);
         let conv = Conv2d {
             geom,
-            weight,
             packed,
             bias,
             algo: ConvAlgo::Im2col,
@@ -259,7 +259,7 @@ impl Conv2d {
         }
         self.winograd = match algo {
             ConvAlgo::WinogradF43 => Some(conv::winograd_f43::WinogradF43::new(
-                &self.weight,
+                &self.packed.unpack(),
                 self.geom.in_c,
                 self.geom.out_c,
             )),
@@ -329,9 +329,14 @@ impl Conv2d {
         &self.geom
     }
 
-    /// Weight `[out_c, in_c*kh*kw]` (BN folded) and bias.
-    pub fn weight(&self) -> &[f32] {
-        &self.weight
+    /// Weight `[out_c, in_c*kh*kw]` (BN folded), unpacked into a new vector.
+    pub fn weight(&self) -> Vec<f32> {
+        self.packed.unpack()
+    }
+
+    /// Bytes of weights this layer holds (packed, plus any transformed copy).
+    pub fn weight_bytes(&self) -> usize {
+        self.packed.bytes() + self.winograd.as_ref().map_or(0, |w| w.bytes())
     }
 
     pub fn bias(&self) -> Option<&[f32]> {

@@ -67,6 +67,11 @@ impl PConv {
         })
     }
 
+    /// Bytes of weights held (packed, plus any transformed copy).
+    pub fn weight_bytes(&self) -> usize {
+        self.conv.weight_bytes()
+    }
+
     pub fn out_hw(&self, h: usize, w: usize) -> Result<(usize, usize)> {
         let (hp, wp) = (h + 2 * self.ph, w + 2 * self.pw);
         if hp < self.kh || wp < self.kw {

@@ -567,6 +567,11 @@ impl YoloModel {
             .sum()
     }
 
+    /// Bytes of weights the engine holds (packed and transformed forms).
+    pub fn weight_bytes(&self) -> usize {
+        self.convs.iter().map(PConv::weight_bytes).sum()
+    }
+
     /// The largest stride of the model (input sides must be multiples of it).
     pub fn max_stride(&mut self) -> usize {
         // Strides do not depend on the size; plan a small input to read them.

@@ -60,48 +60,9 @@ pub fn offsets(g: &ConvGeom, pp: PhasePlanes, out: &mut Vec<usize>) {
     }
 }
 
-/// Fill `P` (`pp.len(g)` floats) from one image `x` `[in_c, h, w]`. Work is split into
-/// bands of phase rows (all channels' bands in parallel), so a 3-channel stem keeps every
-/// thread busy too.
-pub fn pad_phases(g: &ConvGeom, x: &[f32], h: usize, w: usize, pp: PhasePlanes, out: &mut [f32]) {
-    let (sh, sw, hq, wq) = (g.sh, g.sw, pp.hq, pp.wq);
-    let pq = hq * wq;
-    assert_eq!(out.len(), pp.len(g), "pad_phases: buffer size");
-    assert!(x.len() >= g.in_c * h * w, "pad_phases: input size");
-    let threads = rayon::current_num_threads();
-    // Bands of rows of one (channel, row phase): `bands` per (c, py).
-    let parallel = out.len() >= 1 << 15 && threads > 1;
-    let bands = if parallel {
-        (4 * threads).div_ceil(g.in_c * sh).min(hq).max(1)
-    } else {
-        1
-    };
-    let dst = SendPtr(out.as_mut_ptr());
-    let job = |t: usize| {
-        let (cp, band) = (t / bands, t % bands);
-        let (c, py) = (cp / sh, cp % sh);
-        let (q0, q1) = (hq * band / bands, hq * (band + 1) / bands);
-        let plane = &x[c * h * w..(c + 1) * h * w];
-        for qy in q0..q1 {
-            for px in 0..sw {
-                let o = ((c * sh + py) * sw + px) * pq + qy * wq;
-                // SAFETY: (c, py, px, qy) rows are disjoint between jobs and inside `out`.
-                let row = unsafe { std::slice::from_raw_parts_mut(dst.get().add(o), wq) };
-                pad_row(plane, h, w, qy * sh + py, px, g, row);
-            }
-        }
-    };
-    let jobs = g.in_c * sh * bands;
-    if parallel && jobs > 1 {
-        (0..jobs).into_par_iter().for_each(job);
-    } else {
-        (0..jobs).for_each(job);
-    }
-}
-
 #[derive(Clone, Copy)]
 struct SendPtr(*mut f32);
-// SAFETY: jobs write disjoint rows through it (see `pad_phases`).
+// SAFETY: bands write disjoint column ranges of the output through it (see `forward`).
 unsafe impl Send for SendPtr {}
 unsafe impl Sync for SendPtr {}
 
@@ -180,7 +141,42 @@ fn pad_row_body(
     }
 }
 
+/// Fill the band of phase rows `q0 .. q0 + pp.hq` of `P` (all planes) into `out`
+/// (`pp.len(g)` floats, laid out as `P` with `pp.hq` rows per plane), on this thread.
+pub fn pad_band(
+    g: &ConvGeom,
+    x: &[f32],
+    h: usize,
+    w: usize,
+    q0: usize,
+    pp: PhasePlanes,
+    out: &mut [f32],
+) {
+    let (sh, sw) = (g.sh, g.sw);
+    let pq = pp.hq * pp.wq;
+    assert_eq!(out.len(), pp.len(g), "pad_band: buffer size");
+    for c in 0..g.in_c {
+        let plane = &x[c * h * w..(c + 1) * h * w];
+        for py in 0..sh {
+            for px in 0..sw {
+                let o = ((c * sh + py) * sw + px) * pq;
+                for (r, row) in out[o..o + pq].chunks_exact_mut(pp.wq).enumerate() {
+                    pad_row(plane, h, w, (q0 + r) * sh + py, px, g, row);
+                }
+            }
+        }
+    }
+}
+
+/// Scratch floats per band of a banded direct convolution (see [`forward`]).
+const BAND_FLOATS: usize = 96 * 1024;
+
 /// One image: `x` `[in_c, h, w]` into `out` `[out_c, oh, ow]`, `a` the packed weights.
+///
+/// Padded layers run in bands of output rows, one band per task: each task pads its band
+/// of `P` (the rows its taps read, halo included) into its own scratch and multiplies it
+/// while it is still in L2, so `P` is never materialised whole (scratch stays at about
+/// [`BAND_FLOATS`] per thread whatever the image size).
 #[allow(clippy::too_many_arguments)]
 pub fn forward(
     g: &ConvGeom,
@@ -207,21 +203,51 @@ pub fn forward(
         kernels::sgemm_packed_rows(a, &b, out, oh * ow, ep);
         return;
     }
-    let pp = PhasePlanes::new(g, oh, ow);
-    offsets(g, pp, &mut offs);
-    with_scratch(pp.len(g), |buf| {
-        {
-            let _s = crate::nn::profile::span(|| "  direct: pad + phase split".into());
-            pad_phases(g, x, h, w, pp, buf);
+    let full = PhasePlanes::new(g, oh, ow);
+    let halo = (g.kh - 1) / g.sh;
+    let threads = rayon::current_num_threads();
+    let per_row = g.in_c * g.sh * g.sw * full.wq;
+    let want = full.len(g).div_ceil(BAND_FLOATS).max(2 * threads);
+    let bands = want.div_ceil(threads).saturating_mul(threads).clamp(1, oh);
+    let ohw = oh * ow;
+    let dst = SendPtr(out.as_mut_ptr());
+    let band = |bi: usize| {
+        let (y0, y1) = (oh * bi / bands, oh * (bi + 1) / bands);
+        if y0 == y1 {
+            return;
         }
-        let _s = crate::nn::profile::span(|| "  direct: gemm".into());
-        let b = RowsB {
-            data: buf,
-            offs: &offs,
-            rows: oh,
-            cols: ow,
-            row_stride: pp.wq,
+        let pp = PhasePlanes {
+            hq: y1 - y0 + halo,
+            wq: full.wq,
         };
-        kernels::sgemm_packed_rows(a, &b, out, oh * ow, ep);
-    });
+        let mut offs = Vec::with_capacity(g.k());
+        offsets(g, pp, &mut offs);
+        with_scratch(per_row * pp.hq, |buf| {
+            {
+                let _s = crate::nn::profile::span(|| "  direct: pad + phase split".into());
+                pad_band(g, x, h, w, y0, pp, buf);
+            }
+            let _s = crate::nn::profile::span(|| "  direct: gemm".into());
+            let b = RowsB {
+                data: buf,
+                offs: &offs,
+                rows: y1 - y0,
+                cols: ow,
+                row_stride: pp.wq,
+            };
+            let bep = Epilogue {
+                residual: ep.residual.map(|(r, ld)| (&r[y0 * ow..], ld)),
+                ..*ep
+            };
+            // SAFETY: band `bi` writes columns y0*ow .. y1*ow of every row of `out`
+            // (`[out_c, oh*ow]`), disjoint from every other band.
+            unsafe { kernels::sgemm_packed_rows_serial(a, &b, dst.get().add(y0 * ow), ohw, &bep) };
+        });
+    };
+    assert!(out.len() >= g.out_c * ohw, "direct conv: output too small");
+    if bands > 1 && threads > 1 {
+        (0..bands).into_par_iter().for_each(band);
+    } else {
+        (0..bands).for_each(band);
+    }
 }

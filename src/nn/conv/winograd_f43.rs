@@ -69,6 +69,11 @@ impl WinogradF43 {
         WinogradF43 { in_c, out_c, u }
     }
 
+    /// Bytes held by the transformed weights.
+    pub fn bytes(&self) -> usize {
+        self.u.iter().map(PackedA::bytes).sum()
+    }
+
     /// One image: `x` `[in_c, h, w]` into `out` `[out_c, oh, ow]` (stride 1, pad `g.ph/pw`).
     #[allow(clippy::too_many_arguments)]
     pub fn forward(

@@ -312,6 +312,7 @@ pub(crate) fn run_rows(
     c: *mut f32,
     ldc: usize,
     ep: &Epilogue,
+    parallel: bool,
 ) {
     let (m, k) = (a.m(), a.k());
     // Rows that follow each other in memory form one long row.
@@ -335,7 +336,7 @@ pub(crate) fn run_rows(
     let mp = m.div_ceil(mr);
     let threads = rayon::current_num_threads();
     let (mut mt, mut nt) = (1, 1);
-    if threads > 1 && 2 * m * n * k >= PARALLEL_MIN_FLOPS {
+    if parallel && threads > 1 && 2 * m * n * k >= PARALLEL_MIN_FLOPS {
         nt = threads.min(tiles);
         mt = (threads / nt).min(mp).max(1);
     }

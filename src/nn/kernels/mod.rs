@@ -240,6 +240,26 @@ impl PackedA {
     pub(crate) fn data(&self) -> &[f32] {
         self.data.as_slice()
     }
+
+    /// The row-major `m x k` matrix this was packed from (layers keep only the packed
+    /// form; this recovers the plain one when another algorithm needs it).
+    pub fn unpack(&self) -> Vec<f32> {
+        let (mr, _) = self.family.tile();
+        let d = self.data.as_slice();
+        let mut a = vec![0.0; self.m * self.k];
+        for i in 0..self.m {
+            let (q, r) = (i / mr, i % mr);
+            for p in 0..self.k {
+                a[i * self.k + p] = d[(q * self.k + p) * mr + r];
+            }
+        }
+        a
+    }
+
+    /// Bytes held by the packed matrix.
+    pub fn bytes(&self) -> usize {
+        4 * self.data.as_slice().len()
+    }
 }
 
 fn supported(f: Family) -> Result<&'static dispatch::Kernels> {
@@ -416,6 +436,48 @@ fn packed(a: &PackedA, n: usize, b: BIn, c: &mut [f32], ldc: usize, ep: &Epilogu
 /// If a row of B runs past `b.data`, `b.offs.len() != a.k()`, or C / the epilogue are too
 /// small (a programming error).
 pub fn sgemm_packed_rows(a: &PackedA, b: &RowsB, c: &mut [f32], ldc: usize, ep: &Epilogue) {
+    let n = b.rows * b.cols;
+    check_mat("C", a.m, n, c.len(), ldc);
+    // SAFETY: C was checked for the product and is borrowed mutably.
+    unsafe { rows_checked(a, b, c.as_mut_ptr(), ldc, ep, true) }
+}
+
+/// [`sgemm_packed_rows`] on the calling thread only, into C at a raw pointer: for callers
+/// that already split the work over threads (a convolution split into bands of output
+/// rows, each band's C a column range of one shared output).
+///
+/// # Safety
+/// `c` must be valid for writes of the `a.m() x (b.rows * b.cols)` matrix at leading
+/// dimension `ldc`, and nothing else may access that region during the call.
+///
+/// # Panics
+/// As [`sgemm_packed_rows`].
+pub unsafe fn sgemm_packed_rows_serial(
+    a: &PackedA,
+    b: &RowsB,
+    c: *mut f32,
+    ldc: usize,
+    ep: &Epilogue,
+) {
+    assert!(
+        a.m <= 1 || ldc >= b.rows * b.cols,
+        "sgemm: C leading dimension {ldc} < {} columns",
+        b.rows * b.cols
+    );
+    // SAFETY: forwarded from the caller.
+    unsafe { rows_checked(a, b, c, ldc, ep, false) }
+}
+
+/// # Safety
+/// As [`sgemm_packed_rows_serial`].
+unsafe fn rows_checked(
+    a: &PackedA,
+    b: &RowsB,
+    c: *mut f32,
+    ldc: usize,
+    ep: &Epilogue,
+    parallel: bool,
+) {
     assert_eq!(
         b.offs.len(),
         a.k,
@@ -424,7 +486,6 @@ pub fn sgemm_packed_rows(a: &PackedA, b: &RowsB, c: &mut [f32], ldc: usize, ep: 
         a.k
     );
     let n = b.rows * b.cols;
-    check_mat("C", a.m, n, c.len(), ldc);
     check_ep(a.m, n, ep);
     if n == 0 || a.m == 0 {
         return;
@@ -437,13 +498,13 @@ pub fn sgemm_packed_rows(a: &PackedA, b: &RowsB, c: &mut [f32], ldc: usize, ep: 
     );
     let kern = dispatch::kernels(a.family).expect("PackedA is only built for supported families");
     if a.k == 0 {
-        let none = MatSource {
-            b: &[],
-            k: 0,
-            n,
-            ldb: n,
-        };
-        return packed(a, n, BIn::Src(&none), c, ldc, ep);
+        for i in 0..a.m {
+            for j in 0..n {
+                // SAFETY: (i, j) inside C (caller's contract).
+                unsafe { *c.add(i * ldc + j) = ep.apply(i, j, 0.0) };
+            }
+        }
+        return;
     }
     let reach = (b.rows - 1) * b.row_stride + b.cols;
     let far = b.offs.iter().copied().max().unwrap_or(0);
@@ -453,7 +514,7 @@ pub fn sgemm_packed_rows(a: &PackedA, b: &RowsB, c: &mut [f32], ldc: usize, ep: 
         far + reach,
         b.data.len()
     );
-    gemm::run_rows(kern, a, b, c.as_mut_ptr(), ldc, ep);
+    gemm::run_rows(kern, a, b, c, ldc, ep, parallel);
 }
 
 /// `dst[e] = epilogue(src[e])` for row `i` (output channel), columns `j0 .. j0 + dst.len()`

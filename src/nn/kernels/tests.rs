@@ -453,3 +453,15 @@ fn epilogue_row_every_family() {
         }
     }
 }
+
+#[test]
+fn packed_a_unpacks_to_its_source() {
+    let mut rng = SplitMix64::new(5);
+    for f in families() {
+        for &(m, k) in &[(1, 1), (7, 3), (17, 33), (8, 0)] {
+            let a = rand_vec(&mut rng, m * k);
+            let pa = PackedA::new_for(f, m, k, &a, k.max(1)).unwrap();
+            assert_eq!(pa.unpack(), a, "{f} {m}x{k}");
+        }
+    }
+}

@@ -99,3 +99,20 @@ mod tests {
         }
     }
 }
+
+/// This process's current and peak resident set size in bytes (`VmRSS`, `VmHWM` of
+/// `/proc/self/status`); `None` where that file does not exist (non-Linux).
+pub fn rss_bytes() -> Option<(u64, u64)> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let field = |name: &str| -> Option<u64> {
+        let line = s.lines().find(|l| l.starts_with(name))?;
+        let kb: u64 = line[name.len()..]
+            .trim()
+            .trim_end_matches("kB")
+            .trim()
+            .parse()
+            .ok()?;
+        Some(kb * 1024)
+    };
+    Some((field("VmRSS:")?, field("VmHWM:")?))
+}

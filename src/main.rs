@@ -14,6 +14,11 @@ struct Cli {
     /// Worker threads (default: TWINCHANGE_THREADS, else all cores).
     #[arg(long, global = true)]
     threads: Option<usize>,
+    /// Keep one packed copy of each layer's weights and no transformed forms (no
+    /// Winograd): less resident memory, slower 3x3 convolutions (default:
+    /// TWINCHANGE_LOW_MEMORY, else off).
+    #[arg(long, global = true)]
+    low_memory: bool,
     #[command(subcommand)]
     command: Command,
 }
@@ -41,8 +46,9 @@ enum Command {
 
 fn main() {
     let cli = Cli::parse();
-    let result =
-        twinchange::runtime::init_threads(cli.threads).and_then(|threads| match cli.command {
+    let result = twinchange::runtime::init_memory_policy(cli.low_memory.then_some(true))
+        .and_then(|_| twinchange::runtime::init_threads(cli.threads))
+        .and_then(|threads| match cli.command {
             Command::Inspect(a) => cli::inspect::inspect(a),
             Command::Detect(a) => cli::yolo::detect(a),
             Command::Pose(a) => cli::pose::pose(a),

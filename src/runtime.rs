@@ -1,4 +1,4 @@
-//! Process-wide runtime settings: the worker thread count.
+//! Process-wide runtime settings: the worker thread count and the memory policy.
 
 use crate::{Error, Result};
 
@@ -28,4 +28,35 @@ pub fn init_threads(requested: Option<usize>) -> Result<usize> {
         .num_threads(n)
         .build_global();
     Ok(rayon::current_num_threads())
+}
+
+static LOW_MEMORY: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Choose the memory policy for layers built from now on: with `low`, convolutions keep
+/// one packed copy of their weights and no transformed forms (no Winograd), trading speed
+/// for resident memory (for small boards). `None` reads `TWINCHANGE_LOW_MEMORY`
+/// (`1`/`true`/`yes`). Returns the policy in force.
+pub fn init_memory_policy(low: Option<bool>) -> Result<bool> {
+    let low = match low {
+        Some(l) => l,
+        None => match std::env::var("TWINCHANGE_LOW_MEMORY") {
+            Ok(s) => match s.trim().to_ascii_lowercase().as_str() {
+                "" | "0" | "false" | "no" => false,
+                "1" | "true" | "yes" => true,
+                _ => {
+                    return Err(Error::invalid(format!(
+                        "TWINCHANGE_LOW_MEMORY must be 0/1 (or true/false), got {s:?}"
+                    )));
+                }
+            },
+            Err(_) => false,
+        },
+    };
+    LOW_MEMORY.store(low, std::sync::atomic::Ordering::Relaxed);
+    Ok(low)
+}
+
+/// Whether the low-memory policy is in force (see [`init_memory_policy`]).
+pub fn low_memory() -> bool {
+    LOW_MEMORY.load(std::sync::atomic::Ordering::Relaxed)
 }

@@ -233,7 +233,11 @@ pub fn bench(args: BenchArgs, threads: usize) -> Result<()> {
         }
     };
     let mut model = YoloModel::from_weights(&w)?;
+    let rss_loaded = twinchange::bench::rss_bytes();
     drop(w);
+    if std::env::var_os("TWINCHANGE_DEBUG_RSS").is_some() {
+        eprintln!("rss after drop: {:?}", twinchange::bench::rss_bytes());
+    }
     let stride = model.max_stride();
     for s in &args.imgsz {
         let [h, w] = yolo::letterbox::check_img_size(parse_hw(s)?, stride)?;
@@ -241,6 +245,13 @@ pub fn bench(args: BenchArgs, threads: usize) -> Result<()> {
         let x = Tensor::from_vec(&[1, 3, h, w], rng.fill(3 * h * w, 0.0, 1.0))?;
         let flops = model.flops(h, w);
         model.forward(&x)?; // plan + allocate once
+        if std::env::var_os("TWINCHANGE_DEBUG_RSS").is_some() {
+            eprintln!(
+                "rss after first forward: {:?} (activation bytes {})",
+                twinchange::bench::rss_bytes(),
+                model.activation_bytes()
+            );
+        }
         let mut err = None;
         let r = twinchange::bench::measure(
             &format!("{name}_{h}x{w}"),
@@ -276,6 +287,16 @@ pub fn bench(args: BenchArgs, threads: usize) -> Result<()> {
                 model.weight_bytes() as f64 / 1e6,
                 model.activation_bytes() as f64 / 1e6
             );
+            if let (Some((_, hwm_load)), Some((rss, hwm))) =
+                (rss_loaded, twinchange::bench::rss_bytes())
+            {
+                eprintln!(
+                    "  resident memory: peak {:.1} MB (peak while loading {:.1} MB), now {:.1} MB",
+                    hwm as f64 / 1e6,
+                    hwm_load as f64 / 1e6,
+                    rss as f64 / 1e6
+                );
+            }
         }
     }
     Ok(())

@@ -110,13 +110,18 @@ impl ConvAlgo {
     }
 
     /// The default choice for `g` at load time (what weights to prepare): Winograd for
-    /// 3x3 stride-1 layers with at least 64 channels each side, where its transforms pay off;
-    /// the direct implicit GEMM otherwise. Per call, [`ConvAlgo::pick`] refines it with the
+    /// 3x3 stride-1 layers with at least 64 channels each side, where its transforms pay off
+    /// (not under the low-memory policy, `crate::runtime::low_memory`: its transformed
+    /// weights are 4x the layer's); the direct implicit GEMM otherwise. Per call, [`ConvAlgo::pick`] refines it with the
     /// image size.
     pub fn auto(g: &ConvGeom) -> ConvAlgo {
         if g.is_pointwise() {
             ConvAlgo::Direct1x1
-        } else if ConvAlgo::WinogradF43.supports(g) && g.in_c >= 64 && g.out_c >= 64 {
+        } else if ConvAlgo::WinogradF43.supports(g)
+            && g.in_c >= 64
+            && g.out_c >= 64
+            && !crate::runtime::low_memory()
+        {
             ConvAlgo::WinogradF43
         } else {
             ConvAlgo::Direct

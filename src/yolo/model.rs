@@ -719,74 +719,44 @@ impl YoloModel {
             last[root[v]] = end;
         }
         let size = |r: usize| shapes[r].0 * shapes[r].1 * shapes[r].2;
-        let mut slot_len: Vec<usize> = Vec::new();
-        let mut slot_busy: Vec<bool> = Vec::new();
+        // One arena: buffers in decreasing size, each at the lowest (64-byte aligned) offset
+        // that overlaps no placed buffer whose live interval meets its own ("greedy by
+        // size" offset planning). Buffers read and written by one op are live together,
+        // so they never share memory.
+        let mut order: Vec<usize> = (1..nv)
+            .filter(|&r| root[r] == r && first[r] != usize::MAX)
+            .collect();
+        order.sort_by_key(|&r| (std::cmp::Reverse(size(r)), first[r]));
         let mut slot_of = vec![usize::MAX; nv];
-        let mut starts: Vec<Vec<usize>> = vec![Vec::new(); end + 1];
-        let mut ends: Vec<Vec<usize>> = vec![Vec::new(); end + 1];
-        for r in 1..nv {
-            if root[r] == r && first[r] != usize::MAX {
-                starts[first[r]].push(r);
-                ends[last[r]].push(r);
-            }
-        }
-        for t in 0..=end {
-            for &r in &starts[t] {
-                let need = size(r);
-                // Best fit among free slots: smallest one that is large enough, else the largest.
-                let mut best: Option<usize> = None;
-                for s in 0..slot_len.len() {
-                    if slot_busy[s] {
-                        continue;
-                    }
-                    best = Some(match best {
-                        None => s,
-                        Some(b) => {
-                            let (lb, ls) = (slot_len[b], slot_len[s]);
-                            let fits_b = lb >= need;
-                            let fits_s = ls >= need;
-                            match (fits_b, fits_s) {
-                                (true, true) => {
-                                    if ls < lb {
-                                        s
-                                    } else {
-                                        b
-                                    }
-                                }
-                                (false, true) => s,
-                                (true, false) => b,
-                                (false, false) => {
-                                    if ls > lb {
-                                        s
-                                    } else {
-                                        b
-                                    }
-                                }
-                            }
-                        }
-                    });
+        let mut base = vec![0usize; nv];
+        let mut placed: Vec<usize> = Vec::with_capacity(order.len());
+        let mut arena = 0usize;
+        for &r in &order {
+            let need = size(r);
+            let mut busy: Vec<(usize, usize)> = placed
+                .iter()
+                .filter(|&&p| first[p] <= last[r] && first[r] <= last[p])
+                .map(|&p| (base[p], base[p] + size(p)))
+                .collect();
+            busy.sort_unstable();
+            let mut o = 0usize;
+            for (s, e) in busy {
+                if o + need <= s {
+                    break;
                 }
-                let s = match best {
-                    Some(s) => s,
-                    None => {
-                        slot_len.push(0);
-                        slot_busy.push(false);
-                        slot_len.len() - 1
-                    }
-                };
-                slot_len[s] = slot_len[s].max(need);
-                slot_busy[s] = true;
-                slot_of[r] = s;
+                o = o.max(e.div_ceil(16) * 16);
             }
-            for &r in &ends[t] {
-                slot_busy[slot_of[r]] = false;
-            }
+            base[r] = o;
+            slot_of[r] = 0;
+            arena = arena.max(o + need);
+            placed.push(r);
         }
+        let slot_len = vec![arena];
         let mut loc = vec![None; nv];
         for v in 1..nv {
             let r = root[v];
             if r != 0 && slot_of[r] != usize::MAX {
-                loc[v] = Some((slot_of[r], off[v]));
+                loc[v] = Some((slot_of[r], base[r] + off[v]));
             }
         }
         let strides = self

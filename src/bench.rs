@@ -1,7 +1,8 @@
 //! The `twinchange bench ...` convention shared by every benchmark subcommand:
 //! warm up, time `iters` runs, report median/min/max in ms and GFLOP/s; with `--json`
 //! one line per case:
-//! `{"case": ..., "threads": ..., "median_ms": ..., "min_ms": ..., "max_ms": ..., "gflops": ...}`.
+//! `{"case": ..., "threads": ..., "median_ms": ..., "min_ms": ..., "max_ms": ..., "gflops": ...}`
+//! (plus `"peak_rss_mb"` where a case reports memory).
 
 use serde::Serialize;
 use std::time::Instant;
@@ -17,6 +18,9 @@ pub struct BenchResult {
     /// Billions of floating-point operations per second at the median time (0 when the
     /// case has no meaningful FLOP count).
     pub gflops: f64,
+    /// Peak resident memory of the process so far, in MB (cases that report memory).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub peak_rss_mb: Option<f64>,
 }
 
 impl BenchResult {
@@ -76,7 +80,25 @@ pub fn measure(
         } else {
             0.0
         },
+        peak_rss_mb: None,
     }
+}
+
+/// This process's current and peak resident set size in bytes (`VmRSS`, `VmHWM` of
+/// `/proc/self/status`); `None` where that file does not exist (non-Linux).
+pub fn rss_bytes() -> Option<(u64, u64)> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let field = |name: &str| -> Option<u64> {
+        let line = s.lines().find(|l| l.starts_with(name))?;
+        let kb: u64 = line[name.len()..]
+            .trim()
+            .trim_end_matches("kB")
+            .trim()
+            .parse()
+            .ok()?;
+        Some(kb * 1024)
+    };
+    Some((field("VmRSS:")?, field("VmHWM:")?))
 }
 
 #[cfg(test)]
@@ -98,21 +120,4 @@ mod tests {
             assert!(line.contains(key), "{line}");
         }
     }
-}
-
-/// This process's current and peak resident set size in bytes (`VmRSS`, `VmHWM` of
-/// `/proc/self/status`); `None` where that file does not exist (non-Linux).
-pub fn rss_bytes() -> Option<(u64, u64)> {
-    let s = std::fs::read_to_string("/proc/self/status").ok()?;
-    let field = |name: &str| -> Option<u64> {
-        let line = s.lines().find(|l| l.starts_with(name))?;
-        let kb: u64 = line[name.len()..]
-            .trim()
-            .trim_end_matches("kB")
-            .trim()
-            .parse()
-            .ok()?;
-        Some(kb * 1024)
-    };
-    Some((field("VmRSS:")?, field("VmHWM:")?))
 }

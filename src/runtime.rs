@@ -60,3 +60,17 @@ pub fn init_memory_policy(low: Option<bool>) -> Result<bool> {
 pub fn low_memory() -> bool {
     LOW_MEMORY.load(std::sync::atomic::Ordering::Relaxed)
 }
+
+/// Make the C allocator return freed large buffers to the OS (glibc): buffers of 128 KiB
+/// and more are always mapped on their own instead of from the heap, whose freed middle
+/// glibc keeps. Without it, the transient buffers of loading a model (conversions, the
+/// unpacked weights) stay resident after they are freed (12 MB for yolov5s). The CLI calls
+/// this once at start; a library user decides for their own process. No-op elsewhere.
+pub fn release_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes allocator parameters; called before other threads run.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 128 * 1024);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 20);
+    }
+}

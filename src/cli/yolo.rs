@@ -235,9 +235,6 @@ pub fn bench(args: BenchArgs, threads: usize) -> Result<()> {
     let mut model = YoloModel::from_weights(&w)?;
     let rss_loaded = twinchange::bench::rss_bytes();
     drop(w);
-    if std::env::var_os("TWINCHANGE_DEBUG_RSS").is_some() {
-        eprintln!("rss after drop: {:?}", twinchange::bench::rss_bytes());
-    }
     let stride = model.max_stride();
     for s in &args.imgsz {
         let [h, w] = yolo::letterbox::check_img_size(parse_hw(s)?, stride)?;
@@ -245,13 +242,6 @@ pub fn bench(args: BenchArgs, threads: usize) -> Result<()> {
         let x = Tensor::from_vec(&[1, 3, h, w], rng.fill(3 * h * w, 0.0, 1.0))?;
         let flops = model.flops(h, w);
         model.forward(&x)?; // plan + allocate once
-        if std::env::var_os("TWINCHANGE_DEBUG_RSS").is_some() {
-            eprintln!(
-                "rss after first forward: {:?} (activation bytes {})",
-                twinchange::bench::rss_bytes(),
-                model.activation_bytes()
-            );
-        }
         let mut err = None;
         let r = twinchange::bench::measure(
             &format!("{name}_{h}x{w}"),
@@ -269,6 +259,8 @@ pub fn bench(args: BenchArgs, threads: usize) -> Result<()> {
         if let Some(e) = err {
             return Err(e);
         }
+        let mut r = r;
+        r.peak_rss_mb = twinchange::bench::rss_bytes().map(|(_, hwm)| hwm as f64 / 1e6);
         r.print(args.json);
         if args.profile {
             twinchange::nn::profile::set_enabled(true);

@@ -123,7 +123,7 @@ impl MotionDetector {
         let down = Downscaler::new(width, height, cfg.downscale)?;
         let (lw, lh) = (down.out_w, down.out_h);
         let n = lw * lh;
-        if !(cfg.global_fraction > 0.0) {
+        if cfg.global_fraction.is_nan() || cfg.global_fraction <= 0.0 {
             return Err(Error::invalid("global change fraction must be > 0"));
         }
         let dmd = StreamingDmd::new(n, cfg.stream.clone())?;

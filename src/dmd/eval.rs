@@ -179,10 +179,10 @@ pub fn evaluate_dirs(
         {
             continue;
         }
-        if let Some(k) = frame_number(stem) {
-            if roi.is_none_or(|(a, b)| k >= a && k <= b) {
-                gts.push((k, p));
-            }
+        if let Some(k) = frame_number(stem)
+            && roi.is_none_or(|(a, b)| k >= a && k <= b)
+        {
+            gts.push((k, p));
         }
     }
     gts.sort();

@@ -220,7 +220,7 @@ pub(crate) fn core_from_gram(k: MatRef<'_, f64>, rank: &Rank, rows: usize) -> Re
     let order: Vec<usize> = (0..m1).rev().collect();
     let s_all: Vec<f64> = order.iter().map(|&i| evd.S()[i].max(0.0).sqrt()).collect();
     let s0 = s_all[0];
-    if !(s0 > 0.0) || !s0.is_finite() {
+    if s0.is_nan() || s0 <= 0.0 || !s0.is_finite() {
         return Err(rank0("DMD"));
     }
     let s_kept: Vec<f64> = s_all
@@ -313,7 +313,7 @@ pub(crate) fn core_from_svd(d: MatRef<'_, f64>, rank: &Rank) -> Result<Core> {
     let kk = n.min(m1);
     let s_all: Vec<f64> = (0..kk).map(|i| svd.S()[i]).collect();
     let s0 = s_all[0];
-    if !(s0 > 0.0) || !s0.is_finite() {
+    if s0.is_nan() || s0 <= 0.0 || !s0.is_finite() {
         return Err(rank0("DMD"));
     }
     let s_kept: Vec<f64> = s_all

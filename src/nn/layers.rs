@@ -115,7 +115,9 @@ impl ConvAlgo {
     /// weights are 4x the layer's); the direct implicit GEMM otherwise. Per call, [`ConvAlgo::pick`] refines it with the
     /// image size.
     pub fn auto(g: &ConvGeom) -> ConvAlgo {
-        if g.is_pointwise() {
+        if g.is_pointwise() && !crate::runtime::low_memory() {
+            // (Under the low-memory policy the direct path, which never packs B, saves the
+            // GEMM's per-thread B panel buffers; the speed is the same.)
             ConvAlgo::Direct1x1
         } else if ConvAlgo::WinogradF43.supports(g)
             && g.in_c >= 64

@@ -105,6 +105,9 @@ struct Plan {
     slot_len: Vec<usize>,
     rows: usize,
     strides: Vec<usize>,
+    /// Where the decoded output `[rows, no]` goes: arena space that is dead once the last
+    /// op has run (only the Detect outputs, which the decode reads, are live then).
+    out_loc: (usize, usize),
 }
 
 /// A YOLOv5 network (any depth/width multiple and class count).
@@ -118,7 +121,6 @@ pub struct YoloModel {
     slots: Vec<Vec<f32>>,
     slot_ptrs: Vec<SlotPtr>,
     scratch: Vec<f32>,
-    out: Vec<f32>,
 }
 
 /// Base pointer and length of one activation slot, valid during one forward pass.
@@ -497,7 +499,6 @@ impl YoloModel {
             slots: Vec::new(),
             slot_ptrs: Vec::new(),
             scratch: Vec::new(),
-            out: Vec::new(),
         };
         m.place_concats();
         Ok(m)
@@ -751,6 +752,31 @@ impl YoloModel {
             arena = arena.max(o + need);
             placed.push(r);
         }
+        // The decoded output: live after the last op, beside the Detect outputs.
+        let out_len = self.detect.no
+            * self
+                .detect
+                .outs
+                .iter()
+                .map(|&v| self.detect.na * shapes[v].1 * shapes[v].2)
+                .sum::<usize>();
+        let out_off = {
+            let mut busy: Vec<(usize, usize)> = placed
+                .iter()
+                .filter(|&&p| last[p] >= end)
+                .map(|&p| (base[p], base[p] + size(p)))
+                .collect();
+            busy.sort_unstable();
+            let mut o = 0usize;
+            for (s, e) in busy {
+                if o + out_len <= s {
+                    break;
+                }
+                o = o.max(e.div_ceil(16) * 16);
+            }
+            o
+        };
+        arena = arena.max(out_off + out_len);
         let slot_len = vec![arena];
         let mut loc = vec![None; nv];
         for v in 1..nv {
@@ -779,6 +805,7 @@ impl YoloModel {
             slot_len,
             rows,
             strides,
+            out_loc: (0, out_off),
         })
     }
 
@@ -848,13 +875,36 @@ impl YoloModel {
         // Decode.
         let no = self.detect.no;
         let na = self.detect.na;
-        self.out.resize(plan.rows * no, 0.0);
-        let mut out_rest: &mut [f32] = &mut self.out;
-        let mut jobs = Vec::new();
-        for (l, &v) in self.detect.outs.iter().enumerate() {
+        let (oslot, ooff) = plan.out_loc;
+        let olen = plan.rows * no;
+        let inside =
+            |s: usize, o: usize, len: usize| s < self.slots.len() && o + len <= self.slots[s].len();
+        if !inside(oslot, ooff, olen) {
+            return Err(Error::invalid(
+                "internal: buffer plan too small for the output",
+            ));
+        }
+        let mut regions = Vec::new();
+        for &v in &self.detect.outs {
             let (_, ny, nx) = plan.shapes[v];
             let (slot, o) = plan.loc[v].expect("detect outputs are planned");
-            let logits = &self.slots[slot][o..o + na * no * ny * nx];
+            let len = na * no * ny * nx;
+            if !inside(slot, o, len) || (slot == oslot && o < ooff + olen && ooff < o + len) {
+                return Err(Error::invalid(
+                    "internal: output overlaps the Detect outputs",
+                ));
+            }
+            regions.push((slot, o, len, ny, nx));
+        }
+        let base_ptrs: Vec<*mut f32> = self.slots.iter_mut().map(|s| s.as_mut_ptr()).collect();
+        // SAFETY: checked above: the output region and the Detect regions lie inside their
+        // slots and do not overlap; nothing else touches the slots during the decode.
+        let mut out_rest: &mut [f32] =
+            unsafe { std::slice::from_raw_parts_mut(base_ptrs[oslot].add(ooff), olen) };
+        let mut jobs = Vec::new();
+        for (l, &(slot, o, len, ny, nx)) in regions.iter().enumerate() {
+            // SAFETY: as above (read-only, disjoint from the output).
+            let logits: &[f32] = unsafe { std::slice::from_raw_parts(base_ptrs[slot].add(o), len) };
             for a in 0..na {
                 let (chunk, rest) = std::mem::take(&mut out_rest).split_at_mut(ny * nx * no);
                 out_rest = rest;
@@ -902,12 +952,12 @@ impl YoloModel {
                 c0 += nb;
             }
         });
-        Ok(&self.out)
+        Ok(&self.slots[oslot][ooff..ooff + olen])
     }
 
     /// Bytes held by activation slots, im2col scratch and the output (for memory reports).
     pub fn activation_bytes(&self) -> usize {
-        4 * (self.slots.iter().map(Vec::len).sum::<usize>() + self.scratch.len() + self.out.len())
+        4 * (self.slots.iter().map(Vec::len).sum::<usize>() + self.scratch.len())
     }
 }
 

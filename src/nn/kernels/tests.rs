@@ -36,7 +36,7 @@ fn rows_layout(
     n: usize,
     ldb: usize,
 ) -> (Vec<f32>, Vec<usize>, usize, usize, usize) {
-    let rows = (1..=4).rev().find(|r| n % r == 0).unwrap_or(1);
+    let rows = (1..=4).rev().find(|&r| n.is_multiple_of(r)).unwrap_or(1);
     let cols = n / rows;
     let rs = cols + 5;
     let offs: Vec<usize> = (0..k).map(|p| p * rows * rs + 5 * rs + p % 5).collect();

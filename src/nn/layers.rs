@@ -59,6 +59,9 @@ pub enum ConvAlgo {
     Im2col,
     /// Direct: one GEMM reading the zero-padded, phase-split input in place (any shape).
     Direct,
+    /// Small images: im2col, then pixels as the GEMM's rows against the transposed
+    /// weights (any shape).
+    Im2colT,
     /// im2col materialised in a scratch buffer, then one GEMM (any shape).
     Im2colExplicit,
     /// Winograd F(4x4, 3x3) (3x3 stride 1 only).
@@ -66,10 +69,11 @@ pub enum ConvAlgo {
 }
 
 impl ConvAlgo {
-    pub const ALL: [ConvAlgo; 5] = [
+    pub const ALL: [ConvAlgo; 6] = [
         ConvAlgo::Direct1x1,
         ConvAlgo::Im2col,
         ConvAlgo::Direct,
+        ConvAlgo::Im2colT,
         ConvAlgo::Im2colExplicit,
         ConvAlgo::WinogradF43,
     ];
@@ -79,6 +83,7 @@ impl ConvAlgo {
             ConvAlgo::Direct1x1 => "direct_1x1",
             ConvAlgo::Im2col => "im2col",
             ConvAlgo::Direct => "direct",
+            ConvAlgo::Im2colT => "im2col_t",
             ConvAlgo::Im2colExplicit => "im2col_explicit",
             ConvAlgo::WinogradF43 => "winograd_f43",
         }
@@ -90,11 +95,12 @@ impl ConvAlgo {
             "direct_1x1" => ConvAlgo::Direct1x1,
             "im2col" => ConvAlgo::Im2col,
             "direct" => ConvAlgo::Direct,
+            "im2col_t" => ConvAlgo::Im2colT,
             "im2col_explicit" => ConvAlgo::Im2colExplicit,
             "winograd_f43" => ConvAlgo::WinogradF43,
             _ => {
                 return Err(Error::invalid(format!(
-                    "unknown conv algorithm '{s}' (direct_1x1, im2col, direct, im2col_explicit, winograd_f43)"
+                    "unknown conv algorithm '{s}' (direct_1x1, im2col, direct, im2col_t, im2col_explicit, winograd_f43)"
                 )));
             }
         })
@@ -104,7 +110,9 @@ impl ConvAlgo {
     pub fn supports(self, g: &ConvGeom) -> bool {
         match self {
             ConvAlgo::Direct1x1 => g.is_pointwise(),
-            ConvAlgo::Im2col | ConvAlgo::Im2colExplicit | ConvAlgo::Direct => true,
+            ConvAlgo::Im2col | ConvAlgo::Im2colExplicit | ConvAlgo::Direct | ConvAlgo::Im2colT => {
+                true
+            }
             ConvAlgo::WinogradF43 => g.kh == 3 && g.kw == 3 && g.sh == 1 && g.sw == 1,
         }
     }
@@ -136,9 +144,13 @@ impl ConvAlgo {
     /// costs more than the multiplies saved); the direct GEMM tiles each output row on its
     /// own, so for rows that fill less than 3/4 of their vectors (20 columns in two 16-lane
     /// vectors, a 7x7 map) the packed implicit im2col is faster. Measured per layer with
-    /// `twinchange bench conv --algo ...`.
+    /// `twinchange bench conv --algo ...`. Outputs of at most [`SMALL_IMAGE_PIXELS`]
+    /// pixels run [`ConvAlgo::Im2colT`].
     pub fn pick(chosen: ConvAlgo, oh: usize, ow: usize, lanes: usize) -> ConvAlgo {
         let row_fill = ow as f64 / (ow.div_ceil(lanes) * lanes) as f64;
+        if oh * ow <= SMALL_IMAGE_PIXELS {
+            return ConvAlgo::Im2colT;
+        }
         match chosen {
             ConvAlgo::WinogradF43 if oh.div_ceil(4) * ow.div_ceil(4) >= WINOGRAD_MIN_TILES => {
                 ConvAlgo::WinogradF43
@@ -194,12 +206,20 @@ pub struct Conv2d {
     bias: Option<Vec<f32>>,
     algo: ConvAlgo,
     winograd: Option<conv::winograd_f43::WinogradF43>,
+    /// `W^T` packed as a B operand, for [`ConvAlgo::Im2colT`]; built at first use.
+    wt: std::sync::OnceLock<kernels::PackedB>,
     /// Implicit-im2col row table.
     taps: Vec<conv::im2col::Tap>,
     /// The algorithm was chosen automatically: per call, [`ConvAlgo::pick`] refines it for
     /// the output size.
     auto: bool,
 }
+
+/// Outputs of at most this many pixels (a 7x7 or 8x8 map) run [`ConvAlgo::Im2colT`]
+/// under the automatic choice: pixels as the GEMM's rows (measured: ResNet-18 layer4 3x3
+/// 512->512 on 7x7, 0.75 ms vs 0.84 ms with im2col, 2 threads; a 14x14 map is faster
+/// direct).
+pub const SMALL_IMAGE_PIXELS: usize = 64;
 
 /// Smallest number of 4x4 output tiles for which the automatic choice runs Winograd.
 pub const WINOGRAD_MIN_TILES: usize = 8;
@@ -247,6 +267,7 @@ impl Conv2d {
             bias,
             algo: ConvAlgo::Im2col,
             winograd: None,
+            wt: std::sync::OnceLock::new(),
             taps: conv::im2col::taps(&geom),
             auto: false,
         };
@@ -343,7 +364,9 @@ impl Conv2d {
 
     /// Bytes of weights this layer holds (packed, plus any transformed copy).
     pub fn weight_bytes(&self) -> usize {
-        self.packed.bytes() + self.winograd.as_ref().map_or(0, |w| w.bytes())
+        self.packed.bytes()
+            + self.winograd.as_ref().map_or(0, |w| w.bytes())
+            + self.wt.get().map_or(0, |w| w.bytes())
     }
 
     pub fn bias(&self) -> Option<&[f32]> {
@@ -494,6 +517,12 @@ impl Conv2d {
             (ConvAlgo::WinogradF43, Some(wg)) => wg.forward(g, xb, h, w, oh, ow, ob, &ep),
             (ConvAlgo::Direct, _) => {
                 conv::direct_nchw::forward(g, &self.packed, xb, h, w, oh, ow, ob, &ep)
+            }
+            (ConvAlgo::Im2colT, _) => {
+                let wt = self.wt.get_or_init(|| {
+                    kernels::PackedB::from_transposed(g.out_c, g.k(), &self.packed.unpack(), g.k())
+                });
+                conv::im2col_t::forward(g, wt, xb, h, w, oh, ow, ob, &ep)
             }
             (ConvAlgo::Im2col, _) if g.sh == 1 && g.sw == 1 => {
                 let src = conv::im2col::Im2colSource {

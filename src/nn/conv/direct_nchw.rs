@@ -73,14 +73,6 @@ impl SendPtr {
     }
 }
 
-super::multiversion! {
-    /// Row `yy` of the padded image, column phase `px`, into `dst` (`wq` floats):
-    /// `dst[qx] = padded[yy][qx*sw + px]`.
-    fn pad_row => pad_row_body(
-        plane: &[f32], h: usize, w: usize, yy: usize, px: usize, g: &ConvGeom, dst: &mut [f32],
-    )
-}
-
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn pad_row_body(
@@ -113,6 +105,18 @@ fn pad_row_body(
         ((w as isize - off) as usize).div_ceil(sw)
     };
     let (lo, hi) = (lo.min(wq), hi.clamp(lo.min(wq), wq));
+    if wq <= 32 {
+        // Short rows (small maps): one select loop; the fills and copies below would be
+        // calls to memset / memcpy for a handful of floats each.
+        for (qx, d) in dst.iter_mut().enumerate() {
+            *d = if qx >= lo && qx < hi {
+                src[((qx * sw) as isize + off) as usize]
+            } else {
+                0.0
+            };
+        }
+        return;
+    }
     dst[..lo].fill(0.0);
     dst[hi..].fill(0.0);
     let n = hi - lo;
@@ -152,17 +156,62 @@ pub fn pad_band(
     pp: PhasePlanes,
     out: &mut [f32],
 ) {
-    let (sh, sw) = (g.sh, g.sw);
-    let pq = pp.hq * pp.wq;
     assert_eq!(out.len(), pp.len(g), "pad_band: buffer size");
-    for c in 0..g.in_c {
-        let plane = &x[c * h * w..(c + 1) * h * w];
-        for py in 0..sh {
-            for px in 0..sw {
-                let o = ((c * sh + py) * sw + px) * pq;
-                for (r, row) in out[o..o + pq].chunks_exact_mut(pp.wq).enumerate() {
-                    pad_row(plane, h, w, (q0 + r) * sh + py, px, g, row);
-                }
+    let per_c = g.sh * g.sw * pp.hq * pp.wq;
+    for (c, oc) in out.chunks_exact_mut(per_c).enumerate() {
+        pad_channel_band(
+            &x[c * h * w..(c + 1) * h * w],
+            h,
+            w,
+            q0,
+            pp.hq,
+            pp.wq,
+            g,
+            oc,
+        );
+    }
+}
+
+/// [`pad_band`] for a whole small image with the channels in parallel.
+pub fn pad_image(g: &ConvGeom, x: &[f32], h: usize, w: usize, pp: PhasePlanes, out: &mut [f32]) {
+    assert_eq!(out.len(), pp.len(g), "pad_image: buffer size");
+    let per_c = g.sh * g.sw * pp.hq * pp.wq;
+    let one = |(c, oc): (usize, &mut [f32])| {
+        pad_channel_band(&x[c * h * w..(c + 1) * h * w], h, w, 0, pp.hq, pp.wq, g, oc)
+    };
+    if out.len() >= 1 << 14 && rayon::current_num_threads() > 1 {
+        out.par_chunks_mut(per_c).enumerate().for_each(one);
+    } else {
+        out.chunks_mut(per_c).enumerate().for_each(one);
+    }
+}
+
+super::multiversion! {
+    /// Phase rows `q0 .. q0 + hq` of one channel's planes into `oc` (`sh*sw*hq*wq`).
+    fn pad_channel_band => pad_channel_band_body(
+        plane: &[f32], h: usize, w: usize, q0: usize, hq: usize, wq: usize, g: &ConvGeom,
+        oc: &mut [f32],
+    )
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn pad_channel_band_body(
+    plane: &[f32],
+    h: usize,
+    w: usize,
+    q0: usize,
+    hq: usize,
+    wq: usize,
+    g: &ConvGeom,
+    oc: &mut [f32],
+) {
+    let pq = hq * wq;
+    for py in 0..g.sh {
+        for px in 0..g.sw {
+            let o = (py * g.sw + px) * pq;
+            for (r, row) in oc[o..o + pq].chunks_exact_mut(wq).enumerate() {
+                pad_row_body(plane, h, w, (q0 + r) * g.sh + py, px, g, row);
             }
         }
     }

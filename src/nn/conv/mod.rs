@@ -7,6 +7,8 @@
 //!   in place (no B packing: for few output channels and large images).
 //! - `im2col`: every other shape, lowering the receptive fields to a `[in*kh*kw, oh*ow]`
 //!   matrix (kept in a reused scratch buffer) and one GEMM with a fused epilogue.
+//! - `im2col_t`: small images (a 7x7 map), pixels as the GEMM's rows against the
+//!   transposed weights.
 //! - `winograd_f43`: Winograd F(4x4, 3x3) for 3x3 stride 1 (36 GEMMs, 4x fewer multiplies).
 //!
 //! [`conv2d_reference`] is the naive definition all paths are tested against.
@@ -49,6 +51,7 @@ pub(crate) use multiversion;
 pub mod direct_1x1;
 pub mod direct_nchw;
 pub mod im2col;
+pub mod im2col_t;
 pub mod winograd_f43;
 
 use crate::{Error, Result};

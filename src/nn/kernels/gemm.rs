@@ -14,7 +14,7 @@
 use super::dispatch::Kernels;
 use super::pack::{ABuf, BIn, gather_b, pack_b, panel_width};
 use super::simd::Tail;
-use super::{Epilogue, PackedA};
+use super::{Epilogue, PackedA, PackedB};
 use rayon::prelude::*;
 use std::cell::Cell;
 
@@ -391,4 +391,112 @@ pub(crate) fn run_rows(
     } else {
         (0..tasks).into_par_iter().for_each(task);
     }
+}
+
+/// `C = A * B` for `A` given transposed (`at`, `k x m` at `ldat`) and pre-packed `B`:
+/// A is packed once into MR-row panels (shared by all tasks), the tasks split the
+/// (B panel, A panel) tiles in B-panel order (each streams its part of B, the weights,
+/// about once); K in `KC` blocks so that a B panel
+/// block stays in L1 while every A panel passes over it.
+pub(crate) fn run_packed_b(
+    kern: &Kernels,
+    a: &super::GatherA,
+    b: &PackedB,
+    c: *mut f32,
+    ldc: usize,
+) {
+    let m = a.row_offs.len();
+    let (k, n) = (b.k(), b.n());
+    let (mr, nr, w) = (kern.mr, kern.nr, kern.w);
+    let mp = m.div_ceil(mr);
+    // Pack A: panel q, column p = the mr values A[q*mr + r, p] (zero past m), panels in
+    // parallel when there are several.
+    let mut abuf = BBUF.take();
+    abuf.reserve(mp * mr * k + 16);
+    {
+        let _s = crate::nn::profile::span(|| "  packed_b: pack A".into());
+        let ap = &mut abuf.as_mut_slice()[..mp * mr * k];
+        let one = |(q, panel): (usize, &mut [f32])| {
+            let (i0, rows) = (q * mr, mr.min(m - q * mr));
+            let ro = &a.row_offs[i0..i0 + rows];
+            for (col, &co) in panel.chunks_exact_mut(mr).zip(a.col_offs) {
+                for (x, &o) in col.iter_mut().zip(ro) {
+                    // SAFETY: every row offset plus every column offset is inside
+                    // `a.data` (checked by the caller against the largest of each).
+                    *x = unsafe { *a.data.get_unchecked(co + o) };
+                }
+                if rows < mr {
+                    col[rows..].fill(0.0);
+                }
+            }
+        };
+        if mp > 1 && mp * mr * k >= 1 << 15 && rayon::current_num_threads() > 1 {
+            ap.par_chunks_mut(k * mr).enumerate().for_each(one);
+        } else {
+            ap.chunks_mut(k * mr).enumerate().for_each(one);
+        }
+    }
+    let apk = abuf.as_slice();
+    let np = n.div_ceil(nr);
+    let threads = rayon::current_num_threads();
+    let nt = if threads > 1 && 2 * m * n * k >= PARALLEL_MIN_FLOPS {
+        threads.min(np * mp)
+    } else {
+        1
+    };
+    // K is blocked only beyond 4096: a B panel of the full depth (a 4608-deep 3x3x512 conv:
+    // 884 KB) stays in L2 while the few A panels pass over it, and C is stored once
+    // (measured: 512->512 3x3 on 7x7, 0.74 ms at KC = 256, 0.64 ms unblocked, 2 threads).
+    let kc_max = 4096;
+    let c = SendPtr(c);
+    let bdata = b_panels(b);
+    let none = Epilogue::default();
+    // Work units are (B panel, A panel) pairs in B-panel order, split evenly over the
+    // tasks (11 B panels on 2 threads would otherwise split 6/5).
+    let units = np * mp;
+    let task = |t: usize| {
+        let (u0, u1) = (units * t / nt, units * (t + 1) / nt);
+        for pc in (0..k).step_by(kc_max) {
+            let kc = kc_max.min(k - pc);
+            for u in u0..u1 {
+                let (q, ai) = (u / mp, u % mp);
+                let j0 = q * nr;
+                let cols = nr.min(n - j0);
+                let nv = panel_width(cols, nr, w) / w;
+                let i = ai * mr;
+                let tail = Tail {
+                    load_c: pc > 0,
+                    ep: if pc + kc == k { Some(&none) } else { None },
+                    i0: i,
+                    j0,
+                };
+                // SAFETY: panels hold k*mr (A) and k*nr (B) floats; the C tile lies inside
+                // C (checked by the caller); tasks write disjoint tiles.
+                unsafe {
+                    (kern.micro)(
+                        nv,
+                        kc,
+                        apk.as_ptr().add(ai * k * mr + pc * mr),
+                        bdata.as_ptr().add((q * k + pc) * nr),
+                        nr,
+                        c.ptr().add(i * ldc + j0),
+                        ldc,
+                        mr.min(m - i),
+                        cols,
+                        &tail,
+                    )
+                };
+            }
+        }
+    };
+    if nt == 1 {
+        task(0);
+    } else {
+        (0..nt).into_par_iter().for_each(task);
+    }
+    BBUF.set(abuf);
+}
+
+fn b_panels(b: &PackedB) -> &[f32] {
+    b.data()
 }

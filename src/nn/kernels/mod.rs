@@ -168,6 +168,135 @@ impl BSource for MatSource<'_> {
     }
 }
 
+/// `B` (`k x n`) packed once, in the microkernel's B-panel layout of one family: panels of
+/// `NR` columns over the full depth (panel `q`, row `p` at `(q * k + p) * NR`, columns past
+/// `n` zero). For products whose weights are the B operand: a convolution over a small
+/// image computes `C^T = im2col^T * W^T` (pixels as rows), and `W^T` is packed here at
+/// load time.
+#[derive(Clone, Debug)]
+pub struct PackedB {
+    k: usize,
+    n: usize,
+    family: Family,
+    data: ABuf,
+}
+
+impl PackedB {
+    /// Pack `B = W^T` for the row-major `n x k` matrix `w` (leading dimension `ldw`):
+    /// `B[p, j] = w[j * ldw + p]`, for the process's family.
+    ///
+    /// # Panics
+    /// If `w` is too short (a programming error).
+    pub fn from_transposed(n: usize, k: usize, w: &[f32], ldw: usize) -> Self {
+        Self::from_transposed_for(family(), n, k, w, ldw)
+    }
+
+    fn from_transposed_for(family: Family, n: usize, k: usize, w: &[f32], ldw: usize) -> Self {
+        check_mat("W", n, k, w.len(), ldw);
+        let (_, nr) = family.tile();
+        let panels = n.div_ceil(nr);
+        let mut data = ABuf::default().resized(panels * k * nr);
+        let d = data.as_mut_slice();
+        d.fill(0.0);
+        for j in 0..n {
+            let (q, r) = (j / nr, j % nr);
+            for p in 0..k {
+                d[(q * k + p) * nr + r] = w[j * ldw + p];
+            }
+        }
+        PackedB { k, n, family, data }
+    }
+
+    pub fn k(&self) -> usize {
+        self.k
+    }
+    pub fn n(&self) -> usize {
+        self.n
+    }
+    pub fn family(&self) -> Family {
+        self.family
+    }
+    /// Bytes held.
+    pub fn bytes(&self) -> usize {
+        4 * self.data.as_slice().len()
+    }
+    pub(crate) fn data(&self) -> &[f32] {
+        self.data.as_slice()
+    }
+}
+
+/// An A operand (`m x k`) gathered through two offset tables:
+/// `A[i, p] = data[row_offs[i] + col_offs[p]]`. A convolution over a small image passes
+/// its zero-padded input with one offset per output pixel and one per tap `(c, ky, kx)`:
+/// A is then the transposed im2col matrix, packed straight from the image.
+#[derive(Clone, Copy, Debug)]
+pub struct GatherA<'a> {
+    pub data: &'a [f32],
+    pub row_offs: &'a [usize],
+    pub col_offs: &'a [usize],
+}
+
+/// `C = A * B` (plain store, no epilogue) for a gathered `A` ([`GatherA`], `m =
+/// row_offs.len()`, `k = col_offs.len() = b.k()`) and a pre-packed `B`, with B's family. A
+/// is packed per call (it is small: the products this serves have few rows).
+///
+/// # Panics
+/// If an offset pair reaches past `a.data`, `k` disagrees or C is too short (a programming
+/// error).
+pub fn sgemm_gather_a_packed_b(a: &GatherA, b: &PackedB, c: &mut [f32], ldc: usize) {
+    let m = a.row_offs.len();
+    assert_eq!(
+        a.col_offs.len(),
+        b.k,
+        "sgemm_gather_a_packed_b: A has {} columns, B {} rows",
+        a.col_offs.len(),
+        b.k
+    );
+    check_mat("C", m, b.n, c.len(), ldc);
+    if m == 0 || b.n == 0 {
+        return;
+    }
+    if b.k == 0 {
+        for i in 0..m {
+            c[i * ldc..i * ldc + b.n].fill(0.0);
+        }
+        return;
+    }
+    let far = a.row_offs.iter().max().copied().unwrap_or(0)
+        + a.col_offs.iter().max().copied().unwrap_or(0);
+    assert!(
+        far < a.data.len(),
+        "sgemm_gather_a_packed_b: offset {far} past {} floats of A's data",
+        a.data.len()
+    );
+    let kern = dispatch::kernels(b.family).expect("PackedB is only built for supported families");
+    gemm::run_packed_b(kern, a, b, c.as_mut_ptr(), ldc);
+}
+
+/// `C = A * B` for `A` given transposed (`A[i, p] = at[p * ldat + i]`, `i < m`) and a
+/// pre-packed `B`: [`sgemm_gather_a_packed_b`] with plain offsets.
+///
+/// # Panics
+/// As [`sgemm_gather_a_packed_b`].
+pub fn sgemm_at_packed_b(
+    m: usize,
+    at: &[f32],
+    ldat: usize,
+    b: &PackedB,
+    c: &mut [f32],
+    ldc: usize,
+) {
+    check_mat("A^T", b.k, m, at.len(), ldat);
+    let rows: Vec<usize> = (0..m).collect();
+    let cols: Vec<usize> = (0..b.k).map(|p| p * ldat).collect();
+    let a = GatherA {
+        data: at,
+        row_offs: &rows,
+        col_offs: &cols,
+    };
+    sgemm_gather_a_packed_b(&a, b, c, ldc)
+}
+
 /// A B operand whose rows are read in place, for [`sgemm_packed_rows`]: `B` has
 /// `k = offs.len()` rows and `n = rows * cols` columns, and
 /// `B[p, y * cols + x] = data[offs[p] + y * row_stride + x]` (`y < rows`, `x < cols`).

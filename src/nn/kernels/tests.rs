@@ -465,3 +465,65 @@ fn packed_a_unpacks_to_its_source() {
         }
     }
 }
+
+#[test]
+fn transposed_a_packed_b_every_family() {
+    for f in families() {
+        let (mr, nr) = f.tile();
+        let (kc, _, _) = f.blocks();
+        let mut seed = 900;
+        for threads in [1, 3] {
+            pool(threads).install(|| {
+                for &m in &around(mr) {
+                    for &n in &around(nr) {
+                        for &k in &[1, 5, kc + 3] {
+                            seed += 1;
+                            let mut rng = SplitMix64::new(seed);
+                            let ldat = m + 3;
+                            let at = rand_vec(&mut rng, k * ldat);
+                            let w = rand_vec(&mut rng, n * (k + 1));
+                            // A[i][p] = at[p][i]; B[p][j] = w[j][p].
+                            let a: Vec<f32> =
+                                (0..m * k).map(|x| at[(x % k) * ldat + x / k]).collect();
+                            let b: Vec<f32> =
+                                (0..k * n).map(|x| w[(x % n) * (k + 1) + x / n]).collect();
+                            let ldc = n + 2;
+                            let mut want = vec![PAD; m * ldc];
+                            sgemm_reference(
+                                m,
+                                n,
+                                k,
+                                &a,
+                                k,
+                                &b,
+                                n,
+                                &mut want,
+                                ldc,
+                                &Epilogue::default(),
+                            );
+                            let pb = PackedB::from_transposed_for(f, n, k, &w, k + 1);
+                            let mut got = vec![PAD; m * ldc];
+                            sgemm_at_packed_b(m, &at, ldat, &pb, &mut got, ldc);
+                            for i in 0..m {
+                                for j in 0..ldc {
+                                    let (g, wv) = (got[i * ldc + j], want[i * ldc + j]);
+                                    if j >= n {
+                                        assert_eq!(g, PAD, "{f}: padding overwritten");
+                                        continue;
+                                    }
+                                    let s: f32 =
+                                        (0..k).map(|p| (a[i * k + p] * b[p * n + j]).abs()).sum();
+                                    assert!(
+                                        (g - wv).abs() <= TOL * (s + 1.0),
+                                        "{f} m={m} n={n} k={k}: C[{i},{j}] {g} vs {wv}"
+                                    );
+                                }
+                            }
+                        }
+                    }
+                }
+            });
+        }
+        println!("kernels: {f}: transposed-A x packed-B products passed");
+    }
+}

@@ -71,6 +71,9 @@ pub const CASES: &[Case] = &[
     ("yolov5s_c3_bottleneck_3x3_64", 64, 64, 3, 1, 1, 80, 80),
     ("yolov5s_c3_bottleneck_3x3_128", 128, 128, 3, 1, 1, 40, 40),
     ("yolov5s_c3_bottleneck_3x3_256", 256, 256, 3, 1, 1, 20, 20),
+    ("yolov5s_conv3x3s2_256to512", 256, 512, 3, 2, 1, 40, 40),
+    ("yolov5s_conv3x3s2_256to256", 256, 256, 3, 2, 1, 40, 40),
+    ("yolov5s_c3_1x1_512to256", 512, 256, 1, 1, 0, 20, 20),
     ("yolov5n_detect_1x1_64to255", 64, 255, 1, 1, 0, 80, 80),
     ("yolov5n_sppf_1x1_256to128", 256, 128, 1, 1, 0, 20, 20),
 ];

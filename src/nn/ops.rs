@@ -48,30 +48,144 @@ pub fn max_pool2d(x: &Tensor, out: &mut Tensor, k: usize, stride: usize, pad: us
     let ow = (w + 2 * pad - k) / stride + 1;
     out.resize(&[n, c, oh, ow]);
     let xd = x.data();
+    let g = PoolGeom {
+        h,
+        w,
+        k,
+        stride,
+        pad,
+        oh,
+        ow,
+    };
     par_planes(out.data_mut(), oh * ow, |pi, op| {
-        let ip = &xd[pi * h * w..(pi + 1) * h * w];
-        for oy in 0..oh {
-            let y0 = (oy * stride) as isize - pad as isize;
-            let ys = y0.max(0) as usize;
-            let ye = ((y0 + k as isize) as usize).min(h);
-            for ox in 0..ow {
-                let x0 = (ox * stride) as isize - pad as isize;
-                let xs = x0.max(0) as usize;
-                let xe = ((x0 + k as isize) as usize).min(w);
-                let mut m = f32::NEG_INFINITY;
-                for yy in ys..ye {
-                    for &v in &ip[yy * w + xs..yy * w + xe] {
-                        // NaN propagates as in torch.
-                        if v > m || v.is_nan() {
-                            m = v;
-                        }
-                    }
-                }
-                op[oy * ow + ox] = m;
-            }
-        }
+        let q = ((ow - 1) * stride + k)
+            .div_ceil(stride)
+            .max(w.div_ceil(stride) + pad + 1);
+        crate::nn::layers::with_small_scratch(2 * stride * q + h * ow, |tmp| {
+            max_pool_plane(&xd[pi * h * w..(pi + 1) * h * w], &g, tmp, op)
+        })
     });
     Ok(())
+}
+
+#[derive(Clone, Copy)]
+struct PoolGeom {
+    h: usize,
+    w: usize,
+    k: usize,
+    stride: usize,
+    pad: usize,
+    oh: usize,
+    ow: usize,
+}
+
+/// The max that propagates NaN, as torch's.
+#[inline(always)]
+fn nan_max(m: f32, v: f32) -> f32 {
+    if v > m || v.is_nan() { v } else { m }
+}
+
+/// `dst[o] = max(srcs[0][o], srcs[1][o], ...)` (NaN propagating) in one pass: each output
+/// is computed in registers and stored once (a `dst = max(dst, src)` pass per source
+/// compiles to masked stores that stall on the next pass's loads).
+#[inline(always)]
+fn max_of(dst: &mut [f32], srcs: &[&[f32]]) {
+    let n = dst.len();
+    match *srcs {
+        [a] => dst.copy_from_slice(&a[..n]),
+        [a, b] => {
+            for ((d, &x), &y) in dst.iter_mut().zip(&a[..n]).zip(&b[..n]) {
+                *d = nan_max(x, y);
+            }
+        }
+        [a, b, c] => {
+            for (((d, &x), &y), &z) in dst.iter_mut().zip(&a[..n]).zip(&b[..n]).zip(&c[..n]) {
+                *d = nan_max(nan_max(x, y), z);
+            }
+        }
+        _ => {
+            dst.copy_from_slice(&srcs[0][..n]);
+            for s in &srcs[1..] {
+                for (d, &v) in dst.iter_mut().zip(&s[..n]) {
+                    *d = nan_max(*d, v);
+                }
+            }
+        }
+    }
+}
+
+super::conv::multiversion! {
+    /// One plane, separably: the row pass into `tmp` (`h x ow`), then the column pass.
+    fn max_pool_plane => max_pool_plane_body(ip: &[f32], g: &PoolGeom, tmp: &mut [f32], op: &mut [f32])
+}
+
+#[inline(always)]
+fn max_pool_plane_body(ip: &[f32], g: &PoolGeom, tmp: &mut [f32], op: &mut [f32]) {
+    let PoolGeom {
+        h,
+        w,
+        k,
+        stride: s,
+        pad: p,
+        oh,
+        ow,
+    } = *g;
+    // Row pass on a -inf padded copy of each row, split by stride phase so that tap kx of
+    // every output is the contiguous run `phase[kx % s][kx / s ..]`.
+    let q = ((ow - 1) * s + k).div_ceil(s).max(w.div_ceil(s) + p + 1);
+    let (padded, rest) = tmp.split_at_mut(s * q);
+    let (phases, t_all) = rest.split_at_mut(s * q);
+    for y in 0..h {
+        let row = &ip[y * w..(y + 1) * w];
+        padded[..p].fill(f32::NEG_INFINITY);
+        padded[p..p + w].copy_from_slice(row);
+        padded[p + w..].fill(f32::NEG_INFINITY);
+        if s == 1 {
+            phases[..q].copy_from_slice(&padded[..q]);
+        } else if s == 2 {
+            let (e, o) = phases.split_at_mut(q);
+            for ((a, b), ch) in e.iter_mut().zip(o.iter_mut()).zip(padded.chunks_exact(2)) {
+                *a = ch[0];
+                *b = ch[1];
+            }
+        } else {
+            for j in 0..s {
+                for (qq, d) in phases[j * q..(j + 1) * q].iter_mut().enumerate() {
+                    *d = padded[qq * s + j];
+                }
+            }
+        }
+        let t = &mut t_all[y * ow..(y + 1) * ow];
+        let mut srcs: [&[f32]; 16] = [&[]; 16];
+        let taps = k.min(16);
+        for (kx, sl) in srcs.iter_mut().enumerate().take(taps) {
+            *sl = &phases[(kx % s) * q + kx / s..(kx % s) * q + kx / s + ow];
+        }
+        max_of(t, &srcs[..taps]);
+        for kx in taps..k {
+            let src = &phases[(kx % s) * q + kx / s..(kx % s) * q + kx / s + ow];
+            for (d, &v) in t.iter_mut().zip(src) {
+                *d = nan_max(*d, v);
+            }
+        }
+    }
+    let tmp = &t_all[..h * ow];
+    for oy in 0..oh {
+        let y0 = (oy * s) as isize - p as isize;
+        let (ys, ye) = (y0.max(0) as usize, ((y0 + k as isize) as usize).min(h));
+        let out = &mut op[oy * ow..(oy + 1) * ow];
+        let mut srcs: [&[f32]; 16] = [&[]; 16];
+        let rows = (ye - ys).min(16);
+        for (r, sl) in srcs.iter_mut().enumerate().take(rows) {
+            *sl = &tmp[(ys + r) * ow..(ys + r + 1) * ow];
+        }
+        max_of(out, &srcs[..rows]);
+        for yy in ys + rows..ye {
+            for (o, &v) in out.iter_mut().zip(&tmp[yy * ow..(yy + 1) * ow]) {
+                *o = nan_max(*o, v);
+            }
+        }
+    }
 }
 
 /// `[N, C, H, W] -> [N, C, 1, 1]`: the mean of each plane.
@@ -314,5 +428,72 @@ mod tests {
         let mut t = Tensor::from_vec(&[4], vec![-2.0, -0.5, 0.0, 3.0]).unwrap();
         act_inplace(&mut t, Act::LeakyRelu(0.1));
         assert_eq!(t.data(), &[-0.2, -0.05, 0.0, 3.0]);
+    }
+}
+#[cfg(test)]
+mod pool_tests {
+    use super::*;
+
+    fn naive(x: &[f32], h: usize, w: usize, k: usize, s: usize, p: usize) -> Vec<f32> {
+        let oh = (h + 2 * p - k) / s + 1;
+        let ow = (w + 2 * p - k) / s + 1;
+        let mut out = vec![0.0; oh * ow];
+        for oy in 0..oh {
+            for ox in 0..ow {
+                let mut m = f32::NEG_INFINITY;
+                let mut nan = false;
+                for ky in 0..k {
+                    for kx in 0..k {
+                        let (iy, ix) = (
+                            (oy * s + ky) as isize - p as isize,
+                            (ox * s + kx) as isize - p as isize,
+                        );
+                        if iy >= 0 && ix >= 0 && (iy as usize) < h && (ix as usize) < w {
+                            let v = x[iy as usize * w + ix as usize];
+                            nan |= v.is_nan();
+                            m = m.max(v);
+                        }
+                    }
+                }
+                out[oy * ow + ox] = if nan { f32::NAN } else { m };
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn max_pool_matches_naive_on_every_geometry() {
+        let mut seed = 1u64;
+        for &(h, w) in &[(1, 1), (2, 3), (5, 4), (7, 9), (13, 6), (20, 33)] {
+            for k in 1..=5 {
+                for s in 1..=3 {
+                    for p in 0..=k / 2 {
+                        if h + 2 * p < k || w + 2 * p < k {
+                            continue;
+                        }
+                        seed += 1;
+                        let mut r = crate::nn::rng::SplitMix64::new(seed);
+                        let mut v = r.fill(2 * h * w, -1.0, 1.0);
+                        if seed % 3 == 0 {
+                            v[(seed as usize * 7) % (2 * h * w)] = f32::NAN;
+                        }
+                        let x = Tensor::from_vec(&[1, 2, h, w], v.clone()).unwrap();
+                        let mut y = Tensor::new();
+                        max_pool2d(&x, &mut y, k, s, p).unwrap();
+                        for c in 0..2 {
+                            let want = naive(&v[c * h * w..(c + 1) * h * w], h, w, k, s, p);
+                            let n = want.len();
+                            let got = &y.data()[c * n..(c + 1) * n];
+                            for (g, w_) in got.iter().zip(&want) {
+                                assert!(
+                                    g == w_ || (g.is_nan() && w_.is_nan()),
+                                    "{h}x{w} k{k} s{s} p{p}: {g} vs {w_}"
+                                );
+                            }
+                        }
+                    }
+                }
+            }
+        }
     }
 }

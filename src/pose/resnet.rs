@@ -263,7 +263,10 @@ impl ResNet18 {
         }
         let ResNetBuffers { a, b, t, d, pooled } = bufs;
         self.stem.forward(x, t, Act::Relu)?;
-        ops::max_pool2d(t, a, 3, 2, 1)?;
+        {
+            let _s = crate::nn::profile::span(|| "maxpool 3x3s2".into());
+            ops::max_pool2d(t, a, 3, 2, 1)?;
+        }
         let (mut cur, mut next) = (a, b);
         for blk in &self.blocks {
             blk.conv1.forward(cur, t, Act::Relu)?;
@@ -276,6 +279,7 @@ impl ResNet18 {
             }
             std::mem::swap(&mut cur, &mut next);
         }
+        let _s = crate::nn::profile::span(|| "avgpool + fc".into());
         match &self.fc {
             Some(fc) => {
                 ops::adaptive_avg_pool_1x1(cur, pooled)?;

@@ -47,7 +47,41 @@ pub fn max_pool2d(x: &Tensor, out: &mut Tensor, k: usize, stride: usize, pad: us
     let oh = (h + 2 * pad - k) / stride + 1;
     let ow = (w + 2 * pad - k) / stride + 1;
     out.resize(&[n, c, oh, ow]);
-    let xd = x.data();
+    max_pool_planes(x.data(), out.data_mut(), n * c, h, w, k, stride, pad);
+    Ok(())
+}
+
+/// [`max_pool2d`] on plain slices: `planes` planes `src` `[planes, h, w]` into `dst`
+/// `[planes, oh, ow]` (for models that keep activations in their own buffers). The
+/// geometry must be valid (as [`max_pool2d`] checks): positive `k`, `stride`, `pad <= k/2`,
+/// padded sides at least `k`.
+///
+/// # Panics
+/// If the geometry is invalid or a slice is too short (a programming error).
+#[allow(clippy::too_many_arguments)]
+pub fn max_pool_planes(
+    src: &[f32],
+    dst: &mut [f32],
+    planes: usize,
+    h: usize,
+    w: usize,
+    k: usize,
+    stride: usize,
+    pad: usize,
+) {
+    assert!(
+        k > 0
+            && stride > 0
+            && pad <= k / 2
+            && h > 0
+            && w > 0
+            && h + 2 * pad >= k
+            && w + 2 * pad >= k,
+        "max_pool_planes: invalid geometry"
+    );
+    let oh = (h + 2 * pad - k) / stride + 1;
+    let ow = (w + 2 * pad - k) / stride + 1;
+    let (src, dst) = (&src[..planes * h * w], &mut dst[..planes * oh * ow]);
     let g = PoolGeom {
         h,
         w,
@@ -57,15 +91,27 @@ pub fn max_pool2d(x: &Tensor, out: &mut Tensor, k: usize, stride: usize, pad: us
         oh,
         ow,
     };
-    par_planes(out.data_mut(), oh * ow, |pi, op| {
-        let q = ((ow - 1) * stride + k)
-            .div_ceil(stride)
-            .max(w.div_ceil(stride) + pad + 1);
-        crate::nn::layers::with_small_scratch(2 * stride * q + h * ow, |tmp| {
-            max_pool_plane(&xd[pi * h * w..(pi + 1) * h * w], &g, tmp, op)
+    let q = ((ow - 1) * stride + k)
+        .div_ceil(stride)
+        .max(w.div_ceil(stride) + pad + 1);
+    let scratch = 2 * stride * q + h * ow;
+    // A few planes per task: one small plane is too little work for a task of its own.
+    let threads = rayon::current_num_threads();
+    let per = planes.div_ceil(4 * threads).max(1);
+    let run = |(d, s): (&mut [f32], &[f32])| {
+        crate::nn::layers::with_small_scratch(scratch, |tmp| {
+            for (op, ip) in d.chunks_exact_mut(oh * ow).zip(s.chunks_exact(h * w)) {
+                max_pool_plane(ip, &g, tmp, op);
+            }
         })
-    });
-    Ok(())
+    };
+    if dst.len() >= PAR_MIN && threads > 1 {
+        dst.par_chunks_mut(per * oh * ow)
+            .zip(src.par_chunks(per * h * w))
+            .for_each(run);
+    } else {
+        run((dst, src));
+    }
 }
 
 #[derive(Clone, Copy)]
@@ -101,6 +147,17 @@ fn max_of(dst: &mut [f32], srcs: &[&[f32]]) {
         [a, b, c] => {
             for (((d, &x), &y), &z) in dst.iter_mut().zip(&a[..n]).zip(&b[..n]).zip(&c[..n]) {
                 *d = nan_max(nan_max(x, y), z);
+            }
+        }
+        [a, b, c, e] => {
+            for (i, d) in dst.iter_mut().enumerate() {
+                *d = nan_max(nan_max(a[i], b[i]), nan_max(c[i], e[i]));
+            }
+        }
+        [a, b, c, e, f] => {
+            let (a, b, c, e, f) = (&a[..n], &b[..n], &c[..n], &e[..n], &f[..n]);
+            for (i, d) in dst.iter_mut().enumerate() {
+                *d = nan_max(nan_max(nan_max(a[i], b[i]), nan_max(c[i], e[i])), f[i]);
             }
         }
         _ => {
@@ -140,21 +197,23 @@ fn max_pool_plane_body(ip: &[f32], g: &PoolGeom, tmp: &mut [f32], op: &mut [f32]
         padded[..p].fill(f32::NEG_INFINITY);
         padded[p..p + w].copy_from_slice(row);
         padded[p + w..].fill(f32::NEG_INFINITY);
-        if s == 1 {
-            phases[..q].copy_from_slice(&padded[..q]);
+        let phases: &[f32] = if s == 1 {
+            &padded[..q]
         } else if s == 2 {
             let (e, o) = phases.split_at_mut(q);
             for ((a, b), ch) in e.iter_mut().zip(o.iter_mut()).zip(padded.chunks_exact(2)) {
                 *a = ch[0];
                 *b = ch[1];
             }
+            phases
         } else {
             for j in 0..s {
                 for (qq, d) in phases[j * q..(j + 1) * q].iter_mut().enumerate() {
                     *d = padded[qq * s + j];
                 }
             }
-        }
+            phases
+        };
         let t = &mut t_all[y * ow..(y + 1) * ow];
         let mut srcs: [&[f32]; 16] = [&[]; 16];
         let taps = k.min(16);

@@ -109,90 +109,12 @@ impl PConv {
 }
 
 /// Max pool `k x k`, stride 1, padding `k / 2` (-inf padding, as torch), per channel:
-/// `src`, `dst` `[c, h, w]`. Separable (row max then column max), exact for max.
+/// `src`, `dst` `[c, h, w]` (the engine's separable pool, `nn::ops::max_pool_planes`).
 pub fn max_pool_s1(src: &[f32], dst: &mut [f32], c: usize, h: usize, w: usize, k: usize) {
-    let hw = h * w;
-    if hw == 0 || c == 0 {
+    if c == 0 || h == 0 || w == 0 {
         return;
     }
-    // A few channels per task: one 20x20 plane is far too little work for a task of its own.
-    let per = c.div_ceil(4 * rayon::current_num_threads()).max(1);
-    if c * hw < 1 << 14 || rayon::current_num_threads() == 1 {
-        return crate::nn::layers::with_small_scratch(hw, |tmp| {
-            for (dp, sp) in dst[..c * hw]
-                .chunks_exact_mut(hw)
-                .zip(src[..c * hw].chunks_exact(hw))
-            {
-                pool_plane(sp, dp, tmp, h, w, k / 2);
-            }
-        });
-    }
-    dst[..c * hw]
-        .par_chunks_mut(per * hw)
-        .zip(src[..c * hw].par_chunks(per * hw))
-        .for_each(|(d, s)| {
-            crate::nn::layers::with_small_scratch(hw, |tmp| {
-                for (dp, sp) in d.chunks_exact_mut(hw).zip(s.chunks_exact(hw)) {
-                    pool_plane(sp, dp, tmp, h, w, k / 2);
-                }
-            })
-        });
-}
-
-crate::nn::conv::multiversion! {
-    /// Separable `(2r+1)^2` max pool of one plane (`tmp` holds the row pass).
-    fn pool_plane => pool_plane_body(
-        s: &[f32], d: &mut [f32], tmp: &mut [f32], h: usize, w: usize, r: usize,
-    )
-}
-
-/// `out[i] = max(src[i - r*step ..= i + r*step])` (every `step`-th value) for
-/// `i` in `r*step .. len - r*step`: the max of `2r+1` shifted slices, long vector loops over
-/// the whole plane.
-#[inline(always)]
-fn shifted_max(out: &mut [f32], src: &[f32], r: usize, step: usize) {
-    let n = src.len();
-    if n <= 2 * r * step {
-        return;
-    }
-    let len = n - 2 * r * step;
-    let inner = &mut out[r * step..r * step + len];
-    inner.copy_from_slice(&src[..len]);
-    for j in 1..=2 * r {
-        for (o, &v) in inner.iter_mut().zip(&src[j * step..j * step + len]) {
-            // One `max` instruction (f32::max's NaN rule costs two more per lane).
-            *o = if v > *o { v } else { *o };
-        }
-    }
-}
-
-#[inline(always)]
-fn pool_plane_body(s: &[f32], d: &mut [f32], tmp: &mut [f32], h: usize, w: usize, r: usize) {
-    // Row pass over the flattened plane, then the 2r edge columns of each row again with
-    // the window clipped to the row.
-    shifted_max(tmp, s, r, 1);
-    for y in 0..h {
-        let line = &s[y * w..(y + 1) * w];
-        let t = &mut tmp[y * w..(y + 1) * w];
-        for x in (0..r.min(w)).chain(w.saturating_sub(r).max(r.min(w))..w) {
-            let (lo, hi) = (x.saturating_sub(r), (x + r + 1).min(w));
-            t[x] = line[lo..hi]
-                .iter()
-                .fold(f32::NEG_INFINITY, |m, &v| m.max(v));
-        }
-    }
-    // Column pass: interior rows as one long slice max, then the r top and bottom rows.
-    shifted_max(d, tmp, r, w);
-    for y in (0..r.min(h)).chain(h.saturating_sub(r).max(r.min(h))..h) {
-        let (lo, hi) = (y.saturating_sub(r), (y + r + 1).min(h));
-        let out = &mut d[y * w..(y + 1) * w];
-        out.copy_from_slice(&tmp[lo * w..(lo + 1) * w]);
-        for yy in lo + 1..hi {
-            for (o, &v) in out.iter_mut().zip(&tmp[yy * w..(yy + 1) * w]) {
-                *o = o.max(v);
-            }
-        }
-    }
+    crate::nn::ops::max_pool_planes(src, dst, c, h, w, k, 1, k / 2);
 }
 
 /// Nearest-neighbour 2x upsample per channel: `src` `[c, h, w]` -> `dst` `[c, 2h, 2w]`.
@@ -329,22 +251,5 @@ mod tests {
         upsample2x(&x, &mut u, 2, 4, 5);
         assert_eq!(u[10 * 3 + 5], x[5 + 2]);
         assert_eq!(u[80 + 10 * 7 + 9], x[20 + 3 * 5 + 4]);
-    }
-}
-#[cfg(test)]
-mod tmp_bench {
-    #[test]
-    #[ignore]
-    fn time_pool() {
-        let (c, h, w) = (128, 20, 20);
-        let x: Vec<f32> = (0..c * h * w).map(|i| ((i * 37) % 11) as f32).collect();
-        let mut y = vec![0f32; c * h * w];
-        for _ in 0..3 {
-            let t = std::time::Instant::now();
-            for _ in 0..100 {
-                super::max_pool_s1(&x, &mut y, c, h, w, 5);
-            }
-            eprintln!("pool {:?}", t.elapsed() / 100);
-        }
     }
 }

@@ -490,6 +490,7 @@ impl Conv2d {
         let ohw = oh * ow;
         let ep = Epilogue {
             bias: self.bias.as_deref(),
+            col_bias: None,
             act,
             residual: rb.map(|r| (r, ohw)),
             residual_after_act,
@@ -687,6 +688,7 @@ impl Linear {
                 }
                 let ep = Epilogue {
                     bias: self.bias.as_deref(),
+                    col_bias: None,
                     act,
                     residual: None,
                     residual_after_act: false,

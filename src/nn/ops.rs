@@ -533,7 +533,7 @@ mod pool_tests {
                         seed += 1;
                         let mut r = crate::nn::rng::SplitMix64::new(seed);
                         let mut v = r.fill(2 * h * w, -1.0, 1.0);
-                        if seed % 3 == 0 {
+                        if seed.is_multiple_of(3) {
                             v[(seed as usize * 7) % (2 * h * w)] = f32::NAN;
                         }
                         let x = Tensor::from_vec(&[1, 2, h, w], v.clone()).unwrap();

@@ -87,7 +87,15 @@ struct Value {
 
 struct DetectHead {
     inputs: Vec<Vid>,
-    outs: Vec<Vid>,
+    /// Input channels per level.
+    chs: Vec<usize>,
+    /// Per level and anchor, the 1x1 conv's weights for that anchor's `no` outputs,
+    /// transposed and packed as a B operand (`[c][no]`): the head computes
+    /// `out[cell][k] = sigmoid(X^T W^T + b)` straight in ultralytics' `[anchor][cell][no]`
+    /// output layout, with no transpose pass.
+    heads: Vec<Vec<crate::nn::kernels::PackedB>>,
+    /// Per level, the conv's bias `[na * no]`.
+    bias: Vec<Vec<f32>>,
     na: usize,
     no: usize,
     /// Anchors in grid units `[nl][na][2]` as stored in the checkpoint.
@@ -121,6 +129,8 @@ pub struct YoloModel {
     slots: Vec<Vec<f32>>,
     slot_ptrs: Vec<SlotPtr>,
     scratch: Vec<f32>,
+    /// The Detect head's A operand (a level's map, transposed and packed), reused.
+    head_a: Option<crate::nn::kernels::PackedA>,
 }
 
 /// Base pointer and length of one activation slot, valid during one forward pass.
@@ -434,31 +444,41 @@ impl YoloModel {
                     let s = w.scope(&p);
                     let anchors = s.get("anchors", &[nl, *na, 2])?;
                     let mut inputs = Vec::new();
-                    let mut douts = Vec::new();
+                    let (mut heads, mut biases, mut chans) = (Vec::new(), Vec::new(), Vec::new());
                     for (lvl, (&c, f)) in chs.iter().zip(&l.from).enumerate() {
                         let ls = s.scope(&format!("m.{lvl}"));
-                        if let Some((_, shape)) = ls.info("weight") {
-                            if shape.len() == 4 && shape[0] != na * no && shape[0] % na == 0 {
-                                return Err(werr(
-                                    w,
-                                    format!(
-                                        "Detect conv '{p}.m.{lvl}.weight' has {} outputs = {na} anchors x {} (nc = {}), but the metadata says nc = {nc}",
-                                        shape[0],
-                                        shape[0] / na,
-                                        (shape[0] / na).saturating_sub(5)
-                                    ),
-                                ));
-                            }
+                        if let Some((_, shape)) = ls.info("weight")
+                            && shape.len() == 4
+                            && shape[0] != na * no
+                            && shape[0] % na == 0
+                        {
+                            return Err(werr(
+                                w,
+                                format!(
+                                    "Detect conv '{p}.m.{lvl}.weight' has {} outputs = {na} anchors x {} (nc = {}), but the metadata says nc = {nc}",
+                                    shape[0],
+                                    shape[0] / na,
+                                    (shape[0] / na).saturating_sub(5)
+                                ),
+                            ));
                         }
                         let wt = ls.get("weight", &[na * no, c, 1, 1])?;
                         let bias = ls.get("bias", &[na * no])?;
-                        b.convs
-                            .push(PConv::new(&wt, bias, c, na * no, (1, 1), (1, 1), (0, 0))?);
-                        let ci = b.convs.len() - 1;
-                        let src = src_of(f);
-                        inputs.push(src);
-                        // Detect applies sigmoid to every output: fused into the conv's store.
-                        douts.push(b.conv_op(ci, src, None, Act::Sigmoid));
+                        heads.push(
+                            (0..*na)
+                                .map(|a| {
+                                    crate::nn::kernels::PackedB::from_transposed(
+                                        no,
+                                        c,
+                                        &wt[a * no * c..(a + 1) * no * c],
+                                        c,
+                                    )
+                                })
+                                .collect(),
+                        );
+                        biases.push(bias);
+                        chans.push(c);
+                        inputs.push(src_of(f));
                     }
                     let anchors = (0..nl)
                         .map(|l| {
@@ -469,7 +489,9 @@ impl YoloModel {
                         .collect();
                     detect = Some(DetectHead {
                         inputs,
-                        outs: douts,
+                        chs: chans,
+                        heads,
+                        bias: biases,
                         na: *na,
                         no,
                         anchors,
@@ -499,6 +521,7 @@ impl YoloModel {
             slots: Vec::new(),
             slot_ptrs: Vec::new(),
             scratch: Vec::new(),
+            head_a: None,
         };
         m.place_concats();
         Ok(m)
@@ -562,15 +585,23 @@ impl YoloModel {
 
     /// Number of weights (after BN folding).
     pub fn num_params(&self) -> usize {
-        self.convs
+        let head: usize = self
+            .detect
+            .chs
+            .iter()
+            .map(|&c| (c + 1) * self.detect.na * self.detect.no)
+            .sum();
+        head + self
+            .convs
             .iter()
             .map(|c| c.c2 * (c.c1 * c.kh * c.kw + 1))
-            .sum()
+            .sum::<usize>()
     }
 
     /// Bytes of weights the engine holds (packed and transformed forms).
     pub fn weight_bytes(&self) -> usize {
-        self.convs.iter().map(PConv::weight_bytes).sum()
+        let head: usize = self.detect.heads.iter().flatten().map(|b| b.bytes()).sum();
+        head + self.convs.iter().map(PConv::weight_bytes).sum::<usize>()
     }
 
     /// The largest stride of the model (input sides must be multiples of it).
@@ -604,7 +635,17 @@ impl YoloModel {
         let Ok(shapes) = self.infer_shapes(h, w) else {
             return 0.0;
         };
-        self.ops
+        let head: f64 = self
+            .detect
+            .inputs
+            .iter()
+            .zip(&self.detect.chs)
+            .map(|(&v, &c)| {
+                2.0 * (shapes[v].1 * shapes[v].2 * c * self.detect.na * self.detect.no) as f64
+            })
+            .sum();
+        head + self
+            .ops
             .iter()
             .map(|op| match op {
                 Op::Conv { conv, src, .. } => {
@@ -612,7 +653,7 @@ impl YoloModel {
                 }
                 _ => 0.0,
             })
-            .sum()
+            .sum::<f64>()
     }
 
     fn infer_shapes(&self, h: usize, w: usize) -> Result<Vec<(usize, usize, usize)>> {
@@ -716,7 +757,7 @@ impl YoloModel {
                 last[r] = last[r].max(t);
             }
         }
-        for &v in &self.detect.outs {
+        for &v in &self.detect.inputs {
             last[root[v]] = end;
         }
         let size = |r: usize| shapes[r].0 * shapes[r].1 * shapes[r].2;
@@ -756,7 +797,7 @@ impl YoloModel {
         let out_len = self.detect.no
             * self
                 .detect
-                .outs
+                .inputs
                 .iter()
                 .map(|&v| self.detect.na * shapes[v].1 * shapes[v].2)
                 .sum::<usize>();
@@ -793,7 +834,7 @@ impl YoloModel {
             .collect();
         let rows = self
             .detect
-            .outs
+            .inputs
             .iter()
             .map(|&v| self.detect.na * shapes[v].1 * shapes[v].2)
             .sum();
@@ -885,79 +926,95 @@ impl YoloModel {
             ));
         }
         let mut regions = Vec::new();
-        for &v in &self.detect.outs {
-            let (_, ny, nx) = plan.shapes[v];
-            let (slot, o) = plan.loc[v].expect("detect outputs are planned");
-            let len = na * no * ny * nx;
+        for &v in &self.detect.inputs {
+            let (c, ny, nx) = plan.shapes[v];
+            let (slot, o) = plan.loc[v].expect("Detect inputs are planned");
+            let len = c * ny * nx;
             if !inside(slot, o, len) || (slot == oslot && o < ooff + olen && ooff < o + len) {
                 return Err(Error::invalid(
-                    "internal: output overlaps the Detect outputs",
+                    "internal: output overlaps the Detect inputs",
                 ));
             }
-            regions.push((slot, o, len, ny, nx));
+            regions.push((slot, o, c, ny, nx));
         }
+        let _s = crate::nn::profile::span(|| "detect head + decode".to_string());
         let base_ptrs: Vec<*mut f32> = self.slots.iter_mut().map(|s| s.as_mut_ptr()).collect();
-        // SAFETY: checked above: the output region and the Detect regions lie inside their
-        // slots and do not overlap; nothing else touches the slots during the decode.
-        let mut out_rest: &mut [f32] =
+        // SAFETY: checked above: the output region and the Detect input regions lie inside
+        // their slots and do not overlap; nothing else touches the slots meanwhile.
+        let out_all: &mut [f32] =
             unsafe { std::slice::from_raw_parts_mut(base_ptrs[oslot].add(ooff), olen) };
-        let mut jobs = Vec::new();
-        for (l, &(slot, o, len, ny, nx)) in regions.iter().enumerate() {
+        let mut out_rest: &mut [f32] = out_all;
+        let mut rows_off = Vec::new();
+        let mut tap_off = Vec::new();
+        for (l, &(slot, o, c, ny, nx)) in regions.iter().enumerate() {
+            let cells = ny * nx;
             // SAFETY: as above (read-only, disjoint from the output).
-            let logits: &[f32] = unsafe { std::slice::from_raw_parts(base_ptrs[slot].add(o), len) };
+            let x: &[f32] =
+                unsafe { std::slice::from_raw_parts(base_ptrs[slot].add(o), c * cells) };
+            // A = X^T (cells x c), gathered from the NCHW map once per level.
+            rows_off.clear();
+            rows_off.extend(0..cells);
+            tap_off.clear();
+            tap_off.extend((0..c).map(|ch| ch * cells));
+            let ga = crate::nn::kernels::GatherA {
+                data: x,
+                row_offs: &rows_off,
+                col_offs: &tap_off,
+            };
+            let sp = crate::nn::profile::span(|| "  head: pack X^T".to_string());
+            match &mut self.head_a {
+                Some(pa) => pa.repack_gather(&ga),
+                None => self.head_a = Some(crate::nn::kernels::PackedA::from_gather(&ga)),
+            }
+            drop(sp);
+            let pa = self.head_a.as_ref().expect("packed above");
+            let s = plan.strides[l] as f32;
             for a in 0..na {
-                let (chunk, rest) = std::mem::take(&mut out_rest).split_at_mut(ny * nx * no);
+                let (chunk, rest) = std::mem::take(&mut out_rest).split_at_mut(cells * no);
                 out_rest = rest;
-                jobs.push((
-                    chunk,
-                    &logits[a * no * ny * nx..(a + 1) * no * ny * nx],
-                    l,
-                    a,
-                    ny,
-                    nx,
-                ));
+                let ep = crate::nn::Epilogue {
+                    col_bias: Some(&self.detect.bias[l][a * no..(a + 1) * no]),
+                    act: Act::Sigmoid,
+                    ..Default::default()
+                };
+                {
+                    let _g = crate::nn::profile::span(|| "  head: gemm".to_string());
+                    crate::nn::kernels::sgemm_packed_a_b(
+                        pa,
+                        &self.detect.heads[l][a],
+                        chunk,
+                        no,
+                        &ep,
+                    );
+                }
+                let _d = crate::nn::profile::span(|| "  head: xywh".to_string());
+                let aw = self.detect.anchors[l][a][0] * s;
+                let ah = self.detect.anchors[l][a][1] * s;
+                let decode = |(r0, rows): (usize, &mut [f32])| {
+                    for (c, row) in rows.chunks_exact_mut(no).enumerate() {
+                        let cell = r0 * 256 + c;
+                        let (y, xg) = (cell / nx, cell % nx);
+                        row[0] = (row[0] * 2.0 + (xg as f32 - 0.5)) * s;
+                        row[1] = (row[1] * 2.0 + (y as f32 - 0.5)) * s;
+                        let (tw, th) = (row[2] * 2.0, row[3] * 2.0);
+                        row[2] = tw * tw * aw;
+                        row[3] = th * th * ah;
+                    }
+                };
+                if cells > 1024 && rayon::current_num_threads() > 1 {
+                    chunk.par_chunks_mut(256 * no).enumerate().for_each(decode);
+                } else {
+                    chunk.chunks_mut(256 * no).enumerate().for_each(decode);
+                }
             }
         }
-        let _s = crate::nn::profile::span(|| "detect decode".to_string());
-        let stride_l = &plan.strides;
-        let anchors = &self.detect.anchors;
-        jobs.into_par_iter().for_each(|(chunk, lg, l, a, ny, nx)| {
-            let s = stride_l[l] as f32;
-            let aw = anchors[l][a][0] * s;
-            let ah = anchors[l][a][1] * s;
-            let nyx = ny * nx;
-            // The logits arrive sigmoid-ed (fused into the Detect convs) as `[no][cells]`;
-            // transpose to `[cells][no]` in blocks of cells (reads contiguous, writes inside
-            // one L1-sized block), then decode xywh in place.
-            const BLOCK: usize = 16;
-            let mut c0 = 0;
-            while c0 < nyx {
-                let nb = BLOCK.min(nyx - c0);
-                let rows = &mut chunk[c0 * no..(c0 + nb) * no];
-                for k in 0..no {
-                    let src = &lg[k * nyx + c0..k * nyx + c0 + nb];
-                    for (c, &v) in src.iter().enumerate() {
-                        rows[c * no + k] = v;
-                    }
-                }
-                for (c, row) in rows.chunks_exact_mut(no).enumerate() {
-                    let cell = c0 + c;
-                    let (y, xg) = (cell / nx, cell % nx);
-                    row[0] = (row[0] * 2.0 + (xg as f32 - 0.5)) * s;
-                    row[1] = (row[1] * 2.0 + (y as f32 - 0.5)) * s;
-                    let (tw, th) = (row[2] * 2.0, row[3] * 2.0);
-                    row[2] = tw * tw * aw;
-                    row[3] = th * th * ah;
-                }
-                c0 += nb;
-            }
-        });
         Ok(&self.slots[oslot][ooff..ooff + olen])
     }
 
     /// Bytes held by activation slots, im2col scratch and the output (for memory reports).
     pub fn activation_bytes(&self) -> usize {
         4 * (self.slots.iter().map(Vec::len).sum::<usize>() + self.scratch.len())
+            + self.head_a.as_ref().map_or(0, |a| a.bytes())
     }
 }
 

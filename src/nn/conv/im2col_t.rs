@@ -50,7 +50,7 @@ pub fn forward(
                 row_offs: &pixels,
                 col_offs: &taps,
             };
-            kernels::sgemm_gather_a_packed_b(&a, wt, ct, oc);
+            kernels::sgemm_gather_a_packed_b(&a, wt, ct, oc, &Epilogue::default());
         }
         let _s = crate::nn::profile::span(|| "  im2col_t: transpose + epilogue".into());
         let ct = &*ct;

@@ -398,45 +398,71 @@ pub(crate) fn run_rows(
 /// (B panel, A panel) tiles in B-panel order (each streams its part of B, the weights,
 /// about once); K in `KC` blocks so that a B panel
 /// block stays in L1 while every A panel passes over it.
+/// Pack a gathered A ([`super::GatherA`]) into MR-row panels in `buf` (panel `q`, column
+/// `p`: the `mr` values `A[q*mr + r, p]`, zero past `m`), panels in parallel when there
+/// are several. The caller has checked that every offset pair lies inside `a.data`.
+pub(crate) fn pack_gather_a(a: &super::GatherA, mr: usize, buf: &mut ABuf) {
+    let (m, k) = (a.row_offs.len(), a.col_offs.len());
+    let mp = m.div_ceil(mr);
+    *buf = std::mem::take(buf).resized(mp * mr * k + 16);
+    let _s = crate::nn::profile::span(|| "  packed_b: pack A".into());
+    let ap = &mut buf.as_mut_slice()[..mp * mr * k];
+    // Rows at consecutive offsets (a transposed NCHW map): each panel column is one
+    // contiguous run.
+    let consecutive = a.row_offs.windows(2).all(|w| w[1] == w[0] + 1);
+    let one = |(q, panel): (usize, &mut [f32])| {
+        let (i0, rows) = (q * mr, mr.min(m - q * mr));
+        let ro = &a.row_offs[i0..i0 + rows];
+        if consecutive {
+            for (col, &co) in panel.chunks_exact_mut(mr).zip(a.col_offs) {
+                let src = &a.data[co + ro[0]..co + ro[0] + rows];
+                // Fixed-size copies for the families' MR (a runtime length is a memcpy
+                // call per panel column).
+                match (rows, mr) {
+                    (8, 8) => copy_fixed::<8>(col, src),
+                    (6, 6) => copy_fixed::<6>(col, src),
+                    (4, 4) => copy_fixed::<4>(col, src),
+                    _ => {
+                        col[..rows].copy_from_slice(src);
+                        col[rows..].fill(0.0);
+                    }
+                }
+            }
+            return;
+        }
+        for (col, &co) in panel.chunks_exact_mut(mr).zip(a.col_offs) {
+            for (x, &o) in col.iter_mut().zip(ro) {
+                // SAFETY: every row offset plus every column offset is inside `a.data`
+                // (checked by the caller against the largest of each).
+                *x = unsafe { *a.data.get_unchecked(co + o) };
+            }
+            if rows < mr {
+                col[rows..].fill(0.0);
+            }
+        }
+    };
+    if mp > 1 && mp * mr * k >= 1 << 15 && rayon::current_num_threads() > 1 {
+        ap.par_chunks_mut(k * mr).enumerate().for_each(one);
+    } else {
+        ap.chunks_mut(k * mr).enumerate().for_each(one);
+    }
+}
+
+/// `C = ep(A * B)` for A already in MR-row panels (`apk`, `m` rows, depth `b.k()`) and a
+/// pre-packed `B`.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn run_packed_b(
     kern: &Kernels,
-    a: &super::GatherA,
+    apk: &[f32],
+    m: usize,
     b: &PackedB,
     c: *mut f32,
     ldc: usize,
+    ep: &Epilogue,
 ) {
-    let m = a.row_offs.len();
     let (k, n) = (b.k(), b.n());
     let (mr, nr, w) = (kern.mr, kern.nr, kern.w);
     let mp = m.div_ceil(mr);
-    // Pack A: panel q, column p = the mr values A[q*mr + r, p] (zero past m), panels in
-    // parallel when there are several.
-    let mut abuf = BBUF.take();
-    abuf.reserve(mp * mr * k + 16);
-    {
-        let _s = crate::nn::profile::span(|| "  packed_b: pack A".into());
-        let ap = &mut abuf.as_mut_slice()[..mp * mr * k];
-        let one = |(q, panel): (usize, &mut [f32])| {
-            let (i0, rows) = (q * mr, mr.min(m - q * mr));
-            let ro = &a.row_offs[i0..i0 + rows];
-            for (col, &co) in panel.chunks_exact_mut(mr).zip(a.col_offs) {
-                for (x, &o) in col.iter_mut().zip(ro) {
-                    // SAFETY: every row offset plus every column offset is inside
-                    // `a.data` (checked by the caller against the largest of each).
-                    *x = unsafe { *a.data.get_unchecked(co + o) };
-                }
-                if rows < mr {
-                    col[rows..].fill(0.0);
-                }
-            }
-        };
-        if mp > 1 && mp * mr * k >= 1 << 15 && rayon::current_num_threads() > 1 {
-            ap.par_chunks_mut(k * mr).enumerate().for_each(one);
-        } else {
-            ap.chunks_mut(k * mr).enumerate().for_each(one);
-        }
-    }
-    let apk = abuf.as_slice();
     let np = n.div_ceil(nr);
     let threads = rayon::current_num_threads();
     let nt = if threads > 1 && 2 * m * n * k >= PARALLEL_MIN_FLOPS {
@@ -450,23 +476,30 @@ pub(crate) fn run_packed_b(
     let kc_max = 4096;
     let c = SendPtr(c);
     let bdata = b_panels(b);
-    let none = Epilogue::default();
-    // Work units are (B panel, A panel) pairs in B-panel order, split evenly over the
-    // tasks (11 B panels on 2 threads would otherwise split 6/5).
+    // Work units are (B panel, A panel) pairs, split evenly over the tasks. With few A
+    // panels (a 7x7 map) in B-panel order, so that each task streams its part of B (the
+    // weights) once and 11 B panels on 2 threads do not split 6/5; with many (a Detect
+    // head over 4800 cells) in A-panel order, so that each task writes whole rows of C
+    // (split by B panel, two threads would share every row's cache lines).
     let units = np * mp;
+    let a_major = mp >= 4 * nt;
     let task = |t: usize| {
         let (u0, u1) = (units * t / nt, units * (t + 1) / nt);
         for pc in (0..k).step_by(kc_max) {
             let kc = kc_max.min(k - pc);
             for u in u0..u1 {
-                let (q, ai) = (u / mp, u % mp);
+                let (q, ai) = if a_major {
+                    (u % np, u / np)
+                } else {
+                    (u / mp, u % mp)
+                };
                 let j0 = q * nr;
                 let cols = nr.min(n - j0);
                 let nv = panel_width(cols, nr, w) / w;
                 let i = ai * mr;
                 let tail = Tail {
                     load_c: pc > 0,
-                    ep: if pc + kc == k { Some(&none) } else { None },
+                    ep: if pc + kc == k { Some(ep) } else { None },
                     i0: i,
                     j0,
                 };
@@ -494,9 +527,14 @@ pub(crate) fn run_packed_b(
     } else {
         (0..nt).into_par_iter().for_each(task);
     }
-    BBUF.set(abuf);
 }
 
 fn b_panels(b: &PackedB) -> &[f32] {
     b.data()
+}
+
+#[inline(always)]
+fn copy_fixed<const N: usize>(dst: &mut [f32], src: &[f32]) {
+    let v: [f32; N] = src[..N].try_into().expect("N floats");
+    dst[..N].copy_from_slice(&v);
 }

@@ -6,6 +6,7 @@
 //! C[i, j] = epilogue( sum_p A[i, p] * B[p, j] )     i < m, j < n, p < k
 //! epilogue(x) = act(x + bias[i] + residual[i, j])   (residual_after_act == false)
 //!             = act(x + bias[i]) + residual[i, j]   (residual_after_act == true)
+//! (plus `col_bias[j]` beside `bias[i]` where a product's columns are its channels)
 //! ```
 //!
 //! All matrices are row-major with explicit leading dimensions (`lda >= k`, `ldb >= n`,
@@ -79,6 +80,9 @@ impl Act {
 pub struct Epilogue<'a> {
     /// One value per row of C (per output channel), length `m`.
     pub bias: Option<&'a [f32]>,
+    /// One value per column of C, length `n` (for products whose columns are the output
+    /// channels: pixels-as-rows convolutions, a transposed Detect head). Added with `bias`.
+    pub col_bias: Option<&'a [f32]>,
     pub act: Act,
     /// Residual matrix `[m, n]` with its leading dimension.
     pub residual: Option<(&'a [f32], usize)>,
@@ -92,6 +96,9 @@ impl Epilogue<'_> {
     pub fn apply(&self, i: usize, j: usize, mut x: f32) -> f32 {
         if let Some(b) = self.bias {
             x += b[i];
+        }
+        if let Some(b) = self.col_bias {
+            x += b[j];
         }
         let r = self.residual.map(|(r, ld)| r[i * ld + j]);
         match (r, self.residual_after_act) {
@@ -236,14 +243,14 @@ pub struct GatherA<'a> {
     pub col_offs: &'a [usize],
 }
 
-/// `C = A * B` (plain store, no epilogue) for a gathered `A` ([`GatherA`], `m =
-/// row_offs.len()`, `k = col_offs.len() = b.k()`) and a pre-packed `B`, with B's family. A
-/// is packed per call (it is small: the products this serves have few rows).
+/// `C = epilogue(A * B)` for a gathered `A` ([`GatherA`], `m = row_offs.len()`,
+/// `k = col_offs.len() = b.k()`) and a pre-packed `B`, with B's family. A is packed per
+/// call into a per-thread buffer (it is small: the products this serves have few rows).
 ///
 /// # Panics
-/// If an offset pair reaches past `a.data`, `k` disagrees or C is too short (a programming
-/// error).
-pub fn sgemm_gather_a_packed_b(a: &GatherA, b: &PackedB, c: &mut [f32], ldc: usize) {
+/// If an offset pair reaches past `a.data`, `k` disagrees, or C / the epilogue are too
+/// short (a programming error).
+pub fn sgemm_gather_a_packed_b(a: &GatherA, b: &PackedB, c: &mut [f32], ldc: usize, ep: &Epilogue) {
     let m = a.row_offs.len();
     assert_eq!(
         a.col_offs.len(),
@@ -252,25 +259,115 @@ pub fn sgemm_gather_a_packed_b(a: &GatherA, b: &PackedB, c: &mut [f32], ldc: usi
         a.col_offs.len(),
         b.k
     );
-    check_mat("C", m, b.n, c.len(), ldc);
-    if m == 0 || b.n == 0 {
-        return;
+    check_gather(a);
+    thread_local! {
+        static GBUF: std::cell::Cell<ABuf> = std::cell::Cell::new(ABuf::default());
     }
-    if b.k == 0 {
-        for i in 0..m {
-            c[i * ldc..i * ldc + b.n].fill(0.0);
-        }
+    let kern = dispatch::kernels(b.family).expect("PackedB is only built for supported families");
+    let mut buf = GBUF.take();
+    gemm::pack_gather_a(a, kern.mr, &mut buf);
+    packed_a_b(
+        kern,
+        &buf.as_slice()[..m.div_ceil(kern.mr) * kern.mr * b.k],
+        m,
+        b,
+        c,
+        ldc,
+        ep,
+    );
+    GBUF.set(buf);
+}
+
+fn check_gather(a: &GatherA) {
+    if a.row_offs.is_empty() || a.col_offs.is_empty() {
         return;
     }
     let far = a.row_offs.iter().max().copied().unwrap_or(0)
         + a.col_offs.iter().max().copied().unwrap_or(0);
     assert!(
         far < a.data.len(),
-        "sgemm_gather_a_packed_b: offset {far} past {} floats of A's data",
+        "GatherA: offset {far} past {} floats of data",
         a.data.len()
     );
+}
+
+impl PackedA {
+    /// Re-pack this buffer from a gathered `A` (reusing the allocation; the family stays).
+    ///
+    /// # Panics
+    /// If an offset pair reaches past `a.data` (a programming error).
+    pub fn repack_gather(&mut self, a: &GatherA) {
+        check_gather(a);
+        let (mr, _) = self.family.tile();
+        gemm::pack_gather_a(a, mr, &mut self.data);
+        self.m = a.row_offs.len();
+        self.k = a.col_offs.len();
+    }
+
+    /// Pack a gathered `A` ([`GatherA`]) for the process's family: e.g. the transposed
+    /// im2col matrix of a convolution, or the transposed input of a 1x1 layer, gathered
+    /// straight from the image.
+    ///
+    /// # Panics
+    /// If an offset pair reaches past `a.data` (a programming error).
+    pub fn from_gather(a: &GatherA) -> PackedA {
+        check_gather(a);
+        let family = family();
+        let (mr, _) = family.tile();
+        let mut data = ABuf::default();
+        gemm::pack_gather_a(a, mr, &mut data);
+        PackedA {
+            m: a.row_offs.len(),
+            k: a.col_offs.len(),
+            family,
+            data,
+        }
+    }
+}
+
+/// `C = epilogue(A * B)` for a pre-packed `A` and a pre-packed `B` (`a.k() == b.k()`,
+/// same family).
+///
+/// # Panics
+/// If the depths or families disagree, or C / the epilogue are too short (a programming
+/// error).
+pub fn sgemm_packed_a_b(a: &PackedA, b: &PackedB, c: &mut [f32], ldc: usize, ep: &Epilogue) {
+    assert_eq!(
+        a.k, b.k,
+        "sgemm_packed_a_b: A has {} columns, B {} rows",
+        a.k, b.k
+    );
+    assert_eq!(
+        a.family, b.family,
+        "sgemm_packed_a_b: A and B packed for different families"
+    );
     let kern = dispatch::kernels(b.family).expect("PackedB is only built for supported families");
-    gemm::run_packed_b(kern, a, b, c.as_mut_ptr(), ldc);
+    packed_a_b(kern, a.data.as_slice(), a.m, b, c, ldc, ep)
+}
+
+fn packed_a_b(
+    kern: &dispatch::Kernels,
+    apk: &[f32],
+    m: usize,
+    b: &PackedB,
+    c: &mut [f32],
+    ldc: usize,
+    ep: &Epilogue,
+) {
+    check_mat("C", m, b.n, c.len(), ldc);
+    check_ep(m, b.n, ep);
+    if m == 0 || b.n == 0 {
+        return;
+    }
+    if b.k == 0 {
+        for i in 0..m {
+            for j in 0..b.n {
+                c[i * ldc + j] = ep.apply(i, j, 0.0);
+            }
+        }
+        return;
+    }
+    gemm::run_packed_b(kern, apk, m, b, c.as_mut_ptr(), ldc, ep);
 }
 
 /// `C = A * B` for `A` given transposed (`A[i, p] = at[p * ldat + i]`, `i < m`) and a
@@ -294,7 +391,7 @@ pub fn sgemm_at_packed_b(
         row_offs: &rows,
         col_offs: &cols,
     };
-    sgemm_gather_a_packed_b(&a, b, c, ldc)
+    sgemm_gather_a_packed_b(&a, b, c, ldc, &Epilogue::default())
 }
 
 /// A B operand whose rows are read in place, for [`sgemm_packed_rows`]: `B` has
@@ -429,6 +526,13 @@ fn check_ep(m: usize, n: usize, ep: &Epilogue) {
         assert!(
             b.len() >= m,
             "sgemm: bias has {} values for {m} rows",
+            b.len()
+        );
+    }
+    if let Some(b) = ep.col_bias {
+        assert!(
+            b.len() >= n,
+            "sgemm: column bias has {} values for {n} columns",
             b.len()
         );
     }

@@ -291,6 +291,9 @@ pub(crate) unsafe fn epilogue_vec<S: Simd>(
         if let Some(b) = ep.bias {
             x = S::add(x, S::splat(*b.get_unchecked(i)));
         }
+        if let Some(b) = ep.col_bias {
+            x = S::add(x, load_n::<S>(b.as_ptr().add(j), nl));
+        }
         match ep.residual {
             Some((r, ld)) => {
                 let rv = load_n::<S>(r.as_ptr().add(i * ld + j), nl);

@@ -122,6 +122,7 @@ fn check(family: Family, path: Path, m: usize, n: usize, k: usize, e: EpCase, se
     let res = rand_vec(&mut rng, m * ldr);
     let ep = Epilogue {
         bias: e.bias.then_some(&bias[..]),
+        col_bias: None,
         act: e.act,
         residual: e.residual.then_some((&res[..], ldr)),
         residual_after_act: e.after,
@@ -432,6 +433,7 @@ fn epilogue_row_every_family() {
         for (s, e) in EPS.iter().enumerate() {
             let ep = Epilogue {
                 bias: e.bias.then_some(&bias[..]),
+                col_bias: None,
                 act: e.act,
                 residual: e.residual.then_some((&res[..], ld)),
                 residual_after_act: e.after,
@@ -488,22 +490,40 @@ fn transposed_a_packed_b_every_family() {
                             let b: Vec<f32> =
                                 (0..k * n).map(|x| w[(x % n) * (k + 1) + x / n]).collect();
                             let ldc = n + 2;
+                            let cb = rand_vec(&mut rng, n);
+                            // Plain store, and a column bias with sigmoid through the
+                            // gathered / pre-packed A entries.
+                            let with_ep = seed % 2 == 0;
+                            let ep = if with_ep {
+                                Epilogue {
+                                    col_bias: Some(&cb),
+                                    act: Act::Sigmoid,
+                                    ..Default::default()
+                                }
+                            } else {
+                                Epilogue::default()
+                            };
                             let mut want = vec![PAD; m * ldc];
-                            sgemm_reference(
-                                m,
-                                n,
-                                k,
-                                &a,
-                                k,
-                                &b,
-                                n,
-                                &mut want,
-                                ldc,
-                                &Epilogue::default(),
-                            );
+                            sgemm_reference(m, n, k, &a, k, &b, n, &mut want, ldc, &ep);
                             let pb = PackedB::from_transposed_for(f, n, k, &w, k + 1);
                             let mut got = vec![PAD; m * ldc];
-                            sgemm_at_packed_b(m, &at, ldat, &pb, &mut got, ldc);
+                            if with_ep {
+                                let rows: Vec<usize> = (0..m).collect();
+                                let cols: Vec<usize> = (0..k).map(|p| p * ldat).collect();
+                                let ga = GatherA {
+                                    data: &at,
+                                    row_offs: &rows,
+                                    col_offs: &cols,
+                                };
+                                if f == family() {
+                                    let pa = PackedA::from_gather(&ga);
+                                    sgemm_packed_a_b(&pa, &pb, &mut got, ldc, &ep);
+                                } else {
+                                    sgemm_gather_a_packed_b(&ga, &pb, &mut got, ldc, &ep);
+                                }
+                            } else {
+                                sgemm_at_packed_b(m, &at, ldat, &pb, &mut got, ldc);
+                            }
                             for i in 0..m {
                                 for j in 0..ldc {
                                     let (g, wv) = (got[i * ldc + j], want[i * ldc + j]);
@@ -511,8 +531,10 @@ fn transposed_a_packed_b_every_family() {
                                         assert_eq!(g, PAD, "{f}: padding overwritten");
                                         continue;
                                     }
-                                    let s: f32 =
-                                        (0..k).map(|p| (a[i * k + p] * b[p * n + j]).abs()).sum();
+                                    let s: f32 = (0..k)
+                                        .map(|p| (a[i * k + p] * b[p * n + j]).abs())
+                                        .sum::<f32>()
+                                        + cb[j].abs();
                                     assert!(
                                         (g - wv).abs() <= TOL * (s + 1.0),
                                         "{f} m={m} n={n} k={k}: C[{i},{j}] {g} vs {wv}"

@@ -304,6 +304,14 @@ impl Conv2d {
         self.algo
     }
 
+    /// `W^T` packed for [`ConvAlgo::Im2colT`] (built at first use).
+    fn small_wt(&self) -> &kernels::PackedB {
+        let g = &self.geom;
+        self.wt.get_or_init(|| {
+            kernels::PackedB::from_transposed(g.out_c, g.k(), &self.packed.unpack(), g.k())
+        })
+    }
+
     /// Read `weight` `[out_c, in_c, k.0, k.1]` and optional `bias` from scope `s`.
     pub fn load(
         s: &Scope,
@@ -424,6 +432,38 @@ impl Conv2d {
         let (ihw, ohw) = (h * w, oh * ow);
         let in_sz = g.in_c * ihw;
         let out_sz = g.out_c * ohw;
+        // Small maps of a batch run as one product (all images' pixels as its rows).
+        if n > 1
+            && self.auto
+            && ConvAlgo::pick(self.algo, oh, ow, self.packed.family().lanes()) == ConvAlgo::Im2colT
+        {
+            let ep = Epilogue {
+                bias: self.bias.as_deref(),
+                col_bias: None,
+                act,
+                residual: residual.map(|r| (r.data(), ohw)),
+                residual_after_act,
+            };
+            let _span = crate::nn::profile::span(|| {
+                format!(
+                    "conv {}x{}s{} {:>4}->{:<4} @{}x{} im2col_t (batch)",
+                    g.kh, g.kw, g.sh, g.in_c, g.out_c, h, w
+                )
+            });
+            conv::im2col_t::forward_batch(
+                g,
+                self.small_wt(),
+                x.data(),
+                n,
+                h,
+                w,
+                oh,
+                ow,
+                out.data_mut(),
+                &ep,
+            );
+            return Ok(());
+        }
         for b in 0..n {
             let xb = &x.data()[b * in_sz..(b + 1) * in_sz];
             let ob = &mut out.data_mut()[b * out_sz..(b + 1) * out_sz];
@@ -520,10 +560,7 @@ impl Conv2d {
                 conv::direct_nchw::forward(g, &self.packed, xb, h, w, oh, ow, ob, &ep)
             }
             (ConvAlgo::Im2colT, _) => {
-                let wt = self.wt.get_or_init(|| {
-                    kernels::PackedB::from_transposed(g.out_c, g.k(), &self.packed.unpack(), g.k())
-                });
-                conv::im2col_t::forward(g, wt, xb, h, w, oh, ow, ob, &ep)
+                conv::im2col_t::forward(g, self.small_wt(), xb, h, w, oh, ow, ob, &ep)
             }
             (ConvAlgo::Im2col, _) if g.sh == 1 && g.sw == 1 => {
                 let src = conv::im2col::Im2colSource {
@@ -801,10 +838,15 @@ mod tests {
                 (p, p),
             )
             .unwrap();
+            // Every algorithm forced, and the automatic choice (which runs small maps of a
+            // batch as one product).
+            let mut convs: Vec<(String, Conv2d)> = vec![("auto".into(), conv0.clone())];
             for algo in ConvAlgo::ALL {
-                let Ok(conv) = conv0.clone().with_algo(algo) else {
-                    continue;
-                };
+                if let Ok(c) = conv0.clone().with_algo(algo) {
+                    convs.push((algo.name().into(), c));
+                }
+            }
+            for (algo, conv) in convs {
                 let (oh, ow) = conv.out_hw(h, w).unwrap();
                 let mut want = vec![0.0; 2 * co * oh * ow];
                 conv2d_reference(&g, x.data(), 2, h, w, &wt, Some(&bias), &mut want);

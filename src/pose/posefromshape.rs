@@ -24,7 +24,7 @@ use crate::{Error, Result};
 use image::RgbImage;
 
 /// Views per pass of the shared view encoder (see [`PoseFromShape::shape_features_from_tensor`]).
-pub const VIEW_BATCH: usize = 2;
+pub const VIEW_BATCH: usize = 6;
 
 /// Shape representation the checkpoint was trained with.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
@@ -370,10 +370,11 @@ impl PoseFromShape {
         let per = c * h * w;
         let f = net.out_features();
         let mut data = Vec::with_capacity(k * f);
-        // The views go through the shared encoder VIEW_BATCH at a time: on this engine (one
-        // GEMM per image per layer) small batches keep the activations cache-resident and
-        // run faster than one N=12 batch (measured 291 ms for 6 x N=2 vs 401 ms for 1 x N=12,
-        // ResNet-18 at 224x224, 2 threads). Results are identical either way.
+        // The views go through the shared encoder VIEW_BATCH at a time: the small maps of
+        // layer4 (7x7) then run as one product over all views' pixels (`Im2colT`), while
+        // the large early activations of a batch of 6 still mostly stay in cache
+        // (measured, 12 views, 2 threads: 129 ms one by one, 125 ms in pairs, 112 ms in
+        // sixes, 110 ms all 12 at once at twice the activation memory of 6).
         for start in (0..k).step_by(VIEW_BATCH) {
             let n = VIEW_BATCH.min(k - start);
             ws.chunk.resize(&[n, c, h, w]);

@@ -32,16 +32,43 @@ pub fn forward(
     out: &mut [f32],
     ep: &Epilogue,
 ) {
+    forward_batch(g, wt, x, 1, h, w, oh, ow, out, ep)
+}
+
+/// `n` images at once (`x` `[n, in_c, h, w]`, `out` `[n, out_c, oh, ow]`, a residual in
+/// `ep` laid out like `out`): one product whose rows are the pixels of every image.
+#[allow(clippy::too_many_arguments)]
+pub fn forward_batch(
+    g: &ConvGeom,
+    wt: &PackedB,
+    x: &[f32],
+    n: usize,
+    h: usize,
+    w: usize,
+    oh: usize,
+    ow: usize,
+    out: &mut [f32],
+    ep: &Epilogue,
+) {
     let (pix, oc) = (oh * ow, g.out_c);
     let pp = PhasePlanes::new(g, oh, ow);
+    let plen = pp.len(g);
     let mut taps = Vec::with_capacity(g.k());
     offsets(g, pp, &mut taps);
-    let pixels: Vec<usize> = (0..pix).map(|j| (j / ow) * pp.wq + j % ow).collect();
-    with_scratch(pp.len(g) + pix * oc, |buf| {
-        let (padded, ct) = buf.split_at_mut(pp.len(g));
+    let pixels: Vec<usize> = (0..n * pix)
+        .map(|r| {
+            let (b, j) = (r / pix, r % pix);
+            b * plen + (j / ow) * pp.wq + j % ow
+        })
+        .collect();
+    let isz = g.in_c * h * w;
+    with_scratch(n * plen + n * pix * oc, |buf| {
+        let (padded, ct) = buf.split_at_mut(n * plen);
         {
             let _s = crate::nn::profile::span(|| "  im2col_t: pad".into());
-            pad_image(g, x, h, w, pp, padded);
+            for (b, pb) in padded.chunks_exact_mut(plen).enumerate() {
+                pad_image(g, &x[b * isz..(b + 1) * isz], h, w, pp, pb);
+            }
         }
         {
             let _s = crate::nn::profile::span(|| "  im2col_t: gemm".into());
@@ -54,22 +81,26 @@ pub fn forward(
         }
         let _s = crate::nn::profile::span(|| "  im2col_t: transpose + epilogue".into());
         let ct = &*ct;
-        // Transpose with the epilogue, output channel by output channel.
-        let one = |(o, dst): (usize, &mut [f32])| {
+        // Transpose with the epilogue, (image, output channel) by (image, output channel):
+        // C^T row `b*pix + j` holds pixel j of image b.
+        let one = |(bo, dst): (usize, &mut [f32])| {
+            let (b, o) = (bo / oc, bo % oc);
+            let bep = Epilogue {
+                residual: ep.residual.map(|(r, ld)| (&r[b * oc * ld..], ld)),
+                ..*ep
+            };
             with_small_scratch(pix, |row| {
                 for (j, r) in row.iter_mut().enumerate() {
-                    *r = ct[j * oc + o];
+                    *r = ct[(b * pix + j) * oc + o];
                 }
-                kernels::epilogue_row(dst, row, o, 0, ep);
+                kernels::epilogue_row(dst, row, o, 0, &bep);
             })
         };
-        if oc * pix >= 1 << 14 && rayon::current_num_threads() > 1 {
-            out[..oc * pix]
-                .par_chunks_mut(pix)
-                .enumerate()
-                .for_each(one);
+        let total = n * oc * pix;
+        if total >= 1 << 14 && rayon::current_num_threads() > 1 {
+            out[..total].par_chunks_mut(pix).enumerate().for_each(one);
         } else {
-            out[..oc * pix].chunks_mut(pix).enumerate().for_each(one);
+            out[..total].chunks_mut(pix).enumerate().for_each(one);
         }
     });
 }

@@ -54,6 +54,10 @@ def run(ctx, threads):
         export_yolov5.save_safetensors(st, tensors, meta)
         ours.update(ctx.ours(["yolo", "--weights", st, *sz_args], threads))
     ours.update(ctx.ours(["yolo", "--config", "s", *sz_args], threads))
+    # The memory target (yolov5s at 640): our default policy and --low-memory (one packed
+    # weight copy, no Winograd), each in its own process so peak RSS is its own.
+    lowmem = ctx.ours(["yolo", "--config", "s", "--imgsz", "640x640", "--low-memory"], threads)
+    fast = ctx.ours(["yolo", "--config", "s", "--imgsz", "640x640"], threads)
 
     models = _torch_models()
     rows = []
@@ -79,5 +83,11 @@ def run(ctx, threads):
                    "onnxruntime": t_ort}
             if name == "yolov5s":
                 row["note"] = "random weights (no checkpoint)"
+                if (h, w) == (640, 640):
+                    f = fast.get(case, {})
+                    lm = lowmem.get(case, {})
+                    if f.get("peak_rss_mb") and lm.get("peak_rss_mb"):
+                        row["note"] += (f"; peak RSS {f['peak_rss_mb']:.1f} MB, with --low-memory "
+                                        f"{lm['median_ms']:.1f} ms and {lm['peak_rss_mb']:.1f} MB")
             rows.append(row)
     return rows

@@ -139,15 +139,14 @@ impl ConvAlgo {
     }
 
     /// The algorithm an automatically configured layer (load-time choice `chosen`) runs for
-    /// an `oh x ow` output, with `lanes` floats per vector of the kernel family: Winograd
-    /// needs at least [`WINOGRAD_MIN_TILES`] tiles (else reading its 4x larger weights
-    /// costs more than the multiplies saved); the direct GEMM tiles each output row on its
-    /// own, so for rows that fill less than 3/4 of their vectors (20 columns in two 16-lane
-    /// vectors, a 7x7 map) the packed implicit im2col is faster. Measured per layer with
-    /// `twinchange bench conv --algo ...`. Outputs of at most [`SMALL_IMAGE_PIXELS`]
-    /// pixels run [`ConvAlgo::Im2colT`].
+    /// an `oh x ow` output, with `lanes` floats per vector of the kernel family: outputs of
+    /// at most [`SMALL_IMAGE_PIXELS`] pixels run [`ConvAlgo::Im2colT`]; Winograd needs at
+    /// least [`WINOGRAD_MIN_TILES`] tiles (else reading its 4x larger weights costs more than
+    /// the multiplies saved) and falls back to the direct GEMM, which handles rows narrower
+    /// than their vectors itself (see `conv::direct_nchw`). Measured per layer with
+    /// `twinchange bench conv --algo ...`.
     pub fn pick(chosen: ConvAlgo, oh: usize, ow: usize, lanes: usize) -> ConvAlgo {
-        let row_fill = ow as f64 / (ow.div_ceil(lanes) * lanes) as f64;
+        let _ = lanes;
         if oh * ow <= SMALL_IMAGE_PIXELS {
             return ConvAlgo::Im2colT;
         }
@@ -155,7 +154,6 @@ impl ConvAlgo {
             ConvAlgo::WinogradF43 if oh.div_ceil(4) * ow.div_ceil(4) >= WINOGRAD_MIN_TILES => {
                 ConvAlgo::WinogradF43
             }
-            ConvAlgo::WinogradF43 | ConvAlgo::Direct if row_fill < 0.75 => ConvAlgo::Im2col,
             ConvAlgo::WinogradF43 => ConvAlgo::Direct,
             a => a,
         }

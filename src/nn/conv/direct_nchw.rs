@@ -14,7 +14,7 @@
 
 use super::ConvGeom;
 use crate::nn::kernels::{self, Epilogue, PackedA, RowsB};
-use crate::nn::layers::with_scratch;
+use crate::nn::layers::{with_scratch, with_small_scratch};
 use rayon::prelude::*;
 
 /// Geometry of the padded phase planes for an `h x w` input with output `oh x ow`.
@@ -259,6 +259,10 @@ pub fn forward(
     let want = full.len(g).div_ceil(BAND_FLOATS).max(2 * threads);
     let bands = want.div_ceil(threads).saturating_mul(threads).clamp(1, oh);
     let ohw = oh * ow;
+    // Output rows that fill less than 3/4 of their vectors (20 columns in two 16-lane
+    // vectors) are multiplied as padded rows joined end to end (see below).
+    let lanes = a.family().lanes();
+    let wide = (ow as f64) < 0.75 * (ow.div_ceil(lanes) * lanes) as f64 && oh > 1;
     let dst = SendPtr(out.as_mut_ptr());
     let band = |bi: usize| {
         let (y0, y1) = (oh * bi / bands, oh * (bi + 1) / bands);
@@ -277,6 +281,45 @@ pub fn forward(
                 pad_band(g, x, h, w, y0, pp, buf);
             }
             let _s = crate::nn::profile::span(|| "  direct: gemm".into());
+            if wide {
+                // Rows narrower than their vectors: multiply whole padded rows as one long
+                // row (tiles cross output rows; the `wq - ow` columns per row in between are
+                // computed and dropped), into a staging block, then the epilogue while
+                // copying each output row out.
+                let rows = y1 - y0;
+                let cols = (rows - 1) * pp.wq + ow;
+                let b = RowsB {
+                    data: buf,
+                    offs: &offs,
+                    rows: 1,
+                    cols,
+                    row_stride: cols,
+                };
+                with_small_scratch(g.out_c * cols, |stage| {
+                    // SAFETY: `stage` holds out_c x cols floats, this thread's own.
+                    unsafe {
+                        kernels::sgemm_packed_rows_serial(
+                            a,
+                            &b,
+                            stage.as_mut_ptr(),
+                            cols,
+                            &Epilogue::default(),
+                        )
+                    };
+                    for o in 0..g.out_c {
+                        for r in 0..rows {
+                            let j0 = (y0 + r) * ow;
+                            // SAFETY: row o, columns j0 .. j0 + ow of `out` belong to this band.
+                            let dst = unsafe {
+                                std::slice::from_raw_parts_mut(dst.get().add(o * ohw + j0), ow)
+                            };
+                            let src = &stage[o * cols + r * pp.wq..o * cols + r * pp.wq + ow];
+                            kernels::epilogue_row(dst, src, o, j0, ep);
+                        }
+                    }
+                });
+                return;
+            }
             let b = RowsB {
                 data: buf,
                 offs: &offs,

@@ -775,19 +775,13 @@ impl YoloModel {
         let mut arena = 0usize;
         for &r in &order {
             let need = size(r);
-            let mut busy: Vec<(usize, usize)> = placed
-                .iter()
-                .filter(|&&p| first[p] <= last[r] && first[r] <= last[p])
-                .map(|&p| (base[p], base[p] + size(p)))
-                .collect();
-            busy.sort_unstable();
-            let mut o = 0usize;
-            for (s, e) in busy {
-                if o + need <= s {
-                    break;
-                }
-                o = o.max(e.div_ceil(16) * 16);
-            }
+            let o = lowest_free(
+                placed
+                    .iter()
+                    .filter(|&&p| first[p] <= last[r] && first[r] <= last[p])
+                    .map(|&p| (base[p], base[p] + size(p))),
+                need,
+            );
             base[r] = o;
             slot_of[r] = 0;
             arena = arena.max(o + need);
@@ -801,22 +795,13 @@ impl YoloModel {
                 .iter()
                 .map(|&v| self.detect.na * shapes[v].1 * shapes[v].2)
                 .sum::<usize>();
-        let out_off = {
-            let mut busy: Vec<(usize, usize)> = placed
+        let out_off = lowest_free(
+            placed
                 .iter()
                 .filter(|&&p| last[p] >= end)
-                .map(|&p| (base[p], base[p] + size(p)))
-                .collect();
-            busy.sort_unstable();
-            let mut o = 0usize;
-            for (s, e) in busy {
-                if o + out_len <= s {
-                    break;
-                }
-                o = o.max(e.div_ceil(16) * 16);
-            }
-            o
-        };
+                .map(|&p| (base[p], base[p] + size(p))),
+            out_len,
+        );
         arena = arena.max(out_off + out_len);
         let slot_len = vec![arena];
         let mut loc = vec![None; nv];
@@ -1016,6 +1001,21 @@ impl YoloModel {
         4 * (self.slots.iter().map(Vec::len).sum::<usize>() + self.scratch.len())
             + self.head_a.as_ref().map_or(0, |a| a.bytes())
     }
+}
+
+/// The lowest 64-byte aligned float offset where `need` floats overlap none of the `busy`
+/// ranges `[start, end)`.
+fn lowest_free(busy: impl Iterator<Item = (usize, usize)>, need: usize) -> usize {
+    let mut busy: Vec<(usize, usize)> = busy.collect();
+    busy.sort_unstable();
+    let mut o = 0usize;
+    for (s, e) in busy {
+        if o + need <= s {
+            break;
+        }
+        o = o.max(e.div_ceil(16) * 16);
+    }
+    o
 }
 
 /// Run one op on the planned buffers. Source and destination regions never overlap (a

@@ -13,6 +13,7 @@
 //! itself (no copy).
 
 use super::ConvGeom;
+use crate::nn::SendPtr;
 use crate::nn::kernels::{self, Epilogue, PackedA, RowsB};
 use crate::nn::layers::{with_scratch, with_small_scratch};
 use rayon::prelude::*;
@@ -57,19 +58,6 @@ pub fn offsets(g: &ConvGeom, pp: PhasePlanes, out: &mut Vec<usize>) {
                 out.push(ph * plane + (ky / g.sh) * pp.wq + kx / g.sw);
             }
         }
-    }
-}
-
-#[derive(Clone, Copy)]
-struct SendPtr(*mut f32);
-// SAFETY: bands write disjoint column ranges of the output through it (see `forward`).
-unsafe impl Send for SendPtr {}
-unsafe impl Sync for SendPtr {}
-
-impl SendPtr {
-    #[inline(always)]
-    fn get(self) -> *mut f32 {
-        self.0
     }
 }
 
@@ -311,7 +299,7 @@ pub fn forward(
                             let j0 = (y0 + r) * ow;
                             // SAFETY: row o, columns j0 .. j0 + ow of `out` belong to this band.
                             let dst = unsafe {
-                                std::slice::from_raw_parts_mut(dst.get().add(o * ohw + j0), ow)
+                                std::slice::from_raw_parts_mut(dst.ptr().add(o * ohw + j0), ow)
                             };
                             let src = &stage[o * cols + r * pp.wq..o * cols + r * pp.wq + ow];
                             kernels::epilogue_row(dst, src, o, j0, ep);
@@ -333,7 +321,7 @@ pub fn forward(
             };
             // SAFETY: band `bi` writes columns y0*ow .. y1*ow of every row of `out`
             // (`[out_c, oh*ow]`), disjoint from every other band.
-            unsafe { kernels::sgemm_packed_rows_serial(a, &b, dst.get().add(y0 * ow), ohw, &bep) };
+            unsafe { kernels::sgemm_packed_rows_serial(a, &b, dst.ptr().add(y0 * ow), ohw, &bep) };
         });
     };
     assert!(out.len() >= g.out_c * ohw, "direct conv: output too small");

@@ -15,6 +15,7 @@ use super::dispatch::Kernels;
 use super::pack::{ABuf, BIn, gather_b, pack_b, panel_width};
 use super::simd::Tail;
 use super::{Epilogue, PackedA, PackedB};
+use crate::nn::SendPtr;
 use rayon::prelude::*;
 use std::cell::Cell;
 
@@ -22,19 +23,6 @@ use std::cell::Cell;
 const PARALLEL_MIN_FLOPS: usize = 1 << 21;
 /// Up to this `n`, the packed path uses the GEMV-like panel product instead of packing B.
 pub(crate) const GEMV_MAX_N: usize = 4;
-
-#[derive(Clone, Copy)]
-struct SendPtr(*mut f32);
-// SAFETY: tasks write disjoint parts of C through it (see `run_packed`).
-unsafe impl Send for SendPtr {}
-unsafe impl Sync for SendPtr {}
-
-impl SendPtr {
-    #[inline(always)]
-    fn ptr(self) -> *mut f32 {
-        self.0
-    }
-}
 
 // Per-thread scratch, taken out while in use (so a nested call on the same thread, e.g. a
 // rayon steal while waiting, simply gets a fresh buffer) and put back for the next call.

@@ -103,16 +103,7 @@ pub(crate) unsafe fn micro<S: Simd, const MR: usize, const NV: usize>(
         let mut a = a;
         let mut b = b;
         for _ in 0..kc {
-            let mut bv = [S::zero(); NV];
-            for (v, x) in bv.iter_mut().enumerate() {
-                *x = S::load(b.add(v * S::W));
-            }
-            for (r, accr) in acc.iter_mut().enumerate() {
-                let ar = S::splat(*a.add(r));
-                for v in 0..NV {
-                    accr[v] = S::fma(ar, bv[v], accr[v]);
-                }
-            }
+            rank1::<S, MR, NV>(&mut acc, a, load_b::<S, NV>(b));
             a = a.add(MR);
             b = b.add(bs);
         }
@@ -161,16 +152,7 @@ pub(crate) unsafe fn micro_rows<S: Simd, const MR: usize, const NV: usize>(
                 for v in 0..NV {
                     S::prefetch(bp.add((NV + v) * S::W));
                 }
-                let mut bv = [S::zero(); NV];
-                for (v, x) in bv.iter_mut().enumerate() {
-                    *x = S::load(bp.add(v * S::W));
-                }
-                for (r, accr) in acc.iter_mut().enumerate() {
-                    let ar = S::splat(*a.add(r));
-                    for v in 0..NV {
-                        accr[v] = S::fma(ar, bv[v], accr[v]);
-                    }
-                }
+                rank1::<S, MR, NV>(&mut acc, a, load_b::<S, NV>(bp));
                 a = a.add(MR);
             }
         } else {
@@ -182,16 +164,40 @@ pub(crate) unsafe fn micro_rows<S: Simd, const MR: usize, const NV: usize>(
                     *x = S::load(bp.add(v * S::W));
                 }
                 bv[NV - 1] = S::load_part(bp.add((NV - 1) * S::W), last);
-                for (r, accr) in acc.iter_mut().enumerate() {
-                    let ar = S::splat(*a.add(r));
-                    for v in 0..NV {
-                        accr[v] = S::fma(ar, bv[v], accr[v]);
-                    }
-                }
+                rank1::<S, MR, NV>(&mut acc, a, bv);
                 a = a.add(MR);
             }
         }
         store_tile::<S, MR, NV>(&acc, c, ldc, rows, cols, tail);
+    }
+}
+
+/// Load one row of a B panel: `NV` vectors at `b`.
+#[inline(always)]
+unsafe fn load_b<S: Simd, const NV: usize>(b: *const f32) -> [S::V; NV] {
+    unsafe {
+        let mut bv = [S::zero(); NV];
+        for (v, x) in bv.iter_mut().enumerate() {
+            *x = S::load(b.add(v * S::W));
+        }
+        bv
+    }
+}
+
+/// One step of the K loop: `acc[r] += A[r] * bv` for the `MR` values of A at `a`.
+#[inline(always)]
+unsafe fn rank1<S: Simd, const MR: usize, const NV: usize>(
+    acc: &mut [[S::V; NV]; MR],
+    a: *const f32,
+    bv: [S::V; NV],
+) {
+    unsafe {
+        for (r, accr) in acc.iter_mut().enumerate() {
+            let ar = S::splat(*a.add(r));
+            for v in 0..NV {
+                accr[v] = S::fma(ar, bv[v], accr[v]);
+            }
+        }
     }
 }
 

@@ -204,7 +204,8 @@ fn animation_ground_truth_matches_rendered_masks() {
     assert!((t6[0] - (-1.5 + 3.0 * 2.0 / 5.0)).abs() < 1e-5);
     // Slerp: at frame 9 the rotation is 90 degrees about Z.
     let q9 = read.per_frame[9].objects[0].quaternion;
-    assert!((q9[0] - 0.7071068).abs() < 1e-5 && (q9[3] - 0.7071068).abs() < 1e-5);
+    let h = std::f32::consts::FRAC_1_SQRT_2;
+    assert!((q9[0] - h).abs() < 1e-5 && (q9[3] - h).abs() < 1e-5);
     // Depth frames exist and are 16-bit.
     let d = image::open(out.join("depth000000.png")).unwrap();
     assert_eq!(d.color(), image::ColorType::L16);

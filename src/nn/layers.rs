@@ -1,6 +1,6 @@
 //! Layers with weights: [`Conv2d`] and [`Linear`], with eval-mode BatchNorm folded in at
 //! load time. Weights are packed once for the GEMM; `forward` reuses the output buffer and
-//! a per-thread scratch, so after the first run no call allocates.
+//! a per-thread scratch, so after the first run a call allocates only small index tables.
 
 use super::conv::{self, ConvGeom};
 use super::kernels::{self, Act, Epilogue, PackedA};

@@ -139,14 +139,13 @@ impl ConvAlgo {
     }
 
     /// The algorithm an automatically configured layer (load-time choice `chosen`) runs for
-    /// an `oh x ow` output, with `lanes` floats per vector of the kernel family: outputs of
+    /// an `oh x ow` output: outputs of
     /// at most [`SMALL_IMAGE_PIXELS`] pixels run [`ConvAlgo::Im2colT`]; Winograd needs at
     /// least [`WINOGRAD_MIN_TILES`] tiles (else reading its 4x larger weights costs more than
     /// the multiplies saved) and falls back to the direct GEMM, which handles rows narrower
     /// than their vectors itself (see `conv::direct_nchw`). Measured per layer with
     /// `twinchange bench conv --algo ...`.
-    pub fn pick(chosen: ConvAlgo, oh: usize, ow: usize, lanes: usize) -> ConvAlgo {
-        let _ = lanes;
+    pub fn pick(chosen: ConvAlgo, oh: usize, ow: usize) -> ConvAlgo {
         if oh * ow <= SMALL_IMAGE_PIXELS {
             return ConvAlgo::Im2colT;
         }
@@ -431,10 +430,7 @@ impl Conv2d {
         let in_sz = g.in_c * ihw;
         let out_sz = g.out_c * ohw;
         // Small maps of a batch run as one product (all images' pixels as its rows).
-        if n > 1
-            && self.auto
-            && ConvAlgo::pick(self.algo, oh, ow, self.packed.family().lanes()) == ConvAlgo::Im2colT
-        {
+        if n > 1 && self.auto && ConvAlgo::pick(self.algo, oh, ow) == ConvAlgo::Im2colT {
             let ep = Epilogue {
                 bias: self.bias.as_deref(),
                 col_bias: None,
@@ -534,7 +530,7 @@ impl Conv2d {
             residual_after_act,
         };
         let algo = if self.auto {
-            ConvAlgo::pick(self.algo, oh, ow, self.packed.family().lanes())
+            ConvAlgo::pick(self.algo, oh, ow)
         } else {
             self.algo
         };

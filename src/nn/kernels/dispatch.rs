@@ -65,14 +65,9 @@ impl Family {
         }
     }
 
-    /// Floats per vector register.
+    /// Floats per vector register (1 for a family this build or CPU cannot run).
     pub fn lanes(self) -> usize {
-        match self {
-            Family::Scalar => 1,
-            Family::Avx2 => 8,
-            Family::Avx512 => 16,
-            Family::Neon => 4,
-        }
+        kernels(self).map_or(1, |k| k.w)
     }
 
     /// Cache block sizes `(KC, MC, NC)` of the five-loop GEMM for this family.

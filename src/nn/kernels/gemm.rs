@@ -463,7 +463,7 @@ pub(crate) fn run_packed_b(
     // (measured: 512->512 3x3 on 7x7, 0.74 ms at KC = 256, 0.64 ms unblocked, 2 threads).
     let kc_max = 4096;
     let c = SendPtr(c);
-    let bdata = b_panels(b);
+    let bdata = b.data();
     // Work units are (B panel, A panel) pairs, split evenly over the tasks. With few A
     // panels (a 7x7 map) in B-panel order, so that each task streams its part of B (the
     // weights) once and 11 B panels on 2 threads do not split 6/5; with many (a Detect
@@ -515,10 +515,6 @@ pub(crate) fn run_packed_b(
     } else {
         (0..nt).into_par_iter().for_each(task);
     }
-}
-
-fn b_panels(b: &PackedB) -> &[f32] {
-    b.data()
 }
 
 #[inline(always)]

@@ -370,30 +370,6 @@ fn packed_a_b(
     gemm::run_packed_b(kern, apk, m, b, c.as_mut_ptr(), ldc, ep);
 }
 
-/// `C = A * B` for `A` given transposed (`A[i, p] = at[p * ldat + i]`, `i < m`) and a
-/// pre-packed `B`: [`sgemm_gather_a_packed_b`] with plain offsets.
-///
-/// # Panics
-/// As [`sgemm_gather_a_packed_b`].
-pub fn sgemm_at_packed_b(
-    m: usize,
-    at: &[f32],
-    ldat: usize,
-    b: &PackedB,
-    c: &mut [f32],
-    ldc: usize,
-) {
-    check_mat("A^T", b.k, m, at.len(), ldat);
-    let rows: Vec<usize> = (0..m).collect();
-    let cols: Vec<usize> = (0..b.k).map(|p| p * ldat).collect();
-    let a = GatherA {
-        data: at,
-        row_offs: &rows,
-        col_offs: &cols,
-    };
-    sgemm_gather_a_packed_b(&a, b, c, ldc, &Epilogue::default())
-}
-
 /// A B operand whose rows are read in place, for [`sgemm_packed_rows`]: `B` has
 /// `k = offs.len()` rows and `n = rows * cols` columns, and
 /// `B[p, y * cols + x] = data[offs[p] + y * row_stride + x]` (`y < rows`, `x < cols`).

@@ -507,22 +507,19 @@ fn transposed_a_packed_b_every_family() {
                             sgemm_reference(m, n, k, &a, k, &b, n, &mut want, ldc, &ep);
                             let pb = PackedB::from_transposed_for(f, n, k, &w, k + 1);
                             let mut got = vec![PAD; m * ldc];
-                            if with_ep {
-                                let rows: Vec<usize> = (0..m).collect();
-                                let cols: Vec<usize> = (0..k).map(|p| p * ldat).collect();
-                                let ga = GatherA {
-                                    data: &at,
-                                    row_offs: &rows,
-                                    col_offs: &cols,
-                                };
-                                if f == family() {
-                                    let pa = PackedA::from_gather(&ga);
-                                    sgemm_packed_a_b(&pa, &pb, &mut got, ldc, &ep);
-                                } else {
-                                    sgemm_gather_a_packed_b(&ga, &pb, &mut got, ldc, &ep);
-                                }
+                            let rows: Vec<usize> = (0..m).collect();
+                            let cols: Vec<usize> = (0..k).map(|p| p * ldat).collect();
+                            let ga = GatherA {
+                                data: &at,
+                                row_offs: &rows,
+                                col_offs: &cols,
+                            };
+                            // Pre-packed A (the process's family) and per-call gathering.
+                            if with_ep && f == family() {
+                                let pa = PackedA::from_gather(&ga);
+                                sgemm_packed_a_b(&pa, &pb, &mut got, ldc, &ep);
                             } else {
-                                sgemm_at_packed_b(m, &at, ldat, &pb, &mut got, ldc);
+                                sgemm_gather_a_packed_b(&ga, &pb, &mut got, ldc, &ep);
                             }
                             for i in 0..m {
                                 for j in 0..ldc {

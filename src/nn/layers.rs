@@ -301,6 +301,15 @@ impl Conv2d {
         self.algo
     }
 
+    /// This layer's row in a profile (`nn::profile`) for an `h x w` input.
+    fn span_label(&self, h: usize, w: usize, algo: &str) -> String {
+        let g = &self.geom;
+        format!(
+            "conv {}x{}s{} {:>4}->{:<4} @{}x{} {algo}",
+            g.kh, g.kw, g.sh, g.in_c, g.out_c, h, w
+        )
+    }
+
     /// `W^T` packed for [`ConvAlgo::Im2colT`] (built at first use).
     fn small_wt(&self) -> &kernels::PackedB {
         let g = &self.geom;
@@ -438,12 +447,7 @@ impl Conv2d {
                 residual: residual.map(|r| (r.data(), ohw)),
                 residual_after_act,
             };
-            let _span = crate::nn::profile::span(|| {
-                format!(
-                    "conv {}x{}s{} {:>4}->{:<4} @{}x{} im2col_t (batch)",
-                    g.kh, g.kw, g.sh, g.in_c, g.out_c, h, w
-                )
-            });
+            let _span = crate::nn::profile::span(|| self.span_label(h, w, "im2col_t (batch)"));
             conv::im2col_t::forward_batch(
                 g,
                 self.small_wt(),
@@ -534,19 +538,7 @@ impl Conv2d {
         } else {
             self.algo
         };
-        let _span = crate::nn::profile::span(|| {
-            format!(
-                "conv {}x{}s{} {:>4}->{:<4} @{}x{} {}",
-                g.kh,
-                g.kw,
-                g.sh,
-                g.in_c,
-                g.out_c,
-                h,
-                w,
-                algo.name()
-            )
-        });
+        let _span = crate::nn::profile::span(|| self.span_label(h, w, algo.name()));
         match (algo, &self.winograd) {
             (ConvAlgo::Direct1x1, _) => conv::direct_1x1::forward(&self.packed, xb, ohw, ob, &ep),
             (ConvAlgo::WinogradF43, Some(wg)) => wg.forward(g, xb, h, w, oh, ow, ob, &ep),

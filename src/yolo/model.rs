@@ -131,6 +131,8 @@ pub struct YoloModel {
     scratch: Vec<f32>,
     /// The Detect head's A operand (a level's map, transposed and packed), reused.
     head_a: Option<crate::nn::kernels::PackedA>,
+    /// Its gather tables (cells, channel offsets), reused between passes.
+    head_offs: (Vec<usize>, Vec<usize>),
 }
 
 /// Base pointer and length of one activation slot, valid during one forward pass.
@@ -522,6 +524,7 @@ impl YoloModel {
             slot_ptrs: Vec::new(),
             scratch: Vec::new(),
             head_a: None,
+            head_offs: (Vec::new(), Vec::new()),
         };
         m.place_concats();
         Ok(m)
@@ -910,7 +913,6 @@ impl YoloModel {
                 "internal: buffer plan too small for the output",
             ));
         }
-        let mut regions = Vec::new();
         for &v in &self.detect.inputs {
             let (c, ny, nx) = plan.shapes[v];
             let (slot, o) = plan.loc[v].expect("Detect inputs are planned");
@@ -920,31 +922,32 @@ impl YoloModel {
                     "internal: output overlaps the Detect inputs",
                 ));
             }
-            regions.push((slot, o, c, ny, nx));
         }
         let _s = crate::nn::profile::span(|| "detect head + decode".to_string());
-        let base_ptrs: Vec<*mut f32> = self.slots.iter_mut().map(|s| s.as_mut_ptr()).collect();
         // SAFETY: checked above: the output region and the Detect input regions lie inside
-        // their slots and do not overlap; nothing else touches the slots meanwhile.
+        // their slots (`slot_ptrs`, set for this pass) and do not overlap; nothing else
+        // touches the slots meanwhile.
         let out_all: &mut [f32] =
-            unsafe { std::slice::from_raw_parts_mut(base_ptrs[oslot].add(ooff), olen) };
+            unsafe { std::slice::from_raw_parts_mut(self.slot_ptrs[oslot].0.add(ooff), olen) };
         let mut out_rest: &mut [f32] = out_all;
-        let mut rows_off = Vec::new();
-        let mut tap_off = Vec::new();
-        for (l, &(slot, o, c, ny, nx)) in regions.iter().enumerate() {
+        for (l, &v) in self.detect.inputs.iter().enumerate() {
+            let (c, ny, nx) = plan.shapes[v];
+            let (slot, o) = plan.loc[v].expect("Detect inputs are planned");
             let cells = ny * nx;
             // SAFETY: as above (read-only, disjoint from the output).
             let x: &[f32] =
-                unsafe { std::slice::from_raw_parts(base_ptrs[slot].add(o), c * cells) };
-            // A = X^T (cells x c), gathered from the NCHW map once per level.
+                unsafe { std::slice::from_raw_parts(self.slot_ptrs[slot].0.add(o), c * cells) };
+            // A = X^T (cells x c), gathered from the NCHW map once per level (the offset
+            // tables are kept between passes).
+            let (rows_off, tap_off) = &mut self.head_offs;
             rows_off.clear();
             rows_off.extend(0..cells);
             tap_off.clear();
             tap_off.extend((0..c).map(|ch| ch * cells));
             let ga = crate::nn::kernels::GatherA {
                 data: x,
-                row_offs: &rows_off,
-                col_offs: &tap_off,
+                row_offs: rows_off,
+                col_offs: tap_off,
             };
             let sp = crate::nn::profile::span(|| "  head: pack X^T".to_string());
             match &mut self.head_a {

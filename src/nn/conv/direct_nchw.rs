@@ -252,17 +252,22 @@ pub fn forward(
     let lanes = a.family().lanes();
     let wide = (ow as f64) < 0.75 * (ow.div_ceil(lanes) * lanes) as f64 && oh > 1;
     let dst = SendPtr(out.as_mut_ptr());
+    // Bands have `oh / bands` or one more rows: the two tap-offset tables, made once.
+    let plane_of = |rows: usize| PhasePlanes {
+        hq: rows + halo,
+        wq: full.wq,
+    };
+    let short = oh / bands;
+    offsets(g, plane_of(short), &mut offs);
+    let mut offs_long = Vec::with_capacity(g.k());
+    offsets(g, plane_of(short + 1), &mut offs_long);
     let band = |bi: usize| {
         let (y0, y1) = (oh * bi / bands, oh * (bi + 1) / bands);
         if y0 == y1 {
             return;
         }
-        let pp = PhasePlanes {
-            hq: y1 - y0 + halo,
-            wq: full.wq,
-        };
-        let mut offs = Vec::with_capacity(g.k());
-        offsets(g, pp, &mut offs);
+        let pp = plane_of(y1 - y0);
+        let offs: &[usize] = if y1 - y0 == short { &offs } else { &offs_long };
         with_scratch(per_row * pp.hq, |buf| {
             {
                 let _s = crate::nn::profile::span(|| "  direct: pad + phase split".into());
@@ -278,7 +283,7 @@ pub fn forward(
                 let cols = (rows - 1) * pp.wq + ow;
                 let b = RowsB {
                     data: buf,
-                    offs: &offs,
+                    offs,
                     rows: 1,
                     cols,
                     row_stride: cols,
@@ -310,7 +315,7 @@ pub fn forward(
             }
             let b = RowsB {
                 data: buf,
-                offs: &offs,
+                offs,
                 rows: y1 - y0,
                 cols: ow,
                 row_stride: pp.wq,

@@ -66,16 +66,22 @@ pub enum ConvAlgo {
     Im2colExplicit,
     /// Winograd F(4x4, 3x3) (3x3 stride 1 only).
     WinogradF43,
+    /// Winograd F(2x2, 3x3) with the tiles as the GEMMs' rows (3x3 stride 1; small maps).
+    WinogradF23T,
+    /// Winograd F(4x4, 3x3) with the tiles as the GEMMs' rows (3x3 stride 1; small maps).
+    WinogradF43T,
 }
 
 impl ConvAlgo {
-    pub const ALL: [ConvAlgo; 6] = [
+    pub const ALL: [ConvAlgo; 8] = [
         ConvAlgo::Direct1x1,
         ConvAlgo::Im2col,
         ConvAlgo::Direct,
         ConvAlgo::Im2colT,
         ConvAlgo::Im2colExplicit,
         ConvAlgo::WinogradF43,
+        ConvAlgo::WinogradF23T,
+        ConvAlgo::WinogradF43T,
     ];
 
     pub fn name(self) -> &'static str {
@@ -86,6 +92,8 @@ impl ConvAlgo {
             ConvAlgo::Im2colT => "im2col_t",
             ConvAlgo::Im2colExplicit => "im2col_explicit",
             ConvAlgo::WinogradF43 => "winograd_f43",
+            ConvAlgo::WinogradF23T => "winograd_f23_t",
+            ConvAlgo::WinogradF43T => "winograd_f43_t",
         }
     }
 
@@ -98,9 +106,11 @@ impl ConvAlgo {
             "im2col_t" => ConvAlgo::Im2colT,
             "im2col_explicit" => ConvAlgo::Im2colExplicit,
             "winograd_f43" => ConvAlgo::WinogradF43,
+            "winograd_f23_t" => ConvAlgo::WinogradF23T,
+            "winograd_f43_t" => ConvAlgo::WinogradF43T,
             _ => {
                 return Err(Error::invalid(format!(
-                    "unknown conv algorithm '{s}' (direct_1x1, im2col, direct, im2col_t, im2col_explicit, winograd_f43)"
+                    "unknown conv algorithm '{s}' (direct_1x1, im2col, direct, im2col_t, im2col_explicit, winograd_f43, winograd_f23_t, winograd_f43_t)"
                 )));
             }
         })
@@ -113,7 +123,9 @@ impl ConvAlgo {
             ConvAlgo::Im2col | ConvAlgo::Im2colExplicit | ConvAlgo::Direct | ConvAlgo::Im2colT => {
                 true
             }
-            ConvAlgo::WinogradF43 => g.kh == 3 && g.kw == 3 && g.sh == 1 && g.sw == 1,
+            ConvAlgo::WinogradF43 | ConvAlgo::WinogradF23T | ConvAlgo::WinogradF43T => {
+                g.kh == 3 && g.kw == 3 && g.sh == 1 && g.sw == 1
+            }
         }
     }
 
@@ -139,23 +151,22 @@ impl ConvAlgo {
     }
 
     /// The algorithm an automatically configured layer (load-time choice `chosen`) runs for
-    /// an `oh x ow` output: outputs of
-    /// at most [`SMALL_IMAGE_PIXELS`] pixels run [`ConvAlgo::Im2colT`]; Winograd needs at
-    /// least [`WINOGRAD_MIN_TILES`] tiles (else reading its 4x larger weights costs more than
-    /// the multiplies saved) and falls back to the direct GEMM, which handles rows narrower
-    /// than their vectors itself (see `conv::direct_nchw`). Measured per layer with
-    /// `twinchange bench conv --algo ...`.
+    /// an `oh x ow` output: a Winograd layer runs with the tiles as the GEMMs' rows on maps
+    /// of at most [`WINOGRAD_T_MAX_TILES`] 4x4 tiles (F(2,3) on at most 4); other layers
+    /// with outputs of at most [`SMALL_IMAGE_PIXELS`] pixels run [`ConvAlgo::Im2colT`].
+    /// Measured per layer with `twinchange bench conv --algo ...`.
     pub fn pick(chosen: ConvAlgo, oh: usize, ow: usize) -> ConvAlgo {
+        if chosen == ConvAlgo::WinogradF43 {
+            return match oh.div_ceil(4) * ow.div_ceil(4) {
+                t if t <= 4 => ConvAlgo::WinogradF23T,
+                t if t <= WINOGRAD_T_MAX_TILES => ConvAlgo::WinogradF43T,
+                _ => ConvAlgo::WinogradF43,
+            };
+        }
         if oh * ow <= SMALL_IMAGE_PIXELS {
             return ConvAlgo::Im2colT;
         }
-        match chosen {
-            ConvAlgo::WinogradF43 if oh.div_ceil(4) * ow.div_ceil(4) >= WINOGRAD_MIN_TILES => {
-                ConvAlgo::WinogradF43
-            }
-            ConvAlgo::WinogradF43 => ConvAlgo::Direct,
-            a => a,
-        }
+        chosen
     }
 }
 
@@ -205,6 +216,9 @@ pub struct Conv2d {
     winograd: Option<conv::winograd_f43::WinogradF43>,
     /// `W^T` packed as a B operand, for [`ConvAlgo::Im2colT`]; built at first use.
     wt: std::sync::OnceLock<kernels::PackedB>,
+    /// Transformed weights for [`ConvAlgo::WinogradF23T`] / [`ConvAlgo::WinogradF43T`];
+    /// built at first use.
+    wino_t: [std::sync::OnceLock<conv::winograd_t::WinogradT>; 2],
     /// Implicit-im2col row table.
     taps: Vec<conv::im2col::Tap>,
     /// The algorithm was chosen automatically: per call, [`ConvAlgo::pick`] refines it for
@@ -218,8 +232,12 @@ pub struct Conv2d {
 /// direct).
 pub const SMALL_IMAGE_PIXELS: usize = 64;
 
-/// Smallest number of 4x4 output tiles for which the automatic choice runs Winograd.
-pub const WINOGRAD_MIN_TILES: usize = 8;
+/// Most 4x4 output tiles for which the automatic choice runs Winograd with the tiles as
+/// the GEMMs' rows ([`ConvAlgo::WinogradF43T`]; at most 4 tiles, a 7x7 or 8x8 map,
+/// [`ConvAlgo::WinogradF23T`]). Measured, 2 threads: ResNet-18 layer3 256->256 on 14x14
+/// (16 tiles) 0.41 ms F43T vs 0.52 F43, 0.48 F23T; layer4 512->512 on 7x7 0.47 ms F23T vs
+/// 0.52 F43T, 0.75 im2col_t; YOLOv5s 256->256 on 20x20 (25 tiles) 0.59 ms F43 vs 0.69 F43T.
+pub const WINOGRAD_T_MAX_TILES: usize = 16;
 
 impl Conv2d {
     /// `weight` is `[out_c, in_c, kh, kw]` (torch layout), `bias` `[out_c]`.
@@ -265,6 +283,7 @@ impl Conv2d {
             algo: ConvAlgo::Im2col,
             winograd: None,
             wt: std::sync::OnceLock::new(),
+            wino_t: Default::default(),
             taps: conv::im2col::taps(&geom),
             auto: false,
         };
@@ -315,6 +334,18 @@ impl Conv2d {
         let g = &self.geom;
         self.wt.get_or_init(|| {
             kernels::PackedB::from_transposed(g.out_c, g.k(), &self.packed.unpack(), g.k())
+        })
+    }
+
+    /// Weights transformed for a tiles-as-rows Winograd (built at first use).
+    fn wino_t(&self, tile: conv::winograd_t::Tile) -> &conv::winograd_t::WinogradT {
+        let g = &self.geom;
+        let slot = match tile {
+            conv::winograd_t::Tile::F23 => &self.wino_t[0],
+            conv::winograd_t::Tile::F43 => &self.wino_t[1],
+        };
+        slot.get_or_init(|| {
+            conv::winograd_t::WinogradT::new(tile, &self.packed.unpack(), g.in_c, g.out_c)
         })
     }
 
@@ -381,6 +412,11 @@ impl Conv2d {
         self.packed.bytes()
             + self.winograd.as_ref().map_or(0, |w| w.bytes())
             + self.wt.get().map_or(0, |w| w.bytes())
+            + self
+                .wino_t
+                .iter()
+                .map(|w| w.get().map_or(0, |w| w.bytes()))
+                .sum::<usize>()
     }
 
     pub fn bias(&self) -> Option<&[f32]> {
@@ -548,6 +584,12 @@ impl Conv2d {
             (ConvAlgo::Im2colT, _) => {
                 conv::im2col_t::forward(g, self.small_wt(), xb, h, w, oh, ow, ob, &ep)
             }
+            (ConvAlgo::WinogradF23T, _) => self
+                .wino_t(conv::winograd_t::Tile::F23)
+                .forward(g, xb, h, w, oh, ow, ob, &ep),
+            (ConvAlgo::WinogradF43T, _) => self
+                .wino_t(conv::winograd_t::Tile::F43)
+                .forward(g, xb, h, w, oh, ow, ob, &ep),
             (ConvAlgo::Im2col, _) if g.sh == 1 && g.sw == 1 => {
                 let src = conv::im2col::Im2colSource {
                     g,

@@ -80,27 +80,39 @@ pub fn forward_batch(
             kernels::sgemm_gather_a_packed_b(&a, wt, ct, oc, &Epilogue::default());
         }
         let _s = crate::nn::profile::span(|| "  im2col_t: transpose + epilogue".into());
-        let ct = &*ct;
-        // Transpose with the epilogue, (image, output channel) by (image, output channel):
-        // C^T row `b*pix + j` holds pixel j of image b.
-        let one = |(bo, dst): (usize, &mut [f32])| {
-            let (b, o) = (bo / oc, bo % oc);
-            let bep = Epilogue {
-                residual: ep.residual.map(|(r, ld)| (&r[b * oc * ld..], ld)),
-                ..*ep
-            };
-            with_small_scratch(pix, |row| {
-                for (j, r) in row.iter_mut().enumerate() {
-                    *r = ct[(b * pix + j) * oc + o];
-                }
-                kernels::epilogue_row(dst, row, o, 0, &bep);
-            })
-        };
-        let total = n * oc * pix;
-        if total >= 1 << 14 && rayon::current_num_threads() > 1 {
-            out[..total].par_chunks_mut(pix).enumerate().for_each(one);
-        } else {
-            out[..total].chunks_mut(pix).enumerate().for_each(one);
-        }
+        transpose_epilogue(ct, n, pix, oc, out, ep);
     });
+}
+
+/// `out` `[n, oc, pix]` = epilogue of `ct` `[n * pix, oc]` (pixels as rows, channels as
+/// columns) transposed, one (image, output channel) row per task; a residual in `ep` is
+/// laid out like `out`.
+pub(super) fn transpose_epilogue(
+    ct: &[f32],
+    n: usize,
+    pix: usize,
+    oc: usize,
+    out: &mut [f32],
+    ep: &Epilogue,
+) {
+    // C^T row `b*pix + j` holds pixel j of image b.
+    let one = |(bo, dst): (usize, &mut [f32])| {
+        let (b, o) = (bo / oc, bo % oc);
+        let bep = Epilogue {
+            residual: ep.residual.map(|(r, ld)| (&r[b * oc * ld..], ld)),
+            ..*ep
+        };
+        with_small_scratch(pix, |row| {
+            for (j, r) in row.iter_mut().enumerate() {
+                *r = ct[(b * pix + j) * oc + o];
+            }
+            kernels::epilogue_row(dst, row, o, 0, &bep);
+        })
+    };
+    let total = n * oc * pix;
+    if total >= 1 << 14 && rayon::current_num_threads() > 1 {
+        out[..total].par_chunks_mut(pix).enumerate().for_each(one);
+    } else {
+        out[..total].chunks_mut(pix).enumerate().for_each(one);
+    }
 }

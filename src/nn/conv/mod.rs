@@ -10,6 +10,8 @@
 //! - `im2col_t`: small images (a 7x7 map), pixels as the GEMM's rows against the
 //!   transposed weights.
 //! - `winograd_f43`: Winograd F(4x4, 3x3) for 3x3 stride 1 (36 GEMMs, 4x fewer multiplies).
+//! - `winograd_t`: Winograd F(2x2, 3x3) or F(4x4, 3x3) on small maps, tiles as the GEMMs'
+//!   rows against the transposed transformed weights.
 //!
 //! [`conv2d_reference`] is the naive definition all paths are tested against.
 
@@ -53,6 +55,7 @@ pub mod direct_nchw;
 pub mod im2col;
 pub mod im2col_t;
 pub mod winograd_f43;
+pub mod winograd_t;
 
 use crate::{Error, Result};
 

@@ -27,7 +27,7 @@ pub struct WinogradF43 {
 
 /// `G g` for one 3-vector: the 6 rows of the kernel transform.
 #[inline]
-fn g_col(g0: f64, g1: f64, g2: f64) -> [f64; 6] {
+pub(super) fn g_col(g0: f64, g1: f64, g2: f64) -> [f64; 6] {
     [
         g0 / 4.0,
         -(g0 + g1 + g2) / 6.0,
@@ -175,7 +175,7 @@ macro_rules! bt {
 }
 
 /// Scratch floats of [`input_transform`] for a `th x tw` tile grid.
-fn input_scratch_len(th: usize, tw: usize) -> usize {
+pub(super) fn input_scratch_len(th: usize, tw: usize) -> usize {
     let q = tw + 1;
     12 * 4 * q + 24 * (th * q + 1) + 6 * th * q
 }
@@ -191,7 +191,7 @@ super::multiversion! {
     /// of the image. Each tile row carries one spare tile (column `tw`), computed from the
     /// neighbouring row's values and dropped by the output transform: the price of never
     /// copying short runs. With `ts == tw` the spare tiles are dropped while copying out.
-    fn input_transform => input_transform_body(
+    pub(super) fn input_transform => input_transform_body(
         plane: &[f32], h: usize, w: usize, ph: usize, pw: usize, th: usize, tw: usize, ts: usize,
         vc: &mut [f32], scratch: &mut [f32],
     )

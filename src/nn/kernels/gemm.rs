@@ -389,7 +389,7 @@ pub(crate) fn run_rows(
 /// Pack a gathered A ([`super::GatherA`]) into MR-row panels in `buf` (panel `q`, column
 /// `p`: the `mr` values `A[q*mr + r, p]`, zero past `m`), panels in parallel when there
 /// are several. The caller has checked that every offset pair lies inside `a.data`.
-pub(crate) fn pack_gather_a(a: &super::GatherA, mr: usize, buf: &mut ABuf) {
+pub(crate) fn pack_gather_a(a: &super::GatherA, mr: usize, buf: &mut ABuf, parallel: bool) {
     let (m, k) = (a.row_offs.len(), a.col_offs.len());
     let mp = m.div_ceil(mr);
     *buf = std::mem::take(buf).resized(mp * mr * k + 16);
@@ -429,7 +429,7 @@ pub(crate) fn pack_gather_a(a: &super::GatherA, mr: usize, buf: &mut ABuf) {
             }
         }
     };
-    if mp > 1 && mp * mr * k >= 1 << 15 && rayon::current_num_threads() > 1 {
+    if parallel && mp > 1 && mp * mr * k >= 1 << 15 && rayon::current_num_threads() > 1 {
         ap.par_chunks_mut(k * mr).enumerate().for_each(one);
     } else {
         ap.chunks_mut(k * mr).enumerate().for_each(one);
@@ -447,13 +447,14 @@ pub(crate) fn run_packed_b(
     c: *mut f32,
     ldc: usize,
     ep: &Epilogue,
+    parallel: bool,
 ) {
     let (k, n) = (b.k(), b.n());
     let (mr, nr, w) = (kern.mr, kern.nr, kern.w);
     let mp = m.div_ceil(mr);
     let np = n.div_ceil(nr);
     let threads = rayon::current_num_threads();
-    let nt = if threads > 1 && 2 * m * n * k >= PARALLEL_MIN_FLOPS {
+    let nt = if parallel && threads > 1 && 2 * m * n * k >= PARALLEL_MIN_FLOPS {
         threads.min(np * mp)
     } else {
         1

@@ -251,6 +251,33 @@ pub struct GatherA<'a> {
 /// If an offset pair reaches past `a.data`, `k` disagrees, or C / the epilogue are too
 /// short (a programming error).
 pub fn sgemm_gather_a_packed_b(a: &GatherA, b: &PackedB, c: &mut [f32], ldc: usize, ep: &Epilogue) {
+    gather_a_packed_b(a, b, c, ldc, ep, true)
+}
+
+/// [`sgemm_gather_a_packed_b`] on the calling thread only (A is packed serially too): for
+/// callers that already split independent products over threads (Winograd's per-position
+/// GEMMs).
+///
+/// # Panics
+/// As [`sgemm_gather_a_packed_b`].
+pub fn sgemm_gather_a_packed_b_serial(
+    a: &GatherA,
+    b: &PackedB,
+    c: &mut [f32],
+    ldc: usize,
+    ep: &Epilogue,
+) {
+    gather_a_packed_b(a, b, c, ldc, ep, false)
+}
+
+fn gather_a_packed_b(
+    a: &GatherA,
+    b: &PackedB,
+    c: &mut [f32],
+    ldc: usize,
+    ep: &Epilogue,
+    parallel: bool,
+) {
     let m = a.row_offs.len();
     assert_eq!(
         a.col_offs.len(),
@@ -265,7 +292,7 @@ pub fn sgemm_gather_a_packed_b(a: &GatherA, b: &PackedB, c: &mut [f32], ldc: usi
     }
     let kern = dispatch::kernels(b.family).expect("PackedB is only built for supported families");
     let mut buf = GBUF.take();
-    gemm::pack_gather_a(a, kern.mr, &mut buf);
+    gemm::pack_gather_a(a, kern.mr, &mut buf, parallel);
     packed_a_b(
         kern,
         &buf.as_slice()[..m.div_ceil(kern.mr) * kern.mr * b.k],
@@ -274,6 +301,7 @@ pub fn sgemm_gather_a_packed_b(a: &GatherA, b: &PackedB, c: &mut [f32], ldc: usi
         c,
         ldc,
         ep,
+        parallel,
     );
     GBUF.set(buf);
 }
@@ -299,7 +327,7 @@ impl PackedA {
     pub fn repack_gather(&mut self, a: &GatherA) {
         check_gather(a);
         let (mr, _) = self.family.tile();
-        gemm::pack_gather_a(a, mr, &mut self.data);
+        gemm::pack_gather_a(a, mr, &mut self.data, true);
         self.m = a.row_offs.len();
         self.k = a.col_offs.len();
     }
@@ -315,7 +343,7 @@ impl PackedA {
         let family = family();
         let (mr, _) = family.tile();
         let mut data = ABuf::default();
-        gemm::pack_gather_a(a, mr, &mut data);
+        gemm::pack_gather_a(a, mr, &mut data, true);
         PackedA {
             m: a.row_offs.len(),
             k: a.col_offs.len(),
@@ -342,9 +370,10 @@ pub fn sgemm_packed_a_b(a: &PackedA, b: &PackedB, c: &mut [f32], ldc: usize, ep:
         "sgemm_packed_a_b: A and B packed for different families"
     );
     let kern = dispatch::kernels(b.family).expect("PackedB is only built for supported families");
-    packed_a_b(kern, a.data.as_slice(), a.m, b, c, ldc, ep)
+    packed_a_b(kern, a.data.as_slice(), a.m, b, c, ldc, ep, true)
 }
 
+#[allow(clippy::too_many_arguments)]
 fn packed_a_b(
     kern: &dispatch::Kernels,
     apk: &[f32],
@@ -353,6 +382,7 @@ fn packed_a_b(
     c: &mut [f32],
     ldc: usize,
     ep: &Epilogue,
+    parallel: bool,
 ) {
     check_mat("C", m, b.n, c.len(), ldc);
     check_ep(m, b.n, ep);
@@ -367,7 +397,7 @@ fn packed_a_b(
         }
         return;
     }
-    gemm::run_packed_b(kern, apk, m, b, c.as_mut_ptr(), ldc, ep);
+    gemm::run_packed_b(kern, apk, m, b, c.as_mut_ptr(), ldc, ep, parallel);
 }
 
 /// A B operand whose rows are read in place, for [`sgemm_packed_rows`]: `B` has

@@ -842,6 +842,9 @@ mod tests {
             (3, 4, 3, 3, 1, 10, 50),
             (8, 17, 3, 1, 1, 3, 100),
             (2, 5, 5, 2, 3, 9, 61),
+            // Kernels smaller than the stride (phases no tap reads are not copied).
+            (3, 4, 2, 3, 1, 11, 10),
+            (4, 5, 1, 2, 1, 8, 9),
         ] {
             let g = ConvGeom {
                 in_c: ci,

@@ -1,7 +1,7 @@
 //! Direct convolution on NCHW as an implicit GEMM that reads its B operand in place.
 //!
 //! The input of one image is copied once into a zero-padded buffer, split by stride phase
-//! (`P[c][py][px][qy][qx] = padded[c][qy*sh + py][qx*sw + px]`, `padded` being the input
+//! (`P[c][py][px][qy][qx] = padded[c][qy*sh + py][qx*sw + px]`, only the phases a tap reads, `padded` being the input
 //! shifted by the padding with zeros around it). Tap `(c, ky, kx)` at output `(oy, ox)`
 //! then reads `P[c][ky % sh][kx % sw][oy + ky / sh][ox + kx / sw]`: for one output row,
 //! every tap is a contiguous run of one phase plane, at a fixed offset per tap. The GEMM
@@ -35,11 +35,18 @@ impl PhasePlanes {
     }
     /// Floats of the whole buffer.
     pub fn len(&self, g: &ConvGeom) -> usize {
-        g.in_c * g.sh * g.sw * self.hq * self.wq
+        let (py, px) = phases(g);
+        g.in_c * py * px * self.hq * self.wq
     }
     pub fn is_empty(&self) -> bool {
         self.hq == 0 || self.wq == 0
     }
+}
+
+/// Stride phases `P` holds per channel, rows and columns: only those some tap reads
+/// (`min(stride, kernel)`; a 1x1 stride-2 layer needs one of its four).
+pub fn phases(g: &ConvGeom) -> (usize, usize) {
+    (g.sh.min(g.kh), g.sw.min(g.kw))
 }
 
 /// Whether the input can serve as `P` unchanged (1x1, stride 1, no padding).
@@ -51,10 +58,11 @@ pub fn in_place(g: &ConvGeom) -> bool {
 pub fn offsets(g: &ConvGeom, pp: PhasePlanes, out: &mut Vec<usize>) {
     out.clear();
     let plane = pp.hq * pp.wq;
+    let (npy, npx) = phases(g);
     for c in 0..g.in_c {
         for ky in 0..g.kh {
             for kx in 0..g.kw {
-                let ph = (c * g.sh + ky % g.sh) * g.sw + kx % g.sw;
+                let ph = (c * npy + ky % g.sh) * npx + kx % g.sw;
                 out.push(ph * plane + (ky / g.sh) * pp.wq + kx / g.sw);
             }
         }
@@ -145,7 +153,8 @@ pub fn pad_band(
     out: &mut [f32],
 ) {
     assert_eq!(out.len(), pp.len(g), "pad_band: buffer size");
-    let per_c = g.sh * g.sw * pp.hq * pp.wq;
+    let (npy, npx) = phases(g);
+    let per_c = npy * npx * pp.hq * pp.wq;
     for (c, oc) in out.chunks_exact_mut(per_c).enumerate() {
         pad_channel_band(
             &x[c * h * w..(c + 1) * h * w],
@@ -163,7 +172,8 @@ pub fn pad_band(
 /// [`pad_band`] for a whole small image with the channels in parallel.
 pub fn pad_image(g: &ConvGeom, x: &[f32], h: usize, w: usize, pp: PhasePlanes, out: &mut [f32]) {
     assert_eq!(out.len(), pp.len(g), "pad_image: buffer size");
-    let per_c = g.sh * g.sw * pp.hq * pp.wq;
+    let (npy, npx) = phases(g);
+    let per_c = npy * npx * pp.hq * pp.wq;
     let one = |(c, oc): (usize, &mut [f32])| {
         pad_channel_band(&x[c * h * w..(c + 1) * h * w], h, w, 0, pp.hq, pp.wq, g, oc)
     };
@@ -175,7 +185,7 @@ pub fn pad_image(g: &ConvGeom, x: &[f32], h: usize, w: usize, pp: PhasePlanes, o
 }
 
 super::multiversion! {
-    /// Phase rows `q0 .. q0 + hq` of one channel's planes into `oc` (`sh*sw*hq*wq`).
+    /// Phase rows `q0 .. q0 + hq` of one channel's planes ([`phases`]) into `oc`.
     fn pad_channel_band => pad_channel_band_body(
         plane: &[f32], h: usize, w: usize, q0: usize, hq: usize, wq: usize, g: &ConvGeom,
         oc: &mut [f32],
@@ -195,9 +205,10 @@ fn pad_channel_band_body(
     oc: &mut [f32],
 ) {
     let pq = hq * wq;
-    for py in 0..g.sh {
-        for px in 0..g.sw {
-            let o = (py * g.sw + px) * pq;
+    let (npy, npx) = phases(g);
+    for py in 0..npy {
+        for px in 0..npx {
+            let o = (py * npx + px) * pq;
             for (r, row) in oc[o..o + pq].chunks_exact_mut(wq).enumerate() {
                 pad_row_body(plane, h, w, (q0 + r) * g.sh + py, px, g, row);
             }
@@ -243,7 +254,7 @@ pub fn forward(
     let full = PhasePlanes::new(g, oh, ow);
     let halo = (g.kh - 1) / g.sh;
     let threads = rayon::current_num_threads();
-    let per_row = g.in_c * g.sh * g.sw * full.wq;
+    let per_row = g.in_c * phases(g).0 * phases(g).1 * full.wq;
     let want = full.len(g).div_ceil(BAND_FLOATS).max(2 * threads);
     let bands = want.div_ceil(threads).saturating_mul(threads).clamp(1, oh);
     let ohw = oh * ow;

@@ -94,7 +94,7 @@ pub fn max_pool_planes(
     let q = ((ow - 1) * stride + k)
         .div_ceil(stride)
         .max(w.div_ceil(stride) + pad + 1);
-    let scratch = 2 * stride * q + h * ow;
+    let scratch = 2 * stride * q;
     // A few planes per task: one small plane is too little work for a task of its own.
     let threads = rayon::current_num_threads();
     let per = planes.div_ceil(4 * threads).max(1);
@@ -172,7 +172,8 @@ fn max_of(dst: &mut [f32], srcs: &[&[f32]]) {
 }
 
 super::conv::multiversion! {
-    /// One plane, separably: the row pass into `tmp` (`h x ow`), then the column pass.
+    /// One plane, separably: per output row the column pass, then the row pass (`tmp`: two
+    /// padded rows).
     fn max_pool_plane => max_pool_plane_body(ip: &[f32], g: &PoolGeom, tmp: &mut [f32], op: &mut [f32])
 }
 
@@ -187,16 +188,31 @@ fn max_pool_plane_body(ip: &[f32], g: &PoolGeom, tmp: &mut [f32], op: &mut [f32]
         oh,
         ow,
     } = *g;
-    // Row pass on a -inf padded copy of each row, split by stride phase so that tap kx of
-    // every output is the contiguous run `phase[kx % s][kx / s ..]`.
+    // Per output row: the column pass first, straight from the input rows (clipped to the
+    // image: no vertical padding needed), into a -inf padded row; that row split by stride
+    // phase so that tap kx of every output is the contiguous run `phase[kx % s][kx / s ..]`,
+    // then the row pass. One padded row per output row, not per input row.
     let q = ((ow - 1) * s + k).div_ceil(s).max(w.div_ceil(s) + p + 1);
     let (padded, rest) = tmp.split_at_mut(s * q);
-    let (phases, t_all) = rest.split_at_mut(s * q);
-    for y in 0..h {
-        let row = &ip[y * w..(y + 1) * w];
-        padded[..p].fill(f32::NEG_INFINITY);
-        padded[p..p + w].copy_from_slice(row);
-        padded[p + w..].fill(f32::NEG_INFINITY);
+    let phases = &mut rest[..s * q];
+    padded.fill(f32::NEG_INFINITY);
+    for oy in 0..oh {
+        let y0 = (oy * s) as isize - p as isize;
+        let (ys, ye) = (y0.max(0) as usize, ((y0 + k as isize) as usize).min(h));
+        {
+            let mut srcs: [&[f32]; 16] = [&[]; 16];
+            let rows = (ye - ys).min(16);
+            for (r, sl) in srcs.iter_mut().enumerate().take(rows) {
+                *sl = &ip[(ys + r) * w..(ys + r + 1) * w];
+            }
+            let row = &mut padded[p..p + w];
+            max_of(row, &srcs[..rows]);
+            for yy in ys + rows..ye {
+                for (o, &v) in row.iter_mut().zip(&ip[yy * w..(yy + 1) * w]) {
+                    *o = nan_max(*o, v);
+                }
+            }
+        }
         let phases: &[f32] = if s == 1 {
             &padded[..q]
         } else if s == 2 {
@@ -214,34 +230,17 @@ fn max_pool_plane_body(ip: &[f32], g: &PoolGeom, tmp: &mut [f32], op: &mut [f32]
             }
             phases
         };
-        let t = &mut t_all[y * ow..(y + 1) * ow];
+        let out = &mut op[oy * ow..(oy + 1) * ow];
         let mut srcs: [&[f32]; 16] = [&[]; 16];
         let taps = k.min(16);
         for (kx, sl) in srcs.iter_mut().enumerate().take(taps) {
             *sl = &phases[(kx % s) * q + kx / s..(kx % s) * q + kx / s + ow];
         }
-        max_of(t, &srcs[..taps]);
+        max_of(out, &srcs[..taps]);
         for kx in taps..k {
             let src = &phases[(kx % s) * q + kx / s..(kx % s) * q + kx / s + ow];
-            for (d, &v) in t.iter_mut().zip(src) {
+            for (d, &v) in out.iter_mut().zip(src) {
                 *d = nan_max(*d, v);
-            }
-        }
-    }
-    let tmp = &t_all[..h * ow];
-    for oy in 0..oh {
-        let y0 = (oy * s) as isize - p as isize;
-        let (ys, ye) = (y0.max(0) as usize, ((y0 + k as isize) as usize).min(h));
-        let out = &mut op[oy * ow..(oy + 1) * ow];
-        let mut srcs: [&[f32]; 16] = [&[]; 16];
-        let rows = (ye - ys).min(16);
-        for (r, sl) in srcs.iter_mut().enumerate().take(rows) {
-            *sl = &tmp[(ys + r) * ow..(ys + r + 1) * ow];
-        }
-        max_of(out, &srcs[..rows]);
-        for yy in ys + rows..ye {
-            for (o, &v) in out.iter_mut().zip(&tmp[yy * ow..(yy + 1) * ow]) {
-                *o = nan_max(*o, v);
             }
         }
     }

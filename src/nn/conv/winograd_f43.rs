@@ -177,18 +177,18 @@ macro_rules! bt {
 /// Scratch floats of [`input_transform`] for a `th x tw` tile grid.
 pub(super) fn input_scratch_len(th: usize, tw: usize) -> usize {
     let q = tw + 1;
-    12 * 4 * q + 24 * (th * q + 1) + 6 * th * q
+    2 * 4 * (th + 2) * 4 * q + 24 * (th * q + 1) + 6 * th * q
 }
 
 super::multiversion! {
     /// Transform one input channel into `vc` `[36][th*ts]` (tile `(ty, tx)` at column
     /// `ty*ts + tx`, `ts` = `tw + 1` or `tw`).
     ///
-    /// Per tile row: the 6 zero-padded input rows it reads, the vertical `B^T` pass over
-    /// whole rows, and a 4-way de-interleave of each result row by column phase
-    /// (`P[i][k][ty][qx] = R_i[4qx + k]`). Then the horizontal pass: tap `k` of every tile
-    /// is the contiguous run `P[i][k % 4][.. + k / 4]`, one long vector loop over all tiles
-    /// of the image. Each tile row carries one spare tile (column `tw`), computed from the
+    /// The zero-padded input split by row and column phase (mod 4) once, so that row `i`
+    /// of every tile's column phase `k` is one contiguous run: the vertical `B^T` pass runs
+    /// over all tiles at once into `P[i][k][ty][qx]`. Then the horizontal pass: tap `k` of
+    /// every tile is the contiguous run `P[i][k % 4][.. + k / 4]`, again one long vector
+    /// loop over all tiles of the image. Each tile row carries one spare tile (column `tw`), computed from the
     /// neighbouring row's values and dropped by the output transform: the price of never
     /// copying short runs. With `ts == tw` the spare tiles are dropped while copying out.
     pub(super) fn input_transform => input_transform_body(
@@ -228,18 +228,6 @@ fn six_mut(s: &mut [f32], n: usize) -> [&mut [f32]; 6] {
 }
 
 #[inline(always)]
-fn six(s: &[f32], n: usize) -> [&[f32]; 6] {
-    [
-        &s[..n],
-        &s[n..2 * n],
-        &s[2 * n..3 * n],
-        &s[3 * n..4 * n],
-        &s[4 * n..5 * n],
-        &s[5 * n..6 * n],
-    ]
-}
-
-#[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn input_transform_body(
     plane: &[f32],
@@ -257,42 +245,59 @@ fn input_transform_body(
     let l = 4 * q; // padded row length (>= 4*tw + 2)
     let t = th * q;
     let ps = t + 1; // one phase plane, plus the float the last spare tile reads
-    let (rows, rest) = scratch.split_at_mut(6 * l);
-    let (rr, rest) = rest.split_at_mut(6 * l);
+    let hy = th + 2; // rows per row phase: 4*hy >= 4*th + 6
+    let (padded, rest) = scratch.split_at_mut(4 * hy * l);
+    let (xp, rest) = rest.split_at_mut(4 * hy * l);
     let (pp, rest) = rest.split_at_mut(24 * ps);
     let vt = &mut rest[..6 * t];
-    for ty in 0..th {
-        // The 6 padded input rows of this tile row.
-        for i in 0..6 {
-            let dst = &mut rows[i * l..(i + 1) * l];
-            let iy = (4 * ty + i) as isize - ph as isize;
-            if iy < 0 || iy as usize >= h {
-                dst.fill(0.0);
-                continue;
-            }
-            let src = &plane[iy as usize * w..(iy as usize + 1) * w];
-            let n = w.min(l.saturating_sub(pw));
-            dst[..pw.min(l)].fill(0.0);
-            dst[pw..pw + n].copy_from_slice(&src[..n]);
-            dst[pw + n..].fill(0.0);
+    // The zero-padded plane with its rows in row-phase order: row (py, Y) is padded row
+    // 4Y + py. Then one de-interleave of the whole buffer by column phase:
+    // xp[px][py][Y][X] = padded row 4Y + py, column 4X + px (a full 2-D phase split).
+    for (r, dst) in padded.chunks_exact_mut(l).enumerate() {
+        let (py, yy) = (r / hy, r % hy);
+        let iy = (4 * yy + py) as isize - ph as isize;
+        if iy < 0 || iy as usize >= h {
+            dst.fill(0.0);
+            continue;
         }
-        // Vertical pass over whole rows.
-        bt_pass(six(rows, l), six_mut(rr, l), l);
-        // De-interleave each result row by column phase.
-        for i in 0..6 {
-            let r = &rr[i * l..(i + 1) * l];
-            let base = i * 4 * ps + ty * q;
-            let (p0, rest) = pp[base..].split_at_mut(ps);
-            let (p1, rest) = rest.split_at_mut(ps);
-            let (p2, p3) = rest.split_at_mut(ps);
-            let (p0, p1, p2, p3) = (&mut p0[..q], &mut p1[..q], &mut p2[..q], &mut p3[..q]);
-            for (e, ch) in r.chunks_exact(4).enumerate() {
-                p0[e] = ch[0];
-                p1[e] = ch[1];
-                p2[e] = ch[2];
-                p3[e] = ch[3];
-            }
-        }
+        let src = &plane[iy as usize * w..(iy as usize + 1) * w];
+        let n = w.min(l.saturating_sub(pw));
+        dst[..pw.min(l)].fill(0.0);
+        super::copy_short(&mut dst[pw..pw + n], &src[..n]);
+        dst[pw + n..].fill(0.0);
+    }
+    {
+        let m = hy * q * 4;
+        let (x0, rest) = xp.split_at_mut(m);
+        let (x1, rest) = rest.split_at_mut(m);
+        let (x2, x3) = rest.split_at_mut(m);
+        kernels::deinterleave4(padded, [x0, x1, x2, x3]);
+    }
+    // Vertical pass over every tile at once, per column phase px: input row i of tile row
+    // ty is padded row 4ty + i = row phase i % 4, row ty + i / 4; the result goes straight
+    // to P[i][px][ty*q + qx].
+    let m = hy * q * 4;
+    for px in 0..4 {
+        let xpp = &xp[px * m..(px + 1) * m];
+        let row = |i: usize| &xpp[((i % 4) * hy + i / 4) * q..((i % 4) * hy + i / 4) * q + t];
+        let d = [row(0), row(1), row(2), row(3), row(4), row(5)];
+        let (o0, rest) = pp[px * ps..].split_at_mut(4 * ps);
+        let (o1, rest) = rest.split_at_mut(4 * ps);
+        let (o2, rest) = rest.split_at_mut(4 * ps);
+        let (o3, rest) = rest.split_at_mut(4 * ps);
+        let (o4, o5) = rest.split_at_mut(4 * ps);
+        bt_pass(
+            d,
+            [
+                &mut o0[..t],
+                &mut o1[..t],
+                &mut o2[..t],
+                &mut o3[..t],
+                &mut o4[..t],
+                &mut o5[..t],
+            ],
+            t,
+        );
     }
     for i in 0..6 {
         pp[(i * 4 + 1) * ps - 1..(i * 4 + 4) * ps]

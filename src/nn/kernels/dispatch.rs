@@ -1,7 +1,7 @@
 //! Choosing the kernel family: once per process from the CPU's features, overridable with
 //! `TWINCHANGE_KERNEL=scalar|avx2|avx512|neon`.
 
-use super::simd::{DotFn, EpilogueFn, GemvFn, MicroFn, MicroRowsFn};
+use super::simd::{Deint4Fn, DotFn, EpilogueFn, GemvFn, MicroFn, MicroRowsFn};
 use crate::{Error, Result};
 use std::sync::OnceLock;
 
@@ -116,6 +116,7 @@ pub(crate) struct Kernels {
     pub epilogue: EpilogueFn,
     pub gemv: GemvFn,
     pub dot: DotFn,
+    pub deinterleave4: Deint4Fn,
 }
 
 impl Kernels {
@@ -150,6 +151,7 @@ static SCALAR: Kernels = Kernels {
     epilogue: super::scalar::epilogue,
     gemv: super::scalar::gemv,
     dot: super::scalar::dot,
+    deinterleave4: super::scalar::deinterleave4,
 };
 
 #[cfg(target_arch = "x86_64")]
@@ -166,6 +168,7 @@ static AVX2: Kernels = Kernels {
     epilogue: super::x86_64::avx2::epilogue,
     gemv: super::x86_64::avx2::gemv,
     dot: super::x86_64::avx2::dot,
+    deinterleave4: super::x86_64::avx2::deinterleave4,
 };
 
 #[cfg(target_arch = "x86_64")]
@@ -182,6 +185,7 @@ static AVX512: Kernels = Kernels {
     epilogue: super::x86_64::avx512::epilogue,
     gemv: super::x86_64::avx512::gemv,
     dot: super::x86_64::avx512::dot,
+    deinterleave4: super::x86_64::avx512::deinterleave4,
 };
 
 #[cfg(target_arch = "aarch64")]
@@ -198,6 +202,7 @@ static NEON: Kernels = Kernels {
     epilogue: super::aarch64::neon::epilogue,
     gemv: super::aarch64::neon::gemv,
     dot: super::aarch64::neon::dot,
+    deinterleave4: super::aarch64::neon::deinterleave4,
 };
 
 /// The family's kernels if this build and CPU support it.

@@ -756,6 +756,37 @@ unsafe fn rows_checked(
     gemm::run_rows(kern, a, b, c, ldc, ep, parallel);
 }
 
+/// `d[k][e] = src[4e + k]` for `e < n = d[0].len()` (all four the same length, `src` at
+/// least `4n` floats): a 4-way de-interleave by column phase, vectorised with the process's
+/// kernel family (a per-element loop does not vectorise).
+///
+/// # Panics
+/// If the lengths disagree (a programming error).
+pub fn deinterleave4(src: &[f32], d: [&mut [f32]; 4]) {
+    let n = d[0].len();
+    assert!(
+        d.iter().all(|x| x.len() == n) && src.len() >= 4 * n,
+        "deinterleave4: {} source floats for 4 x {n}",
+        src.len()
+    );
+    let kern =
+        dispatch::kernels(family()).unwrap_or_else(|| dispatch::kernels(Family::Scalar).unwrap());
+    let [a, b, c, e] = d;
+    // SAFETY: lengths checked above; the destinations are distinct mutable borrows.
+    unsafe {
+        (kern.deinterleave4)(
+            src.as_ptr(),
+            [
+                a.as_mut_ptr(),
+                b.as_mut_ptr(),
+                c.as_mut_ptr(),
+                e.as_mut_ptr(),
+            ],
+            n,
+        )
+    }
+}
+
 /// `dst[e] = epilogue(src[e])` for row `i` (output channel), columns `j0 .. j0 + dst.len()`
 /// of C, vectorised with the process's kernel family: for algorithms that produce C
 /// outside the microkernel (the Winograd output transform).

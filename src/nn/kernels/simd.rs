@@ -47,7 +47,30 @@ pub(crate) trait Simd: Copy {
     unsafe fn prefetch(p: *const f32) {
         let _ = p;
     }
+    /// `d[k][e] = src[4e + k]` for `e < n`, `k < 4` (see [`Deint4Fn`]); families with a
+    /// de-interleaving load or a two-source permute override this loop.
+    #[inline(always)]
+    unsafe fn deinterleave4(src: *const f32, d: [*mut f32; 4], n: usize) {
+        unsafe { deinterleave4_scalar(src, d, n, 0) }
+    }
 }
+
+/// The scalar de-interleave of groups `e0 .. n` (the tail of a vector version).
+#[inline(always)]
+pub(crate) unsafe fn deinterleave4_scalar(src: *const f32, d: [*mut f32; 4], n: usize, e0: usize) {
+    unsafe {
+        for e in e0..n {
+            for (k, dk) in d.iter().enumerate() {
+                *dk.add(e) = *src.add(4 * e + k);
+            }
+        }
+    }
+}
+
+/// Split `4n` interleaved floats by phase: `d[k][e] = src[4e + k]` (a 4-way column-phase
+/// split, as Winograd F(4,3)'s input transform needs). `src` holds `4n` floats, each
+/// `d[k]` `n`; none overlap.
+pub(crate) type Deint4Fn = unsafe fn(src: *const f32, d: [*mut f32; 4], n: usize);
 
 /// What the microkernel does with its accumulators when it stores the tile.
 pub(crate) struct Tail<'a> {
@@ -573,6 +596,12 @@ macro_rules! family_entries {
                     _ => g::<$s, { $mr }, { $tn }, 4, 1>(k, a, bt, out),
                 }
             }
+        }
+
+        /// The family's 4-way de-interleave (see `simd::Deint4Fn`).
+        $(#[target_feature(enable = $tf)])*
+        pub(crate) unsafe fn deinterleave4(src: *const f32, d: [*mut f32; 4], n: usize) {
+            unsafe { <$s as $crate::nn::kernels::simd::Simd>::deinterleave4(src, d, n) }
         }
 
         /// The family's row-dot product (see `simd::dot_rows`).

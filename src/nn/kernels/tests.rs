@@ -546,3 +546,38 @@ fn transposed_a_packed_b_every_family() {
         println!("kernels: {f}: transposed-A x packed-B products passed");
     }
 }
+
+#[test]
+fn deinterleave4_every_family() {
+    let mut rng = SplitMix64::new(91);
+    let src = rand_vec(&mut rng, 4 * 70 + 3);
+    for f in families() {
+        let kern = dispatch::kernels(f).unwrap();
+        // Every group count up to several vector steps (tails included).
+        for n in 0..=70 {
+            let mut d = vec![PAD; 4 * (n + 1)];
+            let (d0, rest) = d.split_at_mut(n + 1);
+            let (d1, rest) = rest.split_at_mut(n + 1);
+            let (d2, d3) = rest.split_at_mut(n + 1);
+            // SAFETY: each destination holds n + 1 floats, the source 4n + 3.
+            unsafe {
+                (kern.deinterleave4)(
+                    src.as_ptr(),
+                    [
+                        d0.as_mut_ptr(),
+                        d1.as_mut_ptr(),
+                        d2.as_mut_ptr(),
+                        d3.as_mut_ptr(),
+                    ],
+                    n,
+                )
+            };
+            for (k, dk) in [&*d0, &*d1, &*d2, &*d3].iter().enumerate() {
+                assert_eq!(dk[n], PAD, "{f}: wrote past group {n}");
+                for e in 0..n {
+                    assert_eq!(dk[e], src[4 * e + k], "{f} n={n} phase {k} group {e}");
+                }
+            }
+        }
+    }
+}

@@ -15,6 +15,23 @@ pub(crate) struct Neon;
 impl Simd for Neon {
     const W: usize = 4;
     type V = float32x4_t;
+    /// 4 groups per step with the de-interleaving load `ld4`.
+    #[inline(always)]
+    unsafe fn deinterleave4(src: *const f32, d: [*mut f32; 4], n: usize) {
+        unsafe {
+            let full = n / 4 * 4;
+            let mut e = 0;
+            while e < full {
+                let v = vld4q_f32(src.add(4 * e));
+                vst1q_f32(d[0].add(e), v.0);
+                vst1q_f32(d[1].add(e), v.1);
+                vst1q_f32(d[2].add(e), v.2);
+                vst1q_f32(d[3].add(e), v.3);
+                e += 4;
+            }
+            crate::nn::kernels::simd::deinterleave4_scalar(src, d, n, full);
+        }
+    }
     #[inline(always)]
     unsafe fn zero() -> float32x4_t {
         unsafe { vdupq_n_f32(0.0) }

@@ -90,6 +90,36 @@ impl Simd for Avx512 {
     unsafe fn hsum(v: __m512) -> f32 {
         unsafe { _mm512_reduce_add_ps(v) }
     }
+    /// 16 groups (64 floats, 4 vectors) per step: two rounds of two-source permutes,
+    /// first into (phase 0 | phase 1) and (phase 2 | phase 3) halves per vector pair, then
+    /// the halves of the two pairs joined.
+    #[inline(always)]
+    unsafe fn deinterleave4(src: *const f32, d: [*mut f32; 4], n: usize) {
+        unsafe {
+            let i01 = _mm512_setr_epi32(0, 4, 8, 12, 16, 20, 24, 28, 1, 5, 9, 13, 17, 21, 25, 29);
+            let i23 = _mm512_setr_epi32(2, 6, 10, 14, 18, 22, 26, 30, 3, 7, 11, 15, 19, 23, 27, 31);
+            let lo = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 16, 17, 18, 19, 20, 21, 22, 23);
+            let hi =
+                _mm512_setr_epi32(8, 9, 10, 11, 12, 13, 14, 15, 24, 25, 26, 27, 28, 29, 30, 31);
+            let full = n / 16 * 16;
+            let mut e = 0;
+            while e < full {
+                let s = src.add(4 * e);
+                let (a, b) = (_mm512_loadu_ps(s), _mm512_loadu_ps(s.add(16)));
+                let (c, dd) = (_mm512_loadu_ps(s.add(32)), _mm512_loadu_ps(s.add(48)));
+                let ab01 = _mm512_permutex2var_ps(a, i01, b);
+                let ab23 = _mm512_permutex2var_ps(a, i23, b);
+                let cd01 = _mm512_permutex2var_ps(c, i01, dd);
+                let cd23 = _mm512_permutex2var_ps(c, i23, dd);
+                _mm512_storeu_ps(d[0].add(e), _mm512_permutex2var_ps(ab01, lo, cd01));
+                _mm512_storeu_ps(d[1].add(e), _mm512_permutex2var_ps(ab01, hi, cd01));
+                _mm512_storeu_ps(d[2].add(e), _mm512_permutex2var_ps(ab23, lo, cd23));
+                _mm512_storeu_ps(d[3].add(e), _mm512_permutex2var_ps(ab23, hi, cd23));
+                e += 16;
+            }
+            crate::nn::kernels::simd::deinterleave4_scalar(src, d, n, full);
+        }
+    }
 }
 
 family_entries!(Avx512, MR, 1, 3, ["avx512f", "avx2", "fma"]);

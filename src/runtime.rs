@@ -74,3 +74,93 @@ pub fn release_freed_memory() {
         libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 20);
     }
 }
+
+thread_local! {
+    /// Inside a [`hot`] section on this thread (nested sections run directly).
+    static HOT: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Run `f` (a forward pass: many short parallel regions) on a worker of the pool while the
+/// other workers stay awake for its whole duration, taking its parallel work as it comes
+/// instead of going to sleep between regions.
+///
+/// Rayon's idle workers sleep after some 30 us without work, and waking one costs about as
+/// much again: a 2 x 20 us `join` after a 30 us pause took 51 us instead of 21 (measured,
+/// 2 threads), and a YOLOv5 forward pass has a few hundred such regions. Here every other
+/// worker runs a spinner that executes pending pool work (`rayon::yield_now`) until `f`
+/// returns; `f` itself runs inside the pool, so its regions are pushed to a local deque
+/// rather than injected from outside. With one thread, or inside a section already, `f` runs
+/// directly. The spinners burn CPU only while `f` runs.
+pub fn hot<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    if rayon::current_num_threads() <= 1 || HOT.with(|h| h.get()) {
+        return f();
+    }
+    /// Marks the section finished even if `f` panics (the spinners must stop).
+    struct Done<'a>(&'a AtomicBool);
+    impl Drop for Done<'_> {
+        fn drop(&mut self) {
+            self.0.store(true, Ordering::Release);
+        }
+    }
+    let done = AtomicBool::new(false);
+    let mut out = None;
+    rayon::scope(|s| {
+        let me = rayon::current_thread_index();
+        let done = &done;
+        // One broadcast job per worker: every worker but this one spins. (A spinner in this
+        // worker's own deque could be popped by `f`'s joins and never return.)
+        s.spawn_broadcast(move |_, ctx| {
+            if Some(ctx.index()) == me {
+                return;
+            }
+            HOT.with(|h| h.set(true));
+            while !done.load(Ordering::Acquire) {
+                match rayon::yield_now() {
+                    Some(rayon::Yield::Executed) => {}
+                    _ => std::hint::spin_loop(),
+                }
+            }
+            HOT.with(|h| h.set(false));
+        });
+        let _done = Done(done);
+        HOT.with(|h| h.set(true));
+        out = Some(f());
+        HOT.with(|h| h.set(false));
+    });
+    out.expect("the section ran")
+}
+
+#[cfg(test)]
+mod hot_tests {
+    use super::hot;
+    use rayon::prelude::*;
+
+    fn pool(n: usize) -> rayon::ThreadPool {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .unwrap()
+    }
+
+    /// Results come back; parallel work inside runs (and is correct); sections nest; a
+    /// panic inside propagates instead of leaving the spinners running.
+    #[test]
+    fn hot_sections_run_nest_and_propagate_panics() {
+        for n in [1, 2, 3] {
+            pool(n).install(|| {
+                let v: Vec<u64> = (0..10_000u64).collect();
+                let s = hot(|| {
+                    let a: u64 = v.par_iter().sum();
+                    let b = hot(|| v.par_iter().map(|x| x * 2).sum::<u64>());
+                    a + b
+                });
+                assert_eq!(s, 3 * 9_999 * 10_000 / 2);
+                let r = std::panic::catch_unwind(|| hot(|| -> u32 { panic!("inside") }));
+                assert!(r.is_err());
+                // The pool still works after the panic.
+                assert_eq!(hot(|| (0..100u32).into_par_iter().sum::<u32>()), 4950);
+            });
+        }
+    }
+}

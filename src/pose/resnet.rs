@@ -247,6 +247,10 @@ impl ResNet18 {
 
     /// `x` `[N, in_channels, H, W]` -> `out` `[N, out_features]`.
     pub fn forward(&self, x: &Tensor, bufs: &mut ResNetBuffers, out: &mut Tensor) -> Result<()> {
+        crate::runtime::hot(|| self.forward_pass(x, bufs, out))
+    }
+
+    fn forward_pass(&self, x: &Tensor, bufs: &mut ResNetBuffers, out: &mut Tensor) -> Result<()> {
         let (n, c, h, w) = x.dims4()?;
         if c != self.cfg.in_channels {
             return Err(Error::shape(

@@ -847,6 +847,10 @@ impl YoloModel {
     /// Returns the decoded head output `[rows, 5 + nc]` (xywh in input pixels, obj, classes),
     /// the tensor ultralytics' Detect returns in eval mode.
     pub fn forward(&mut self, x: &Tensor) -> Result<&[f32]> {
+        crate::runtime::hot(|| self.forward_pass(x))
+    }
+
+    fn forward_pass(&mut self, x: &Tensor) -> Result<&[f32]> {
         let (n, c, h, w) = x.dims4()?;
         if n != 1 {
             return Err(Error::shape("YOLOv5 input batch", 1, n));

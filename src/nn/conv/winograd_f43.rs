@@ -201,8 +201,31 @@ super::multiversion! {
 #[inline(always)]
 fn bt_pass(d: [&[f32]; 6], o: [&mut [f32]; 6], n: usize) {
     let [d0, d1, d2, d3, d4, d5] = d;
-    let (d0, d1, d2, d3, d4, d5) = (&d0[..n], &d1[..n], &d2[..n], &d3[..n], &d4[..n], &d5[..n]);
     let [o0, o1, o2, o3, o4, o5] = o;
+    bt_streams(d0, d1, d2, d3, d4, d5, o0, o1, o2, o3, o4, o5, n);
+}
+
+/// [`bt_pass`] on twelve separate slice parameters: as references passed to a function
+/// they are known not to overlap (the optimiser keeps that through inlining), so the loop
+/// needs no run-time overlap checks.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn bt_streams(
+    d0: &[f32],
+    d1: &[f32],
+    d2: &[f32],
+    d3: &[f32],
+    d4: &[f32],
+    d5: &[f32],
+    o0: &mut [f32],
+    o1: &mut [f32],
+    o2: &mut [f32],
+    o3: &mut [f32],
+    o4: &mut [f32],
+    o5: &mut [f32],
+    n: usize,
+) {
+    let (d0, d1, d2, d3, d4, d5) = (&d0[..n], &d1[..n], &d2[..n], &d3[..n], &d4[..n], &d5[..n]);
     let (o0, o1, o2) = (&mut o0[..n], &mut o1[..n], &mut o2[..n]);
     let (o3, o4, o5) = (&mut o3[..n], &mut o4[..n], &mut o5[..n]);
     for e in 0..n {
@@ -349,8 +372,27 @@ super::multiversion! {
 #[inline(always)]
 fn at_pass(d: [&[f32]; 6], o: [&mut [f32]; 4], n: usize) {
     let [d0, d1, d2, d3, d4, d5] = d;
-    let (d0, d1, d2, d3, d4, d5) = (&d0[..n], &d1[..n], &d2[..n], &d3[..n], &d4[..n], &d5[..n]);
     let [o0, o1, o2, o3] = o;
+    at_streams(d0, d1, d2, d3, d4, d5, o0, o1, o2, o3, n);
+}
+
+/// [`at_pass`] on separate slice parameters (see [`bt_streams`]).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn at_streams(
+    d0: &[f32],
+    d1: &[f32],
+    d2: &[f32],
+    d3: &[f32],
+    d4: &[f32],
+    d5: &[f32],
+    o0: &mut [f32],
+    o1: &mut [f32],
+    o2: &mut [f32],
+    o3: &mut [f32],
+    n: usize,
+) {
+    let (d0, d1, d2, d3, d4, d5) = (&d0[..n], &d1[..n], &d2[..n], &d3[..n], &d4[..n], &d5[..n]);
     let (o0, o1, o2, o3) = (&mut o0[..n], &mut o1[..n], &mut o2[..n], &mut o3[..n]);
     for e in 0..n {
         let v = at!(d0[e], d1[e], d2[e], d3[e], d4[e], d5[e]);

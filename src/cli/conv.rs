@@ -157,10 +157,13 @@ pub fn bench_conv(args: BenchConvArgs, threads: usize) -> Result<()> {
         } else {
             format!("{name}_n{n}")
         };
-        let r = measure(&case, threads, flops, 2, 5, args.min_seconds, || {
-            if let Err(e) = conv.forward(&x, &mut out, Act::Relu) {
-                err = Some(e);
-            }
+        // Inside a hot section, as the models run their layers (see `runtime::hot`).
+        let r = twinchange::runtime::hot(|| {
+            measure(&case, threads, flops, 2, 5, args.min_seconds, || {
+                if let Err(e) = conv.forward(&x, &mut out, Act::Relu) {
+                    err = Some(e);
+                }
+            })
         });
         if let Some(e) = err {
             return Err(e);
@@ -171,9 +174,12 @@ pub fn bench_conv(args: BenchConvArgs, threads: usize) -> Result<()> {
         }
         if args.profile {
             twinchange::nn::profile::set_enabled(true);
-            for _ in 0..20 {
-                conv.forward(&x, &mut out, Act::Relu)?;
-            }
+            twinchange::runtime::hot(|| {
+                for _ in 0..20 {
+                    conv.forward(&x, &mut out, Act::Relu)?;
+                }
+                Ok::<_, Error>(())
+            })?;
             twinchange::nn::profile::print(20);
             twinchange::nn::profile::set_enabled(false);
         }

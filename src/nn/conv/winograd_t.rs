@@ -634,7 +634,7 @@ mod tests {
     /// transforms of +-1 inputs, depth up to 9 * 40).
     #[test]
     fn matches_reference() {
-        crate::nn::kernels::init();
+        crate::nn::kernels::init().expect("kernel family");
         let mut seed = 7u64;
         for &(ic, oc, h, w, p) in &[
             (3, 5, 7, 7, 1),

@@ -261,7 +261,11 @@ pub fn forward(
     // Output rows that fill less than 3/4 of their vectors (20 columns in two 16-lane
     // vectors) are multiplied as padded rows joined end to end (see below).
     let lanes = a.family().lanes();
-    let wide = (ow as f64) < 0.75 * (ow.div_ceil(lanes) * lanes) as f64 && oh > 1;
+    // So are rows of at most one vector for kernels larger than 1x1: one-vector tiles
+    // load a B vector per 8 multiply-adds (ResNet-18's 3x3 s2 128->256 to 14x14: 0.42 ->
+    // 0.36 ms, 2 threads); for a 1x1 layer the staging pass costs more than that saves.
+    let fill = (ow as f64) < 0.75 * (ow.div_ceil(lanes) * lanes) as f64;
+    let wide = oh > 1 && (fill || (ow <= lanes && g.kh * g.kw > 1));
     let dst = SendPtr(out.as_mut_ptr());
     // Bands have `oh / bands` or one more rows: the two tap-offset tables, made once.
     let plane_of = |rows: usize| PhasePlanes {

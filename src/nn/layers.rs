@@ -213,7 +213,9 @@ pub struct Conv2d {
     packed: PackedA,
     bias: Option<Vec<f32>>,
     algo: ConvAlgo,
-    winograd: Option<conv::winograd_f43::WinogradF43>,
+    /// Transformed weights for [`ConvAlgo::WinogradF43`]; built at first use (a layer that
+    /// only ever sees small maps runs a tiles-as-rows variant and never builds them).
+    winograd: std::sync::OnceLock<conv::winograd_f43::WinogradF43>,
     /// `W^T` packed as a B operand, for [`ConvAlgo::Im2colT`]; built at first use.
     wt: std::sync::OnceLock<kernels::PackedB>,
     /// Transformed weights for [`ConvAlgo::WinogradF23T`] / [`ConvAlgo::WinogradF43T`];
@@ -281,7 +283,7 @@ impl Conv2d {
             packed,
             bias,
             algo: ConvAlgo::Im2col,
-            winograd: None,
+            winograd: std::sync::OnceLock::new(),
             wt: std::sync::OnceLock::new(),
             wino_t: Default::default(),
             taps: conv::im2col::taps(&geom),
@@ -301,14 +303,6 @@ impl Conv2d {
                 self.geom
             )));
         }
-        self.winograd = match algo {
-            ConvAlgo::WinogradF43 => Some(conv::winograd_f43::WinogradF43::new(
-                &self.packed.unpack(),
-                self.geom.in_c,
-                self.geom.out_c,
-            )),
-            _ => None,
-        };
         self.algo = algo;
         self.auto = false;
         Ok(self)
@@ -334,6 +328,14 @@ impl Conv2d {
         let g = &self.geom;
         self.wt.get_or_init(|| {
             kernels::PackedB::from_transposed(g.out_c, g.k(), &self.packed.unpack(), g.k())
+        })
+    }
+
+    /// Weights transformed for Winograd F(4,3) (built at first use).
+    fn winograd_f43(&self) -> &conv::winograd_f43::WinogradF43 {
+        let g = &self.geom;
+        self.winograd.get_or_init(|| {
+            conv::winograd_f43::WinogradF43::new(&self.packed.unpack(), g.in_c, g.out_c)
         })
     }
 
@@ -410,7 +412,7 @@ impl Conv2d {
     /// Bytes of weights this layer holds (packed, plus any transformed copy).
     pub fn weight_bytes(&self) -> usize {
         self.packed.bytes()
-            + self.winograd.as_ref().map_or(0, |w| w.bytes())
+            + self.winograd.get().map_or(0, |w| w.bytes())
             + self.wt.get().map_or(0, |w| w.bytes())
             + self
                 .wino_t
@@ -575,22 +577,22 @@ impl Conv2d {
             self.algo
         };
         let _span = crate::nn::profile::span(|| self.span_label(h, w, algo.name()));
-        match (algo, &self.winograd) {
-            (ConvAlgo::Direct1x1, _) => conv::direct_1x1::forward(&self.packed, xb, ohw, ob, &ep),
-            (ConvAlgo::WinogradF43, Some(wg)) => wg.forward(g, xb, h, w, oh, ow, ob, &ep),
-            (ConvAlgo::Direct, _) => {
+        match algo {
+            ConvAlgo::Direct1x1 => conv::direct_1x1::forward(&self.packed, xb, ohw, ob, &ep),
+            ConvAlgo::WinogradF43 => self.winograd_f43().forward(g, xb, h, w, oh, ow, ob, &ep),
+            ConvAlgo::Direct => {
                 conv::direct_nchw::forward(g, &self.packed, xb, h, w, oh, ow, ob, &ep)
             }
-            (ConvAlgo::Im2colT, _) => {
+            ConvAlgo::Im2colT => {
                 conv::im2col_t::forward(g, self.small_wt(), xb, h, w, oh, ow, ob, &ep)
             }
-            (ConvAlgo::WinogradF23T, _) => self
+            ConvAlgo::WinogradF23T => self
                 .wino_t(conv::winograd_t::Tile::F23)
                 .forward(g, xb, h, w, oh, ow, ob, &ep),
-            (ConvAlgo::WinogradF43T, _) => self
+            ConvAlgo::WinogradF43T => self
                 .wino_t(conv::winograd_t::Tile::F43)
                 .forward(g, xb, h, w, oh, ow, ob, &ep),
-            (ConvAlgo::Im2col, _) if g.sh == 1 && g.sw == 1 => {
+            ConvAlgo::Im2col if g.sh == 1 && g.sw == 1 => {
                 let src = conv::im2col::Im2colSource {
                     g,
                     taps: &self.taps,
@@ -604,7 +606,7 @@ impl Conv2d {
                 };
                 kernels::sgemm_packed_src(&self.packed, &src, ob, ohw, &ep);
             }
-            (ConvAlgo::Im2col, _) => {
+            ConvAlgo::Im2col => {
                 let (hq, wq) = (h.div_ceil(g.sh), w.div_ceil(g.sw));
                 with_scratch(g.in_c * g.sh * g.sw * hq * wq, |phases| {
                     conv::im2col::split_phases(g, xb, h, w, phases);

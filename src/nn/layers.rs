@@ -476,8 +476,30 @@ impl Conv2d {
         let (ihw, ohw) = (h * w, oh * ow);
         let in_sz = g.in_c * ihw;
         let out_sz = g.out_c * ohw;
-        // Small maps of a batch run as one product (all images' pixels as its rows).
-        if n > 1 && self.auto && ConvAlgo::pick(self.algo, oh, ow) == ConvAlgo::Im2colT {
+        // Small maps of a batch run as one product (all images' pixels, or tiles, as its
+        // rows).
+        let picked = ConvAlgo::pick(self.algo, oh, ow);
+        if n > 1 && self.auto && matches!(picked, ConvAlgo::WinogradF23T | ConvAlgo::WinogradF43T) {
+            let ep = Epilogue {
+                bias: self.bias.as_deref(),
+                col_bias: None,
+                act,
+                residual: residual.map(|r| (r.data(), ohw)),
+                residual_after_act,
+            };
+            let tile = if picked == ConvAlgo::WinogradF23T {
+                conv::winograd_t::Tile::F23
+            } else {
+                conv::winograd_t::Tile::F43
+            };
+            let _span = crate::nn::profile::span(|| {
+                self.span_label(h, w, &format!("{} (batch)", picked.name()))
+            });
+            self.wino_t(tile)
+                .forward_batch(g, x.data(), n, h, w, oh, ow, out.data_mut(), &ep);
+            return Ok(());
+        }
+        if n > 1 && self.auto && picked == ConvAlgo::Im2colT {
             let ep = Epilogue {
                 bias: self.bias.as_deref(),
                 col_bias: None,

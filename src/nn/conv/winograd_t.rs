@@ -132,12 +132,34 @@ impl WinogradT {
         out: &mut [f32],
         ep: &Epilogue,
     ) {
+        self.forward_batch(g, x, 1, h, w, oh, ow, out, ep)
+    }
+
+    /// `n` images at once (`x` `[n, in_c, h, w]`, `out` `[n, out_c, oh, ow]`, a residual in
+    /// `ep` laid out like `out`): the GEMMs' rows are the tiles of every image, so each
+    /// position's weights are read once per batch (12 views of a 7x7 layer4 map: 16.8 MB
+    /// once instead of twelve times).
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward_batch(
+        &self,
+        g: &ConvGeom,
+        x: &[f32],
+        n: usize,
+        h: usize,
+        w: usize,
+        oh: usize,
+        ow: usize,
+        out: &mut [f32],
+        ep: &Epilogue,
+    ) {
         let m = self.tile.m();
         let a = self.tile.alpha();
         let xs = a * a;
         let (th, tw) = (oh.div_ceil(m), ow.div_ceil(m));
-        // GEMM rows: the tiles, compact (each channel's spare tile is skipped by the gather).
+        // GEMM rows: the tiles, compact (each channel's spare tile is skipped by the gather),
+        // image after image.
         let t = th * tw;
+        let nt = n * t;
         let (ic, oc) = (self.in_c, self.out_c);
         let pix = oh * ow;
         let threads = rayon::current_num_threads() > 1;
@@ -148,18 +170,21 @@ impl WinogradT {
             xs,
         };
         let ng = ic.div_ceil(gr.g);
-        with_scratch(ng * gr.block() + xs * t * oc + pix * oc, |buf| {
-            let (v, rest) = buf.split_at_mut(ng * gr.block());
-            let (ct, y) = rest.split_at_mut(xs * t * oc);
-            // Input transform, one channel group per task: V [group][xi][ty][run].
+        let isz = ic * h * w;
+        with_scratch(n * ng * gr.block() + xs * nt * oc + n * pix * oc, |buf| {
+            let (v, rest) = buf.split_at_mut(n * ng * gr.block());
+            let (ct, y) = rest.split_at_mut(xs * nt * oc);
+            // Input transform, one (image, channel group) per task: V [image][group][xi][ty][run].
             let span = crate::nn::profile::span(|| "  winograd_t: input transform".into());
-            let tr_in = |gi: usize, vg: &mut [f32]| {
+            let tr_in = |bg: usize, vg: &mut [f32]| {
+                let (b, gi) = (bg / ng, bg % ng);
                 let (c0, nc) = (gi * gr.g, gr.g.min(ic - gi * gr.g));
+                let xb = &x[b * isz..(b + 1) * isz];
                 with_small_scratch(group_scratch_len(&gr, m), |s| {
-                    input_group(self.tile, x, h, w, g.ph, g.pw, c0, nc, gr, vg, s)
+                    input_group(self.tile, xb, h, w, g.ph, g.pw, c0, nc, gr, vg, s)
                 });
             };
-            if threads && ng > 1 {
+            if threads && n * ng > 1 {
                 v.par_chunks_mut(gr.block())
                     .enumerate()
                     .for_each(|(gi, vg)| tr_in(gi, vg));
@@ -174,7 +199,12 @@ impl WinogradT {
             let span = crate::nn::profile::span(|| "  winograd_t: gemms".into());
             let v = &*v;
             let run = gr.run();
-            let rows: Vec<usize> = (0..t).map(|r| (r / tw) * run + r % tw).collect();
+            let rows: Vec<usize> = (0..nt)
+                .map(|r| {
+                    let (b, r) = (r / t, r % t);
+                    b * ng * gr.block() + (r / tw) * run + r % tw
+                })
+                .collect();
             let cols: Vec<usize> = (0..ic)
                 .map(|c| (c / gr.g) * gr.block() + (c % gr.g) * gr.q)
                 .collect();
@@ -188,27 +218,39 @@ impl WinogradT {
                 kernels::sgemm_gather_a_packed_b_serial(&a, &self.u[xi], cx, oc, &none);
             };
             if threads {
-                ct.par_chunks_mut(t * oc).enumerate().for_each(gemm);
+                ct.par_chunks_mut(nt * oc).enumerate().for_each(gemm);
             } else {
-                ct.chunks_mut(t * oc).enumerate().for_each(gemm);
+                ct.chunks_mut(nt * oc).enumerate().for_each(gemm);
             }
             drop(span);
-            // Output transform across channels into y [pixel][oc], one tile row per task.
+            // Output transform across channels into y [image][pixel][oc], one tile row per
+            // task (image b's tile row ty is C^T's tile row b*th + ty).
             let span = crate::nn::profile::span(|| "  winograd_t: output transform".into());
             let ct = &*ct;
-            let tr_out = |(ty, yr): (usize, &mut [f32])| match self.tile {
-                Tile::F23 => output_rows23(ct, t, oc, ty, tw, tw, ow, yr),
-                Tile::F43 => output_rows43(ct, t, oc, ty, tw, tw, ow, yr),
+            let tr_out = |b: usize, ty: usize, yr: &mut [f32]| match self.tile {
+                Tile::F23 => output_rows23(ct, nt, oc, b * th + ty, tw, tw, ow, yr),
+                Tile::F43 => output_rows43(ct, nt, oc, b * th + ty, tw, tw, ow, yr),
             };
             let chunk = m * ow * oc;
-            if threads && th > 1 {
-                y.par_chunks_mut(chunk).enumerate().for_each(tr_out);
+            if threads && n * th > 1 {
+                y[..n * pix * oc]
+                    .par_chunks_mut(pix * oc)
+                    .enumerate()
+                    .for_each(|(b, yb)| {
+                        yb.par_chunks_mut(chunk)
+                            .enumerate()
+                            .for_each(|(ty, yr)| tr_out(b, ty, yr))
+                    });
             } else {
-                y.chunks_mut(chunk).enumerate().for_each(tr_out);
+                for (b, yb) in y[..n * pix * oc].chunks_mut(pix * oc).enumerate() {
+                    for (ty, yr) in yb.chunks_mut(chunk).enumerate() {
+                        tr_out(b, ty, yr);
+                    }
+                }
             }
             drop(span);
             let _span = crate::nn::profile::span(|| "  winograd_t: transpose + epilogue".into());
-            super::im2col_t::transpose_epilogue(y, 1, pix, oc, out, ep);
+            super::im2col_t::transpose_epilogue(y, n, pix, oc, out, ep);
         });
     }
 }
@@ -681,6 +723,21 @@ mod tests {
                         "{tile:?} {ic}->{oc} {h}x{w} pad {p}: [{i}] {a} vs {b}"
                     );
                 }
+                // A batch of two (the image and its negation, residuals repeated) gives
+                // exactly what the images give one by one.
+                let x2: Vec<f32> = x.iter().copied().chain(x.iter().map(|v| -v)).collect();
+                let r2: Vec<f32> = res.iter().chain(&res).copied().collect();
+                let ep2 = Epilogue {
+                    residual: Some((&r2, oh * ow)),
+                    ..ep
+                };
+                let mut got2 = vec![f32::NAN; 2 * oc * oh * ow];
+                wg.forward_batch(&g, &x2, 2, h, w, oh, ow, &mut got2, &ep2);
+                let xn: Vec<f32> = x.iter().map(|v| -v).collect();
+                let mut one = vec![f32::NAN; oc * oh * ow];
+                wg.forward(&g, &xn, h, w, oh, ow, &mut one, &ep);
+                assert_eq!(&got2[..oc * oh * ow], &got[..], "{tile:?} batch image 0");
+                assert_eq!(&got2[oc * oh * ow..], &one[..], "{tile:?} batch image 1");
             }
         }
     }

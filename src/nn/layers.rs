@@ -479,14 +479,14 @@ impl Conv2d {
         // Small maps of a batch run as one product (all images' pixels, or tiles, as its
         // rows).
         let picked = ConvAlgo::pick(self.algo, oh, ow);
+        let ep = Epilogue {
+            bias: self.bias.as_deref(),
+            col_bias: None,
+            act,
+            residual: residual.map(|r| (r.data(), ohw)),
+            residual_after_act,
+        };
         if n > 1 && self.auto && matches!(picked, ConvAlgo::WinogradF23T | ConvAlgo::WinogradF43T) {
-            let ep = Epilogue {
-                bias: self.bias.as_deref(),
-                col_bias: None,
-                act,
-                residual: residual.map(|r| (r.data(), ohw)),
-                residual_after_act,
-            };
             let tile = if picked == ConvAlgo::WinogradF23T {
                 conv::winograd_t::Tile::F23
             } else {
@@ -500,13 +500,6 @@ impl Conv2d {
             return Ok(());
         }
         if n > 1 && self.auto && picked == ConvAlgo::Im2colT {
-            let ep = Epilogue {
-                bias: self.bias.as_deref(),
-                col_bias: None,
-                act,
-                residual: residual.map(|r| (r.data(), ohw)),
-                residual_after_act,
-            };
             let _span = crate::nn::profile::span(|| self.span_label(h, w, "im2col_t (batch)"));
             conv::im2col_t::forward_batch(
                 g,

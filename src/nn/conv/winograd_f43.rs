@@ -3,7 +3,7 @@
 //! Each 4x4 output tile comes from a 6x6 input tile: `Y = A^T [ (G g G^T) .* (B^T d B) ] A`.
 //! The 36 element-wise products over all channels become 36 independent GEMMs
 //! `M[xi] (out_c x T) = U[xi] (out_c x in_c) * V[xi] (in_c x T)`, T = tiles per image, 4x fewer
-//! multiply-adds than direct convolution. `U` is transformed and packed at load; the input
+//! multiply-adds than direct convolution. `U` is transformed and packed once (first use); the input
 //! transform writes `V` channel by channel (layout `[c][xi][T]`, so each GEMM reads its B with
 //! leading dimension `36*T`), the output transform fuses bias, activation and residual.
 //! Transforms run vectorised across the tiles of one tile row; channels run in parallel.
@@ -41,28 +41,13 @@ pub(super) fn g_col(g0: f64, g1: f64, g2: f64) -> [f64; 6] {
 impl WinogradF43 {
     /// `weight` `[out_c, in_c, 3, 3]`.
     pub fn new(weight: &[f32], in_c: usize, out_c: usize) -> WinogradF43 {
-        let mut mats = vec![0.0f32; 36 * out_c * in_c];
         let plane = out_c * in_c;
-        for o in 0..out_c {
-            for c in 0..in_c {
-                let k = &weight[(o * in_c + c) * 9..(o * in_c + c) * 9 + 9];
-                // t = G g (6x3): transform each column of g.
-                let mut t = [[0.0f64; 3]; 6];
-                for col in 0..3 {
-                    let v = g_col(k[col] as f64, k[3 + col] as f64, k[6 + col] as f64);
-                    for r in 0..6 {
-                        t[r][col] = v[r];
-                    }
-                }
-                // U = t G^T (6x6): transform each row of t.
-                for r in 0..6 {
-                    let v = g_col(t[r][0], t[r][1], t[r][2]);
-                    for s in 0..6 {
-                        mats[(r * 6 + s) * plane + o * in_c + c] = v[s] as f32;
-                    }
-                }
-            }
-        }
+        let mats = super::winograd_t::transformed_weights(
+            super::winograd_t::Tile::F43,
+            weight,
+            in_c,
+            out_c,
+        );
         let u = (0..36)
             .map(|xi| PackedA::new(out_c, in_c, &mats[xi * plane..(xi + 1) * plane], in_c))
             .collect();

@@ -52,6 +52,48 @@ fn g_col23(g0: f64, g1: f64, g2: f64) -> [f64; 4] {
     [g0, (g0 + g1 + g2) / 2.0, (g0 - g1 + g2) / 2.0, g2]
 }
 
+/// `U = G g G^T` of every (output, input) channel pair of `weight` `[out_c, in_c, 3, 3]`, in
+/// f64: `alpha^2` matrices `[out_c, in_c]`, position `xi = r * alpha + s` first.
+pub(super) fn transformed_weights(
+    tile: Tile,
+    weight: &[f32],
+    in_c: usize,
+    out_c: usize,
+) -> Vec<f32> {
+    let a = tile.alpha();
+    let plane = out_c * in_c;
+    let mut mats = vec![0.0f32; a * a * plane];
+    let gc = |g0: f64, g1: f64, g2: f64| -> [f64; 6] {
+        match tile {
+            Tile::F43 => g_col(g0, g1, g2),
+            Tile::F23 => {
+                let v = g_col23(g0, g1, g2);
+                [v[0], v[1], v[2], v[3], 0.0, 0.0]
+            }
+        }
+    };
+    for o in 0..out_c {
+        for c in 0..in_c {
+            let k = &weight[(o * in_c + c) * 9..(o * in_c + c) * 9 + 9];
+            // t = G g (alpha x 3), then U = t G^T (alpha x alpha).
+            let mut t = [[0.0f64; 3]; 6];
+            for col in 0..3 {
+                let v = gc(k[col] as f64, k[3 + col] as f64, k[6 + col] as f64);
+                for r in 0..a {
+                    t[r][col] = v[r];
+                }
+            }
+            for r in 0..a {
+                let v = gc(t[r][0], t[r][1], t[r][2]);
+                for s in 0..a {
+                    mats[(r * a + s) * plane + o * in_c + c] = v[s] as f32;
+                }
+            }
+        }
+    }
+    mats
+}
+
 /// Transformed weights of one layer, each position's `U^T` packed as a B operand.
 #[derive(Clone, Debug)]
 pub struct WinogradT {
@@ -68,35 +110,7 @@ impl WinogradT {
         let a = tile.alpha();
         let x = a * a;
         let plane = out_c * in_c;
-        let mut mats = vec![0.0f32; x * plane];
-        let gc = |g0: f64, g1: f64, g2: f64| -> [f64; 6] {
-            match tile {
-                Tile::F43 => g_col(g0, g1, g2),
-                Tile::F23 => {
-                    let v = g_col23(g0, g1, g2);
-                    [v[0], v[1], v[2], v[3], 0.0, 0.0]
-                }
-            }
-        };
-        for o in 0..out_c {
-            for c in 0..in_c {
-                let k = &weight[(o * in_c + c) * 9..(o * in_c + c) * 9 + 9];
-                // t = G g (alpha x 3), then U = t G^T (alpha x alpha).
-                let mut t = [[0.0f64; 3]; 6];
-                for col in 0..3 {
-                    let v = gc(k[col] as f64, k[3 + col] as f64, k[6 + col] as f64);
-                    for r in 0..a {
-                        t[r][col] = v[r];
-                    }
-                }
-                for r in 0..a {
-                    let v = gc(t[r][0], t[r][1], t[r][2]);
-                    for s in 0..a {
-                        mats[(r * a + s) * plane + o * in_c + c] = v[s] as f32;
-                    }
-                }
-            }
-        }
+        let mats = transformed_weights(tile, weight, in_c, out_c);
         let u = (0..x)
             .map(|xi| {
                 PackedB::from_transposed(out_c, in_c, &mats[xi * plane..(xi + 1) * plane], in_c)

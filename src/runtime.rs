@@ -90,7 +90,9 @@ thread_local! {
 /// worker runs a spinner that executes pending pool work (`rayon::yield_now`) until `f`
 /// returns; `f` itself runs inside the pool, so its regions are pushed to a local deque
 /// rather than injected from outside. With one thread, or inside a section already, `f` runs
-/// directly. The spinners burn CPU only while `f` runs.
+/// directly. The spinners burn CPU only while `f` runs. The section returns once every other
+/// worker has picked up its spinner (which returns at once if `f` is done): a pool shared with
+/// long unrelated jobs would hold the section until those workers are free.
 pub fn hot<R: Send>(f: impl FnOnce() -> R + Send) -> R {
     use std::sync::atomic::{AtomicBool, Ordering};
     if rayon::current_num_threads() <= 1 || HOT.with(|h| h.get()) {

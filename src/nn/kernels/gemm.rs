@@ -291,8 +291,8 @@ pub(crate) fn dot_unpacked(
 /// `C = ep(A * B)` for packed `A` and a B whose rows are read in place (see
 /// [`super::RowsB`]): no B packing at all. Columns are tiled output row by output row
 /// (tiles of at most `NR` columns that never cross a row), K in `KC` blocks so that a tile's B rows stay
-/// in L1 while every A panel passes over them; tiles (then A panels, when there are few
-/// tiles) are split over the threads. The caller has checked every size.
+/// in L1 while every A panel passes over them; (tile, A panel) pairs are split evenly over
+/// the threads. The caller has checked every size.
 pub(crate) fn run_rows(
     kern: &Kernels,
     a: &PackedA,
@@ -323,16 +323,24 @@ pub(crate) fn run_rows(
     let tiles = rows * tpr;
     let mp = m.div_ceil(mr);
     let threads = rayon::current_num_threads();
-    let (mut mt, mut nt) = (1, 1);
-    if parallel && threads > 1 && 2 * m * n * k >= PARALLEL_MIN_FLOPS {
-        nt = threads.min(tiles);
-        mt = (threads / nt).min(mp).max(1);
-    }
+    // Work units are (tile, A panel) pairs in tile-major order, split evenly over the tasks:
+    // a task takes whole tiles where it can and shares a tile's A panels at its ends (9
+    // tiles of a 20x20 map on 2 threads split 4.5 / 4.5, not 4 / 5).
+    let units = tiles * mp;
+    let tasks = if parallel && threads > 1 && 2 * m * n * k >= PARALLEL_MIN_FLOPS {
+        threads.min(units)
+    } else {
+        1
+    };
     let apanel = a.data();
     let task = |t: usize| {
-        let (ti, tj) = (t / nt, t % nt);
-        let (p0, p1) = (mp * ti / mt, mp * (ti + 1) / mt);
-        for tile in tiles * tj / nt..tiles * (tj + 1) / nt {
+        let (u0, u1) = (units * t / tasks, units * (t + 1) / tasks);
+        if u0 == u1 {
+            return;
+        }
+        for tile in u0 / mp..=(u1 - 1) / mp {
+            let p0 = u0.max(tile * mp) - tile * mp;
+            let p1 = u1.min((tile + 1) * mp) - tile * mp;
             let (y, tx) = (tile / tpr, tile % tpr);
             let (v0, v1) = (vecs * tx / tpr, vecs * (tx + 1) / tpr);
             let x0 = v0 * w;
@@ -340,7 +348,7 @@ pub(crate) fn run_rows(
             let nv = v1 - v0;
             let j0 = y * cols + x0;
             // SAFETY: the caller checked that every row read lies inside `b.data` and
-            // that the C tile lies inside C; tasks write disjoint tiles / panels of C.
+            // that the C tile lies inside C; tasks write disjoint (tile, panel) blocks of C.
             unsafe {
                 let bp = b.data.as_ptr().add(y * b.row_stride + x0);
                 let mut pc = 0;
@@ -373,7 +381,6 @@ pub(crate) fn run_rows(
             }
         }
     };
-    let tasks = mt * nt;
     if tasks == 1 {
         task(0);
     } else {

@@ -95,13 +95,37 @@ pub fn max_pool_planes(
         .div_ceil(stride)
         .max(w.div_ceil(stride) + pad + 1);
     let scratch = 2 * stride * q;
-    // A few planes per task: one small plane is too little work for a task of its own.
     let threads = rayon::current_num_threads();
+    if dst.len() >= PAR_MIN && threads > 1 && h * w >= 1 << 12 && oh >= 2 * threads {
+        // Large planes: bands of output rows across all planes, one per task, as the
+        // convolution before wrote them (ResNet-18's stem pool: 0.16 -> 0.14 ms, 2 threads;
+        // YOLOv5's 20x20 SPPF pools stay split by plane, 0.25 vs 0.26 ms).
+        let bands = 2 * threads;
+        let out = crate::nn::SendPtr(dst.as_mut_ptr());
+        (0..bands).into_par_iter().for_each(|bi| {
+            let (y0, y1) = (oh * bi / bands, oh * (bi + 1) / bands);
+            crate::nn::layers::with_small_scratch(scratch, |tmp| {
+                for (pl, ip) in src.chunks_exact(h * w).enumerate() {
+                    // SAFETY: band `bi` writes rows y0..y1 of each plane, disjoint from
+                    // every other band; `dst` holds planes * oh * ow floats.
+                    let op = unsafe {
+                        std::slice::from_raw_parts_mut(
+                            out.ptr().add((pl * oh + y0) * ow),
+                            (y1 - y0) * ow,
+                        )
+                    };
+                    max_pool_plane(ip, &g, tmp, op, y0);
+                }
+            })
+        });
+        return;
+    }
+    // A few planes per task: one small plane is too little work for a task of its own.
     let per = planes.div_ceil(4 * threads).max(1);
     let run = |(d, s): (&mut [f32], &[f32])| {
         crate::nn::layers::with_small_scratch(scratch, |tmp| {
             for (op, ip) in d.chunks_exact_mut(oh * ow).zip(s.chunks_exact(h * w)) {
-                max_pool_plane(ip, &g, tmp, op);
+                max_pool_plane(ip, &g, tmp, op, 0);
             }
         })
     };
@@ -172,13 +196,15 @@ fn max_of(dst: &mut [f32], srcs: &[&[f32]]) {
 }
 
 super::conv::multiversion! {
-    /// One plane, separably: per output row the column pass, then the row pass (`tmp`: two
-    /// padded rows).
-    fn max_pool_plane => max_pool_plane_body(ip: &[f32], g: &PoolGeom, tmp: &mut [f32], op: &mut [f32])
+    /// One plane, separably: per output row from `oy0` (`op` holds whole rows) the column
+    /// pass, then the row pass (`tmp`: two padded rows).
+    fn max_pool_plane => max_pool_plane_body(
+        ip: &[f32], g: &PoolGeom, tmp: &mut [f32], op: &mut [f32], oy0: usize,
+    )
 }
 
 #[inline(always)]
-fn max_pool_plane_body(ip: &[f32], g: &PoolGeom, tmp: &mut [f32], op: &mut [f32]) {
+fn max_pool_plane_body(ip: &[f32], g: &PoolGeom, tmp: &mut [f32], op: &mut [f32], oy0: usize) {
     let PoolGeom {
         h,
         w,
@@ -196,7 +222,8 @@ fn max_pool_plane_body(ip: &[f32], g: &PoolGeom, tmp: &mut [f32], op: &mut [f32]
     let (padded, rest) = tmp.split_at_mut(s * q);
     let phases = &mut rest[..s * q];
     padded.fill(f32::NEG_INFINITY);
-    for oy in 0..oh {
+    debug_assert!(op.len() % ow == 0 && oy0 + op.len() / ow <= oh);
+    for oy in oy0..oy0 + op.len() / ow {
         let y0 = (oy * s) as isize - p as isize;
         let (ys, ye) = (y0.max(0) as usize, ((y0 + k as isize) as usize).min(h));
         {
@@ -230,7 +257,7 @@ fn max_pool_plane_body(ip: &[f32], g: &PoolGeom, tmp: &mut [f32], op: &mut [f32]
             }
             phases
         };
-        let out = &mut op[oy * ow..(oy + 1) * ow];
+        let out = &mut op[(oy - oy0) * ow..(oy - oy0 + 1) * ow];
         let mut srcs: [&[f32]; 16] = [&[]; 16];
         let taps = k.min(16);
         for (kx, sl) in srcs.iter_mut().enumerate().take(taps) {
@@ -517,6 +544,40 @@ mod pool_tests {
             }
         }
         out
+    }
+
+    /// Large planes take the row-band split (each task all planes' rows y0..y1), on 2 and 3
+    /// threads; the result must equal the naive scan there too (NaN included).
+    #[test]
+    fn max_pool_row_bands_match_naive() {
+        for threads in [2, 3] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            for &(k, s, p, h, w) in &[(3, 2, 1, 113, 80), (5, 1, 2, 70, 61)] {
+                let mut v = crate::nn::rng::SplitMix64::new(9).fill(8 * h * w, -1.0, 1.0);
+                v[3 * h * w + 17] = f32::NAN;
+                let x = Tensor::from_vec(&[1, 8, h, w], v.clone()).unwrap();
+                let mut y = Tensor::new();
+                pool.install(|| max_pool2d(&x, &mut y, k, s, p).unwrap());
+                let (_, _, oh, _) = y.dims4().unwrap();
+                assert!(
+                    y.data().len() >= PAR_MIN && h * w >= 1 << 12 && oh >= 2 * threads,
+                    "case takes the band path"
+                );
+                for c in 0..8 {
+                    let want = naive(&v[c * h * w..(c + 1) * h * w], h, w, k, s, p);
+                    let got = &y.data()[c * want.len()..(c + 1) * want.len()];
+                    for (i, (g, w_)) in got.iter().zip(&want).enumerate() {
+                        assert!(
+                            g == w_ || (g.is_nan() && w_.is_nan()),
+                            "{threads} threads, k{k} s{s}: plane {c} [{i}] {g} vs {w_}"
+                        );
+                    }
+                }
+            }
+        }
     }
 
     #[test]

@@ -242,8 +242,8 @@ impl WinogradT {
             let span = crate::nn::profile::span(|| "  winograd_t: output transform".into());
             let ct = &*ct;
             let tr_out = |b: usize, ty: usize, yr: &mut [f32]| match self.tile {
-                Tile::F23 => output_rows23(ct, nt, oc, b * th + ty, tw, tw, ow, yr),
-                Tile::F43 => output_rows43(ct, nt, oc, b * th + ty, tw, tw, ow, yr),
+                Tile::F23 => output_rows23(ct, nt, oc, b * th + ty, tw, ow, yr),
+                Tile::F43 => output_rows43(ct, nt, oc, b * th + ty, tw, ow, yr),
             };
             let chunk = m * ow * oc;
             if threads && n * th > 1 {
@@ -562,112 +562,100 @@ fn store_tile<const M: usize>(
     }
 }
 
+/// `A^T m` of F(2,3) for one 4-vector.
+#[inline(always)]
+fn at23(m: [f32; 4]) -> [f32; 2] {
+    [m[0] + m[1] + m[2], m[1] - m[2] - m[3]]
+}
+
+/// `A^T m` of F(4,3) for one 6-vector (as `winograd_f43`).
+#[inline(always)]
+fn at43(m: [f32; 6]) -> [f32; 4] {
+    let (a, b) = (m[1] + m[2], m[1] - m[2]);
+    let (c, d) = (m[3] + m[4], m[3] - m[4]);
+    [a + c + m[0], b + 2.0 * d, a + 4.0 * c, b + 8.0 * d + m[5]]
+}
+
 super::multiversion! {
     /// F(2,3) output transform of tile row `ty` into `yr` (its output rows, `[rows][ow][oc]`):
     /// `Y = A^T M A` per tile, across channels.
     fn output_rows23 => output_rows23_body(
-        ct: &[f32], t: usize, oc: usize, ty: usize, ts: usize, tw: usize, ow: usize,
-        yr: &mut [f32],
+        ct: &[f32], t: usize, oc: usize, ty: usize, tw: usize, ow: usize, yr: &mut [f32],
     )
 }
 
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn output_rows23_body(
     ct: &[f32],
     t: usize,
     oc: usize,
     ty: usize,
-    ts: usize,
     tw: usize,
     ow: usize,
     yr: &mut [f32],
 ) {
-    for tx in 0..tw {
-        let tc = ty * ts + tx;
-        for o in (0..oc).step_by(OC_STEP) {
-            let mv = load_tile::<16>(ct, t, oc, tc, o);
-            // tmp[r][j] = (A^T M)[r][j]; y[r][s] = (tmp A)[r][s].
-            let mut tmp = [[[0.0f32; OC_STEP]; 4]; 2];
-            for j in 0..4 {
-                for e in 0..OC_STEP {
-                    let (m0, m1, m2, m3) = (mv[j][e], mv[4 + j][e], mv[8 + j][e], mv[12 + j][e]);
-                    tmp[0][j][e] = m0 + m1 + m2;
-                    tmp[1][j][e] = m1 - m2 - m3;
-                }
-            }
-            let mut yv = [[[0.0f32; OC_STEP]; 2]; 2];
-            for r in 0..2 {
-                for e in 0..OC_STEP {
-                    let (a0, a1, a2, a3) = (tmp[r][0][e], tmp[r][1][e], tmp[r][2][e], tmp[r][3][e]);
-                    yv[r][0][e] = a0 + a1 + a2;
-                    yv[r][1][e] = a1 - a2 - a3;
-                }
-            }
-            store_tile::<2>(yr, &yv, ow, oc, tx, o);
-        }
-    }
-}
-
-/// `A^T m` of F(4,3) for one 6-vector (as `winograd_f43`).
-#[inline(always)]
-fn at43(m0: f32, m1: f32, m2: f32, m3: f32, m4: f32, m5: f32) -> [f32; 4] {
-    let (a, b) = (m1 + m2, m1 - m2);
-    let (c, d) = (m3 + m4, m3 - m4);
-    [a + c + m0, b + 2.0 * d, a + 4.0 * c, b + 8.0 * d + m5]
+    output_rows::<4, 2, 16>(ct, t, oc, ty, tw, ow, yr, at23)
 }
 
 super::multiversion! {
     /// F(4,3) output transform of tile row `ty` into `yr` (see [`output_rows23`]).
     fn output_rows43 => output_rows43_body(
-        ct: &[f32], t: usize, oc: usize, ty: usize, ts: usize, tw: usize, ow: usize,
-        yr: &mut [f32],
+        ct: &[f32], t: usize, oc: usize, ty: usize, tw: usize, ow: usize, yr: &mut [f32],
     )
 }
 
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn output_rows43_body(
     ct: &[f32],
     t: usize,
     oc: usize,
     ty: usize,
-    ts: usize,
     tw: usize,
     ow: usize,
     yr: &mut [f32],
 ) {
+    output_rows::<6, 4, 36>(ct, t, oc, ty, tw, ow, yr, at43)
+}
+
+/// `Y = A^T M A` for the `tw` tiles of tile row `ty` (`C^T` rows `ty * tw ..`), `OC_STEP`
+/// channels at a time: `A` = alpha, `M` = output tile side, `X` = alpha^2.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn output_rows<const A: usize, const M: usize, const X: usize>(
+    ct: &[f32],
+    t: usize,
+    oc: usize,
+    ty: usize,
+    tw: usize,
+    ow: usize,
+    yr: &mut [f32],
+    at: impl Fn([f32; A]) -> [f32; M],
+) {
+    debug_assert_eq!(X, A * A);
     for tx in 0..tw {
-        let tc = ty * ts + tx;
+        let tc = ty * tw + tx;
         for o in (0..oc).step_by(OC_STEP) {
-            let mv = load_tile::<36>(ct, t, oc, tc, o);
-            let mut tmp = [[[0.0f32; OC_STEP]; 6]; 4];
-            for j in 0..6 {
+            let mv = load_tile::<X>(ct, t, oc, tc, o);
+            // tmp[r][j] = (A^T M)[r][j]; y[r][s] = (tmp A)[r][s].
+            let mut tmp = [[[0.0f32; OC_STEP]; A]; M];
+            for j in 0..A {
                 for e in 0..OC_STEP {
-                    let v = at43(
-                        mv[j][e],
-                        mv[6 + j][e],
-                        mv[12 + j][e],
-                        mv[18 + j][e],
-                        mv[24 + j][e],
-                        mv[30 + j][e],
-                    );
-                    for r in 0..4 {
+                    let v = at(std::array::from_fn(|i| mv[i * A + j][e]));
+                    for r in 0..M {
                         tmp[r][j][e] = v[r];
                     }
                 }
             }
-            let mut yv = [[[0.0f32; OC_STEP]; 4]; 4];
-            for r in 0..4 {
+            let mut yv = [[[0.0f32; OC_STEP]; M]; M];
+            for r in 0..M {
                 for e in 0..OC_STEP {
-                    let p = &tmp[r];
-                    let v = at43(p[0][e], p[1][e], p[2][e], p[3][e], p[4][e], p[5][e]);
-                    for s in 0..4 {
+                    let v = at(std::array::from_fn(|j| tmp[r][j][e]));
+                    for s in 0..M {
                         yv[r][s][e] = v[s];
                     }
                 }
             }
-            store_tile::<4>(yr, &yv, ow, oc, tx, o);
+            store_tile::<M>(yr, &yv, ow, oc, tx, o);
         }
     }
 }

@@ -144,19 +144,18 @@ impl WinogradF43 {
     }
 }
 
-/// `B^T d` for one 6-vector (applied lane by lane).
-macro_rules! bt {
-    ($d0:expr, $d1:expr, $d2:expr, $d3:expr, $d4:expr, $d5:expr) => {{
-        let (d0, d1, d2, d3, d4, d5) = ($d0, $d1, $d2, $d3, $d4, $d5);
-        [
-            4.0 * d0 - 5.0 * d2 + d4,
-            -4.0 * d1 - 4.0 * d2 + d3 + d4,
-            4.0 * d1 - 4.0 * d2 - d3 + d4,
-            -2.0 * d1 - d2 + 2.0 * d3 + d4,
-            2.0 * d1 - d2 - 2.0 * d3 + d4,
-            4.0 * d1 - 5.0 * d3 + d5,
-        ]
-    }};
+/// `B^T d` of F(4,3) for one 6-vector (applied lane by lane).
+#[inline(always)]
+pub(super) fn bt6(d: [f32; 6]) -> [f32; 6] {
+    let [d0, d1, d2, d3, d4, d5] = d;
+    [
+        4.0 * d0 - 5.0 * d2 + d4,
+        -4.0 * d1 - 4.0 * d2 + d3 + d4,
+        4.0 * d1 - 4.0 * d2 - d3 + d4,
+        -2.0 * d1 - d2 + 2.0 * d3 + d4,
+        2.0 * d1 - d2 - 2.0 * d3 + d4,
+        4.0 * d1 - 5.0 * d3 + d5,
+    ]
 }
 
 /// Scratch floats of [`input_transform`] for a `th x tw` tile grid.
@@ -214,7 +213,7 @@ fn bt_streams(
     let (o0, o1, o2) = (&mut o0[..n], &mut o1[..n], &mut o2[..n]);
     let (o3, o4, o5) = (&mut o3[..n], &mut o4[..n], &mut o5[..n]);
     for e in 0..n {
-        let v = bt!(d0[e], d1[e], d2[e], d3[e], d4[e], d5[e]);
+        let v = bt6([d0[e], d1[e], d2[e], d3[e], d4[e], d5[e]]);
         o0[e] = v[0];
         o1[e] = v[1];
         o2[e] = v[2];
@@ -334,14 +333,13 @@ fn input_transform_body(
     }
 }
 
-/// `A^T m` for one 6-vector.
-macro_rules! at {
-    ($m0:expr, $m1:expr, $m2:expr, $m3:expr, $m4:expr, $m5:expr) => {{
-        let (m0, m1, m2, m3, m4, m5) = ($m0, $m1, $m2, $m3, $m4, $m5);
-        let (a, b) = (m1 + m2, m1 - m2);
-        let (c, d) = (m3 + m4, m3 - m4);
-        [m0 + a + c, b + 2.0 * d, a + 4.0 * c, b + 8.0 * d + m5]
-    }};
+/// `A^T m` of F(4,3) for one 6-vector.
+#[inline(always)]
+pub(super) fn at6(m: [f32; 6]) -> [f32; 4] {
+    let [m0, m1, m2, m3, m4, m5] = m;
+    let (a, b) = (m1 + m2, m1 - m2);
+    let (c, d) = (m3 + m4, m3 - m4);
+    [m0 + a + c, b + 2.0 * d, a + 4.0 * c, b + 8.0 * d + m5]
 }
 
 super::multiversion! {
@@ -380,7 +378,7 @@ fn at_streams(
     let (d0, d1, d2, d3, d4, d5) = (&d0[..n], &d1[..n], &d2[..n], &d3[..n], &d4[..n], &d5[..n]);
     let (o0, o1, o2, o3) = (&mut o0[..n], &mut o1[..n], &mut o2[..n], &mut o3[..n]);
     for e in 0..n {
-        let v = at!(d0[e], d1[e], d2[e], d3[e], d4[e], d5[e]);
+        let v = at6([d0[e], d1[e], d2[e], d3[e], d4[e], d5[e]]);
         o0[e] = v[0];
         o1[e] = v[1];
         o2[e] = v[2];

@@ -18,7 +18,7 @@
 //! `im2col_t`).
 
 use super::ConvGeom;
-use super::winograd_f43::g_col;
+use super::winograd_f43::{at6, bt6, g_col};
 use crate::nn::kernels::{self, Epilogue, GatherA, PackedB};
 use crate::nn::layers::{with_scratch, with_small_scratch};
 use rayon::prelude::*;
@@ -301,7 +301,8 @@ impl Groups {
     }
 }
 
-/// `B^T d` for one `alpha`-vector of tile size `m` (`alpha = m + 2`).
+/// `B^T d` for one `alpha`-vector of tile size `m` (`alpha = m + 2`): F(2,3)'s here,
+/// F(4,3)'s from `winograd_f43`.
 #[inline(always)]
 fn bt<const A: usize>(d: [f32; A]) -> [f32; A] {
     let mut o = [0.0f32; A];
@@ -312,13 +313,8 @@ fn bt<const A: usize>(d: [f32; A]) -> [f32; A] {
         o[2] = d2 - d1;
         o[3] = d1 - d3;
     } else {
-        let (d0, d1, d2, d3, d4, d5) = (d[0], d[1], d[2], d[3], d[4], d[5]);
-        o[0] = 4.0 * d0 - 5.0 * d2 + d4;
-        o[1] = -4.0 * d1 - 4.0 * d2 + d3 + d4;
-        o[2] = 4.0 * d1 - 4.0 * d2 - d3 + d4;
-        o[3] = -2.0 * d1 - d2 + 2.0 * d3 + d4;
-        o[4] = 2.0 * d1 - d2 - 2.0 * d3 + d4;
-        o[5] = 4.0 * d1 - 5.0 * d3 + d5;
+        let v = bt6(std::array::from_fn(|k| d[k]));
+        o.copy_from_slice(&v[..A]);
     }
     o
 }
@@ -568,14 +564,6 @@ fn at23(m: [f32; 4]) -> [f32; 2] {
     [m[0] + m[1] + m[2], m[1] - m[2] - m[3]]
 }
 
-/// `A^T m` of F(4,3) for one 6-vector (as `winograd_f43`).
-#[inline(always)]
-fn at43(m: [f32; 6]) -> [f32; 4] {
-    let (a, b) = (m[1] + m[2], m[1] - m[2]);
-    let (c, d) = (m[3] + m[4], m[3] - m[4]);
-    [a + c + m[0], b + 2.0 * d, a + 4.0 * c, b + 8.0 * d + m[5]]
-}
-
 super::multiversion! {
     /// F(2,3) output transform of tile row `ty` into `yr` (its output rows, `[rows][ow][oc]`):
     /// `Y = A^T M A` per tile, across channels.
@@ -614,7 +602,7 @@ fn output_rows43_body(
     ow: usize,
     yr: &mut [f32],
 ) {
-    output_rows::<6, 4, 36>(ct, t, oc, ty, tw, ow, yr, at43)
+    output_rows::<6, 4, 36>(ct, t, oc, ty, tw, ow, yr, at6)
 }
 
 /// `Y = A^T M A` for the `tw` tiles of tile row `ty` (`C^T` rows `ty * tw ..`), `OC_STEP`

@@ -565,8 +565,7 @@ pub fn sgemm(
     ldc: usize,
     ep: &Epilogue,
 ) {
-    let kern =
-        dispatch::kernels(family()).unwrap_or_else(|| dispatch::kernels(Family::Scalar).unwrap());
+    let kern = process_kernels();
     sgemm_kern(kern, m, n, k, a, lda, b, ldb, c, ldc, ep)
 }
 
@@ -756,6 +755,11 @@ unsafe fn rows_checked(
     gemm::run_rows(kern, a, b, c, ldc, ep, parallel);
 }
 
+/// The kernels of the process's family (scalar if that family were unavailable).
+fn process_kernels() -> &'static dispatch::Kernels {
+    dispatch::kernels(family()).unwrap_or_else(|| dispatch::kernels(Family::Scalar).unwrap())
+}
+
 /// `d[k][e] = src[4e + k]` for `e < n = d[0].len()` (all four the same length, `src` at
 /// least `4n` floats): a 4-way de-interleave by column phase, vectorised with the process's
 /// kernel family (a per-element loop does not vectorise).
@@ -769,8 +773,7 @@ pub fn deinterleave4(src: &[f32], d: [&mut [f32]; 4]) {
         "deinterleave4: {} source floats for 4 x {n}",
         src.len()
     );
-    let kern =
-        dispatch::kernels(family()).unwrap_or_else(|| dispatch::kernels(Family::Scalar).unwrap());
+    let kern = process_kernels();
     let [a, b, c, e] = d;
     // SAFETY: lengths checked above; the destinations are distinct mutable borrows.
     unsafe {
@@ -795,8 +798,7 @@ pub fn deinterleave4(src: &[f32], d: [&mut [f32]; 4]) {
 /// If `src` is shorter than `dst`, or the bias / residual do not cover row `i` and those
 /// columns (a programming error).
 pub fn epilogue_row(dst: &mut [f32], src: &[f32], i: usize, j0: usize, ep: &Epilogue) {
-    let kern =
-        dispatch::kernels(family()).unwrap_or_else(|| dispatch::kernels(Family::Scalar).unwrap());
+    let kern = process_kernels();
     epilogue_row_kern(kern, dst, src, i, j0, ep)
 }
 

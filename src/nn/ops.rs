@@ -222,7 +222,7 @@ fn max_pool_plane_body(ip: &[f32], g: &PoolGeom, tmp: &mut [f32], op: &mut [f32]
     let (padded, rest) = tmp.split_at_mut(s * q);
     let phases = &mut rest[..s * q];
     padded.fill(f32::NEG_INFINITY);
-    debug_assert!(op.len() % ow == 0 && oy0 + op.len() / ow <= oh);
+    debug_assert!(op.len().is_multiple_of(ow) && oy0 + op.len() / ow <= oh);
     for oy in oy0..oy0 + op.len() / ow {
         let y0 = (oy * s) as isize - p as isize;
         let (ys, ye) = (y0.max(0) as usize, ((y0 + k as isize) as usize).min(h));

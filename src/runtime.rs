@@ -85,8 +85,9 @@ thread_local! {
 /// instead of going to sleep between regions.
 ///
 /// Rayon's idle workers sleep after some 30 us without work, and waking one costs about as
-/// much again: a 2 x 20 us `join` after a 30 us pause took 51 us instead of 21 (measured,
-/// 2 threads), and a YOLOv5 forward pass has a few hundred such regions. Here every other
+/// much again: a 2 x 20 us `join` after a 50 us pause takes 46 us instead of 21.6
+/// (`cargo bench --bench runtime`, 2 threads), and a YOLOv5 forward pass has a few hundred
+/// such regions. Here every other
 /// worker runs a spinner that executes pending pool work (`rayon::yield_now`) until `f`
 /// returns; `f` itself runs inside the pool, so its regions are pushed to a local deque
 /// rather than injected from outside. With one thread, or inside a section already, `f` runs

@@ -159,7 +159,7 @@ pub(super) fn bt6(d: [f32; 6]) -> [f32; 6] {
 }
 
 /// Scratch floats of [`input_transform`] for a `th x tw` tile grid.
-pub(super) fn input_scratch_len(th: usize, tw: usize) -> usize {
+fn input_scratch_len(th: usize, tw: usize) -> usize {
     let q = tw + 1;
     2 * 4 * (th + 2) * 4 * q + 24 * (th * q + 1) + 6 * th * q
 }
@@ -175,7 +175,7 @@ super::multiversion! {
     /// loop over all tiles of the image. Each tile row carries one spare tile (column `tw`), computed from the
     /// neighbouring row's values and dropped by the output transform: the price of never
     /// copying short runs. With `ts == tw` the spare tiles are dropped while copying out.
-    pub(super) fn input_transform => input_transform_body(
+    fn input_transform => input_transform_body(
         plane: &[f32], h: usize, w: usize, ph: usize, pw: usize, th: usize, tw: usize, ts: usize,
         vc: &mut [f32], scratch: &mut [f32],
     )

@@ -339,12 +339,13 @@ impl Conv2d {
         })
     }
 
-    /// Weights transformed for a tiles-as-rows Winograd (built at first use).
-    fn wino_t(&self, tile: conv::winograd_t::Tile) -> &conv::winograd_t::WinogradT {
+    /// Weights transformed for a tiles-as-rows Winograd, `algo` [`ConvAlgo::WinogradF23T`]
+    /// or [`ConvAlgo::WinogradF43T`] (built at first use).
+    fn wino_t(&self, algo: ConvAlgo) -> &conv::winograd_t::WinogradT {
         let g = &self.geom;
-        let slot = match tile {
-            conv::winograd_t::Tile::F23 => &self.wino_t[0],
-            conv::winograd_t::Tile::F43 => &self.wino_t[1],
+        let (slot, tile) = match algo {
+            ConvAlgo::WinogradF23T => (&self.wino_t[0], conv::winograd_t::Tile::F23),
+            _ => (&self.wino_t[1], conv::winograd_t::Tile::F43),
         };
         slot.get_or_init(|| {
             conv::winograd_t::WinogradT::new(tile, &self.packed.unpack(), g.in_c, g.out_c)
@@ -487,15 +488,10 @@ impl Conv2d {
             residual_after_act,
         };
         if n > 1 && self.auto && matches!(picked, ConvAlgo::WinogradF23T | ConvAlgo::WinogradF43T) {
-            let tile = if picked == ConvAlgo::WinogradF23T {
-                conv::winograd_t::Tile::F23
-            } else {
-                conv::winograd_t::Tile::F43
-            };
             let _span = crate::nn::profile::span(|| {
                 self.span_label(h, w, &format!("{} (batch)", picked.name()))
             });
-            self.wino_t(tile)
+            self.wino_t(picked)
                 .forward_batch(g, x.data(), n, h, w, oh, ow, out.data_mut(), &ep);
             return Ok(());
         }
@@ -601,12 +597,9 @@ impl Conv2d {
             ConvAlgo::Im2colT => {
                 conv::im2col_t::forward(g, self.small_wt(), xb, h, w, oh, ow, ob, &ep)
             }
-            ConvAlgo::WinogradF23T => self
-                .wino_t(conv::winograd_t::Tile::F23)
-                .forward(g, xb, h, w, oh, ow, ob, &ep),
-            ConvAlgo::WinogradF43T => self
-                .wino_t(conv::winograd_t::Tile::F43)
-                .forward(g, xb, h, w, oh, ow, ob, &ep),
+            ConvAlgo::WinogradF23T | ConvAlgo::WinogradF43T => {
+                self.wino_t(algo).forward(g, xb, h, w, oh, ow, ob, &ep)
+            }
             ConvAlgo::Im2col if g.sh == 1 && g.sw == 1 => {
                 let src = conv::im2col::Im2colSource {
                     g,

@@ -1,6 +1,6 @@
 //! Layers with weights: [`Conv2d`] and [`Linear`], with eval-mode BatchNorm folded in at
 //! load time. Weights are packed once for the GEMM; `forward` reuses the output buffer and
-//! a per-thread scratch, so after the first run a call allocates only small index tables.
+//! pooled scratch buffers, so after the first run a call allocates only small index tables.
 
 use super::conv::{self, ConvGeom};
 use super::kernels::{self, Act, Epilogue, PackedA};
@@ -11,8 +11,43 @@ use rayon::prelude::*;
 use std::cell::RefCell;
 
 thread_local! {
-    static SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
     static SMALL_SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+}
+
+/// The large scratch buffers, shared by all threads: a layer's call takes one for its
+/// duration and puts it back, so the process holds as many as ever ran at once (one per
+/// concurrent layer call), not one per thread that ever ran a layer. (Per thread, every
+/// worker that once ran a forward pass kept the largest layer's buffer: 2 x 7.7 MB for
+/// YOLOv5s at 640 on 2 threads.)
+static SCRATCH_POOL: std::sync::Mutex<Vec<Vec<f32>>> = std::sync::Mutex::new(Vec::new());
+
+/// The pooled buffer to use for `len` floats: the smallest that holds them, else the
+/// largest (to be grown), else a new one.
+fn take_scratch(len: usize) -> Vec<f32> {
+    let mut pool = SCRATCH_POOL.lock().unwrap_or_else(|e| e.into_inner());
+    let fits = (0..pool.len())
+        .filter(|&i| pool[i].len() >= len)
+        .min_by_key(|&i| pool[i].len());
+    match fits.or_else(|| (0..pool.len()).max_by_key(|&i| pool[i].len())) {
+        Some(i) => pool.swap_remove(i),
+        None => Vec::new(),
+    }
+}
+
+/// Run `f` with a scratch buffer of `len` floats (reused across calls, contents
+/// unspecified), taken from the process-wide pool. Concurrent and nested calls (rayon work
+/// stealing) get separate buffers.
+pub(crate) fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
+    let mut buf = take_scratch(len);
+    if buf.len() < len {
+        buf.resize(len, 0.0);
+    }
+    let r = f(&mut buf[..len]);
+    SCRATCH_POOL
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .push(buf);
+    r
 }
 
 #[inline(always)]
@@ -33,14 +68,6 @@ fn with_slot<R>(
         }
     });
     r
-}
-
-/// Run `f` with this thread's scratch buffer resized to `len` (reused across calls, contents
-/// unspecified). A nested call on the same thread (rayon work stealing) gets a fresh buffer
-/// instead of a conflict.
-#[inline(always)]
-pub(crate) fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
-    with_slot(&SCRATCH, len, f)
 }
 
 /// A second, separate per-thread scratch for the small buffers of per-channel tasks that run

@@ -84,6 +84,10 @@ impl WinogradF43 {
         };
         let t = th * ts;
         let (ic, oc) = (self.in_c, self.out_c);
+        let bands = band_count(t, th, rayon::current_num_threads());
+        if bands > 1 {
+            return self.forward_bands(g, x, h, w, oh, ow, ts, bands, out, ep);
+        }
         with_scratch(ic * 36 * t + 36 * oc * t, |buf| {
             let (v, m) = buf.split_at_mut(ic * 36 * t);
             // Input transform, one channel per task.
@@ -92,7 +96,7 @@ impl WinogradF43 {
                 let plane = &x[c * h * w..(c + 1) * h * w];
                 let len = input_scratch_len(th, tw);
                 with_small_scratch(len, |s| {
-                    input_transform(plane, h, w, g.ph, g.pw, th, tw, ts, vc, s)
+                    input_transform(plane, h, w, g.ph, g.pw, 0, th, tw, ts, vc, s)
                 });
             };
             if rayon::current_num_threads() > 1 && ic > 1 {
@@ -128,7 +132,7 @@ impl WinogradF43 {
             let ohw = oh * ow;
             let tr_out = |o: usize, op: &mut [f32]| {
                 with_small_scratch(40 * t + 4 * (tw + 1), |s| {
-                    output_transform(m, o, oc, t, th, tw, ts, oh, ow, op, ep, s)
+                    output_transform(m, o, oc, t, th, tw, ts, 0, oh, ow, op, ep, s)
                 });
             };
             if rayon::current_num_threads() > 1 && oc > 1 {
@@ -141,6 +145,112 @@ impl WinogradF43 {
                     .for_each(|(o, op)| tr_out(o, op));
             }
         });
+    }
+}
+
+/// Tiles per band that [`band_count`] aims at: enough GEMM columns (about three 16-lane
+/// vectors) that the 36 products per band stay efficient.
+const BAND_TILES: usize = 52;
+
+/// Bands of tile rows to run [`WinogradF43::forward`] in (`t` tiles in `th` tile rows).
+/// Banded, V and M of a band (`(in_c + out_c) * 36 * tiles` floats: 0.7 MB for 52 tiles
+/// of a 64-channel layer) stay in one core's L2 between the input transform, the GEMMs and
+/// the output transform, instead of going to L3 and back between those phases. Bands of
+/// about [`BAND_TILES`] tiles, their count a multiple of `threads` (bands differ by at most
+/// one tile row) and at least two per thread (balance); otherwise 1: the whole map at once,
+/// each phase split over the threads. Measured (`twinchange bench conv --algo
+/// winograd_f43`, medians): ResNet-18 layer1 64->64 on 56x56, 1 thread 0.96 -> 0.58 ms, 2
+/// threads 0.40 -> 0.33 (4 bands); YOLOv5s 64->64 on 80x80, 1.71 -> 1.07 and 0.73 -> 0.65
+/// (8 bands); narrower bands (YOLOv5n 64->64 on 40x40 in 4 bands of 27 tiles, 2 threads)
+/// were slower than one.
+fn band_count(t: usize, th: usize, threads: usize) -> usize {
+    let nb = (t / BAND_TILES) / threads * threads;
+    if nb >= 2 * threads && nb <= th { nb } else { 1 }
+}
+
+impl WinogradF43 {
+    /// [`WinogradF43::forward`] in `bands` bands of tile rows, one task each: its input
+    /// transform, 36 GEMMs and output transform run back to back on one core, so V and M
+    /// (sized to fit its L2) never leave it. Tiles per row `ts` as in `forward`.
+    #[allow(clippy::too_many_arguments)]
+    fn forward_bands(
+        &self,
+        g: &ConvGeom,
+        x: &[f32],
+        h: usize,
+        w: usize,
+        oh: usize,
+        ow: usize,
+        ts: usize,
+        bands: usize,
+        out: &mut [f32],
+        ep: &Epilogue,
+    ) {
+        let (th, tw) = (oh.div_ceil(4), ow.div_ceil(4));
+        let (ic, oc) = (self.in_c, self.out_c);
+        let ohw = oh * ow;
+        assert!(out.len() >= oc * ohw && x.len() >= ic * h * w);
+        let dst = crate::nn::SendPtr(out.as_mut_ptr());
+        let none = Epilogue::default();
+        let band = |b: usize| {
+            let (ty0, ty1) = (th * b / bands, th * (b + 1) / bands);
+            let rows = ty1 - ty0;
+            let tt = rows * ts;
+            with_scratch(36 * (ic + oc) * tt, |buf| {
+                let (v, m) = buf.split_at_mut(ic * 36 * tt);
+                {
+                    let _s = crate::nn::profile::span(|| "  winograd: input transform".into());
+                    let len = input_scratch_len(rows, tw);
+                    with_small_scratch(len, |s| {
+                        for (c, vc) in v.chunks_exact_mut(36 * tt).enumerate() {
+                            let plane = &x[c * h * w..(c + 1) * h * w];
+                            input_transform(plane, h, w, g.ph, g.pw, ty0, rows, tw, ts, vc, s);
+                        }
+                    });
+                }
+                {
+                    let _s = crate::nn::profile::span(|| "  winograd: 36 gemms".into());
+                    let offs: Vec<usize> = (0..ic).map(|c| c * 36 * tt).collect();
+                    for (xi, mx) in m.chunks_exact_mut(oc * tt).enumerate() {
+                        let b = kernels::RowsB {
+                            data: &v[xi * tt..],
+                            offs: &offs,
+                            rows: 1,
+                            cols: tt,
+                            row_stride: tt,
+                        };
+                        // SAFETY: `mx` is this position's `oc x tt` block of M, borrowed
+                        // mutably.
+                        unsafe {
+                            kernels::sgemm_packed_rows_serial(
+                                &self.u[xi],
+                                &b,
+                                mx.as_mut_ptr(),
+                                tt,
+                                &none,
+                            )
+                        };
+                    }
+                }
+                let _s = crate::nn::profile::span(|| "  winograd: output transform".into());
+                let m = &*m;
+                let (oy0, oy1) = (4 * ty0, (4 * ty1).min(oh));
+                with_small_scratch(40 * tt + 4 * (tw + 1), |s| {
+                    for o in 0..oc {
+                        // SAFETY: rows oy0..oy1 of plane o lie inside `out` (asserted);
+                        // bands write disjoint rows.
+                        let op = unsafe {
+                            std::slice::from_raw_parts_mut(
+                                dst.ptr().add(o * ohw + oy0 * ow),
+                                (oy1 - oy0) * ow,
+                            )
+                        };
+                        output_transform(m, o, oc, tt, rows, tw, ts, oy0, oy1 - oy0, ow, op, ep, s);
+                    }
+                });
+            });
+        };
+        (0..bands).into_par_iter().for_each(band);
     }
 }
 
@@ -165,8 +275,8 @@ fn input_scratch_len(th: usize, tw: usize) -> usize {
 }
 
 super::multiversion! {
-    /// Transform one input channel into `vc` `[36][th*ts]` (tile `(ty, tx)` at column
-    /// `ty*ts + tx`, `ts` = `tw + 1` or `tw`).
+    /// Transform tile rows `ty0 .. ty0 + th` of one input channel into `vc` `[36][th*ts]`
+    /// (tile `(ty0 + ty, tx)` at column `ty*ts + tx`, `ts` = `tw + 1` or `tw`).
     ///
     /// The zero-padded input split by row and column phase (mod 4) once, so that row `i`
     /// of every tile's column phase `k` is one contiguous run: the vertical `B^T` pass runs
@@ -176,8 +286,8 @@ super::multiversion! {
     /// neighbouring row's values and dropped by the output transform: the price of never
     /// copying short runs. With `ts == tw` the spare tiles are dropped while copying out.
     fn input_transform => input_transform_body(
-        plane: &[f32], h: usize, w: usize, ph: usize, pw: usize, th: usize, tw: usize, ts: usize,
-        vc: &mut [f32], scratch: &mut [f32],
+        plane: &[f32], h: usize, w: usize, ph: usize, pw: usize, ty0: usize, th: usize, tw: usize,
+        ts: usize, vc: &mut [f32], scratch: &mut [f32],
     )
 }
 
@@ -242,6 +352,7 @@ fn input_transform_body(
     w: usize,
     ph: usize,
     pw: usize,
+    ty0: usize,
     th: usize,
     tw: usize,
     ts: usize,
@@ -262,7 +373,7 @@ fn input_transform_body(
     // xp[px][py][Y][X] = padded row 4Y + py, column 4X + px (a full 2-D phase split).
     for (r, dst) in padded.chunks_exact_mut(l).enumerate() {
         let (py, yy) = (r / hy, r % hy);
-        let iy = (4 * yy + py) as isize - ph as isize;
+        let iy = (4 * (ty0 + yy) + py) as isize - ph as isize;
         if iy < 0 || iy as usize >= h {
             dst.fill(0.0);
             continue;
@@ -344,10 +455,11 @@ pub(super) fn at6(m: [f32; 6]) -> [f32; 4] {
 
 super::multiversion! {
     /// Output channel `o`: `Y = A^T M A` per tile (both passes over all tiles at once),
-    /// then the tiles are interleaved into output rows with the fused epilogue.
+    /// then the tiles are interleaved into the `oh` output rows `op` (rows `oy0 ..` of the
+    /// channel's plane, which the epilogue's columns count from) with the fused epilogue.
     fn output_transform => output_transform_body(
-        m: &[f32], o: usize, oc: usize, t: usize, th: usize, tw: usize, ts: usize, oh: usize,
-        ow: usize, op: &mut [f32], ep: &Epilogue, scratch: &mut [f32],
+        m: &[f32], o: usize, oc: usize, t: usize, th: usize, tw: usize, ts: usize, oy0: usize,
+        oh: usize, ow: usize, op: &mut [f32], ep: &Epilogue, scratch: &mut [f32],
     )
 }
 
@@ -396,6 +508,7 @@ fn output_transform_body(
     th: usize,
     tw: usize,
     ts: usize,
+    oy0: usize,
     oh: usize,
     ow: usize,
     op: &mut [f32],
@@ -466,6 +579,62 @@ fn output_transform_body(
             ch[3] = y3[e];
         }
         let j0 = oy * ow;
-        kernels::epilogue_row(&mut op[j0..j0 + ow], &row[..ow], o, j0, ep);
+        kernels::epilogue_row(&mut op[j0..j0 + ow], &row[..ow], o, (oy0 + oy) * ow, ep);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::kernels::Act;
+    use crate::nn::rng::SplitMix64;
+
+    /// Any split into bands of tile rows gives the whole-map result (bias, residual and
+    /// activation included), on maps whose last tile row and column are partial.
+    #[test]
+    fn bands_match_the_whole_map() {
+        let mut r = SplitMix64::new(11);
+        for &(ic, oc, h, w) in &[(5, 7, 13, 14), (16, 9, 22, 9), (3, 4, 17, 30)] {
+            let g = ConvGeom {
+                in_c: ic,
+                out_c: oc,
+                kh: 3,
+                kw: 3,
+                sh: 1,
+                sw: 1,
+                ph: 1,
+                pw: 1,
+            };
+            let wt = r.fill(oc * ic * 9, -1.0, 1.0);
+            let bias = r.fill(oc, -1.0, 1.0);
+            let x = r.fill(ic * h * w, -1.0, 1.0);
+            let res = r.fill(oc * h * w, -1.0, 1.0);
+            let wg = WinogradF43::new(&wt, ic, oc);
+            let ep = Epilogue {
+                bias: Some(&bias),
+                col_bias: None,
+                act: Act::Relu,
+                residual: Some((&res, h * w)),
+                residual_after_act: true,
+            };
+            let mut want = vec![0.0; oc * h * w];
+            super::super::conv2d_reference(&g, &x, 1, h, w, &wt, Some(&bias), &mut want);
+            for (v, &rv) in want.iter_mut().zip(&res) {
+                *v = v.max(0.0) + rv;
+            }
+            let th = h.div_ceil(4);
+            for ts in [w.div_ceil(4), w.div_ceil(4) + 1] {
+                for bands in 1..=th {
+                    let mut out = vec![f32::NAN; oc * h * w];
+                    wg.forward_bands(&g, &x, h, w, h, w, ts, bands, &mut out, &ep);
+                    let err = out
+                        .iter()
+                        .zip(&want)
+                        .map(|(a, b)| (a - b).abs())
+                        .fold(0.0f32, f32::max);
+                    assert!(err <= 1e-4, "{ic}->{oc} {h}x{w} ts {ts} bands {bands}: err {err}");
+                }
+            }
+        }
     }
 }

@@ -206,6 +206,28 @@ fn pad_channel_band_body(
 ) {
     let pq = hq * wq;
     let (npy, npx) = phases(g);
+    if g.sw == 2 && npx == 2 && 2 * wq <= PAIR_ROW_MAX {
+        // Both column phases of each padded row in one pass: the row zero-padded into a
+        // stack buffer, then split into the two phase rows (one vectorised de-interleave
+        // instead of two strided picks per row; ResNet-18's 3x3 s2 64->128 on 56x56 ...).
+        let mut prow = [0.0f32; PAIR_ROW_MAX];
+        let prow = &mut prow[..2 * wq];
+        for py in 0..npy {
+            let (p0, p1) = oc[py * 2 * pq..(py * 2 + 2) * pq].split_at_mut(pq);
+            for (r, (d0, d1)) in p0
+                .chunks_exact_mut(wq)
+                .zip(p1.chunks_exact_mut(wq))
+                .enumerate()
+            {
+                padded_row(plane, h, w, (q0 + r) * g.sh + py, g, prow);
+                for ((a, b), pair) in d0.iter_mut().zip(d1.iter_mut()).zip(prow.chunks_exact(2)) {
+                    *a = pair[0];
+                    *b = pair[1];
+                }
+            }
+        }
+        return;
+    }
     for py in 0..npy {
         for px in 0..npx {
             let o = (py * npx + px) * pq;
@@ -214,6 +236,26 @@ fn pad_channel_band_body(
             }
         }
     }
+}
+
+/// Longest padded row (floats) split into two column phases in one pass.
+const PAIR_ROW_MAX: usize = 1024;
+
+/// Padded row `yy` (input row `yy - ph`, zero outside) of one channel: `dst[j]` = input
+/// column `j - pw`, zero outside the image.
+#[inline(always)]
+fn padded_row(plane: &[f32], h: usize, w: usize, yy: usize, g: &ConvGeom, dst: &mut [f32]) {
+    let iy = yy as isize - g.ph as isize;
+    if iy < 0 || iy as usize >= h {
+        dst.fill(0.0);
+        return;
+    }
+    let src = &plane[iy as usize * w..(iy as usize + 1) * w];
+    let pw = g.pw.min(dst.len());
+    let n = w.min(dst.len() - pw);
+    dst[..pw].fill(0.0);
+    dst[pw..pw + n].copy_from_slice(&src[..n]);
+    dst[pw + n..].fill(0.0);
 }
 
 /// Scratch floats per band of a banded direct convolution (see [`forward`]).

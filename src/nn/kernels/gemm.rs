@@ -436,7 +436,10 @@ pub(crate) fn pack_gather_a(a: &super::GatherA, mr: usize, buf: &mut ABuf, paral
             }
         }
     };
-    if parallel && mp > 1 && mp * mr * k >= 1 << 15 && rayon::current_num_threads() > 1 {
+    // In parallel only for large A (1 MB and up: a YOLOv5 Detect head's cells): a small one
+    // packs faster on one core than split over cores whose caches then trade its source
+    // lines (ResNet-18's layer4 3x3 s2 with 49 pixel rows, 0.5 MB: 0.09 -> 0.07 ms).
+    if parallel && mp > 1 && mp * mr * k >= 1 << 18 && rayon::current_num_threads() > 1 {
         ap.par_chunks_mut(k * mr).enumerate().for_each(one);
     } else {
         ap.chunks_mut(k * mr).enumerate().for_each(one);

@@ -19,7 +19,7 @@
 
 use super::ConvGeom;
 use super::winograd_f43::{at6, bt6, g_col};
-use crate::nn::kernels::{self, Epilogue, GatherA, PackedB};
+use crate::nn::kernels::{self, Epilogue, PackedB};
 use crate::nn::layers::{with_scratch, with_small_scratch};
 use rayon::prelude::*;
 
@@ -185,51 +185,62 @@ impl WinogradT {
         };
         let ng = ic.div_ceil(gr.g);
         let isz = ic * h * w;
-        with_scratch(n * ng * gr.block() + xs * nt * oc + n * pix * oc, |buf| {
-            let (v, rest) = buf.split_at_mut(n * ng * gr.block());
+        // Each position's A (tiles x channels) in the microkernel's panel layout, written by
+        // the input transform while its results are still in cache (no gather afterwards).
+        let mr = self.u[0].family().tile().0;
+        let pa_len = nt.div_ceil(mr) * mr * ic;
+        with_scratch(xs * pa_len + xs * nt * oc + n * pix * oc, |buf| {
+            let (pa, rest) = buf.split_at_mut(xs * pa_len);
             let (ct, y) = rest.split_at_mut(xs * nt * oc);
-            // Input transform, one (image, channel group) per task: V [image][group][xi][ty][run].
+            if !nt.is_multiple_of(mr) {
+                // Rows past the last tile: multiplied, never stored; kept finite.
+                let (q, r) = (nt / mr, nt % mr);
+                for pxi in pa.chunks_exact_mut(pa_len) {
+                    for col in pxi[q * ic * mr..].chunks_exact_mut(mr) {
+                        col[r..].fill(0.0);
+                    }
+                }
+            }
+            // Input transform, one (image, channel group) per task, each into its channels'
+            // columns of every position's panels.
             let span = crate::nn::profile::span(|| "  winograd_t: input transform".into());
-            let tr_in = |bg: usize, vg: &mut [f32]| {
+            let panels = crate::nn::SendPtr(pa.as_mut_ptr());
+            let lay = PanelLayout {
+                mr,
+                ic,
+                len: pa_len,
+            };
+            let tr_in = |bg: usize| {
                 let (b, gi) = (bg / ng, bg % ng);
                 let (c0, nc) = (gi * gr.g, gr.g.min(ic - gi * gr.g));
                 let xb = &x[b * isz..(b + 1) * isz];
-                with_small_scratch(group_scratch_len(&gr, m), |s| {
-                    input_group(self.tile, xb, h, w, g.ph, g.pw, c0, nc, gr, vg, s)
+                with_small_scratch(gr.block() + group_scratch_len(&gr, m), |s| {
+                    let (vg, s) = s.split_at_mut(gr.block());
+                    input_group(self.tile, xb, h, w, g.ph, g.pw, c0, nc, gr, vg, s);
+                    // SAFETY: this task writes only the columns of channels c0..c0+nc for
+                    // the tiles of image b, disjoint from every other task's.
+                    unsafe { scatter_panels(vg, &gr, b * t, tw, c0, nc, &lay, panels) };
                 });
             };
             if threads && n * ng > 1 {
-                v.par_chunks_mut(gr.block())
-                    .enumerate()
-                    .for_each(|(gi, vg)| tr_in(gi, vg));
+                (0..n * ng).into_par_iter().for_each(tr_in);
             } else {
-                v.chunks_mut(gr.block())
-                    .enumerate()
-                    .for_each(|(gi, vg)| tr_in(gi, vg));
+                (0..n * ng).for_each(tr_in);
             }
             drop(span);
-            // One GEMM per position, one position per task; A (tiles x channels) gathered
-            // from the groups' blocks.
+            // One GEMM per position, one position per task.
             let span = crate::nn::profile::span(|| "  winograd_t: gemms".into());
-            let v = &*v;
-            let run = gr.run();
-            let rows: Vec<usize> = (0..nt)
-                .map(|r| {
-                    let (b, r) = (r / t, r % t);
-                    b * ng * gr.block() + (r / tw) * run + r % tw
-                })
-                .collect();
-            let cols: Vec<usize> = (0..ic)
-                .map(|c| (c / gr.g) * gr.block() + (c % gr.g) * gr.q)
-                .collect();
+            let pa = &*pa;
             let none = Epilogue::default();
             let gemm = |(xi, cx): (usize, &mut [f32])| {
-                let a = GatherA {
-                    data: &v[xi * th * run..],
-                    row_offs: &rows,
-                    col_offs: &cols,
-                };
-                kernels::sgemm_gather_a_packed_b_serial(&a, &self.u[xi], cx, oc, &none);
+                kernels::sgemm_panels_packed_b_serial(
+                    &pa[xi * pa_len..(xi + 1) * pa_len],
+                    nt,
+                    &self.u[xi],
+                    cx,
+                    oc,
+                    &none,
+                );
             };
             if threads {
                 ct.par_chunks_mut(nt * oc).enumerate().for_each(gemm);
@@ -267,6 +278,96 @@ impl WinogradT {
             super::im2col_t::transpose_epilogue(y, n, pix, oc, out, ep);
         });
     }
+}
+
+/// Where [`scatter_panels`] writes: per position `len` floats of A panels of `mr` tile
+/// rows over `ic` channels (tile `r`, channel `c` at `((r / mr) * ic + c) * mr + r % mr`).
+struct PanelLayout {
+    mr: usize,
+    ic: usize,
+    len: usize,
+}
+
+/// Copy a group's transformed block `vg` (`[xi][ty][run]`, channel `j`'s tile `tx` at
+/// `j * q + tx`) into the A panels at `dst` (see [`PanelLayout`]), the image's tiles
+/// numbered from `r0`, the group's channels from `c0`.
+///
+/// # Safety
+/// `dst` must hold `gr.xs` positions of `lay.len` floats; no one else may access the
+/// columns of channels `c0 .. c0 + nc` for tiles `r0 .. r0 + th * tw` meanwhile.
+#[allow(clippy::too_many_arguments)]
+unsafe fn scatter_panels(
+    vg: &[f32],
+    gr: &Groups,
+    r0: usize,
+    tw: usize,
+    c0: usize,
+    nc: usize,
+    lay: &PanelLayout,
+    dst: crate::nn::SendPtr,
+) {
+    let (mr, ic) = (lay.mr, lay.ic);
+    let run = gr.run();
+    for xi in 0..gr.xs {
+        let base = xi * lay.len;
+        for ty in 0..gr.th {
+            let row = &vg[(xi * gr.th + ty) * run..(xi * gr.th + ty + 1) * run];
+            // The row's first tile: panel q0, slot s0 (no division per element).
+            let rt = r0 + ty * tw;
+            let (q0, s0) = (rt / mr, rt % mr);
+            for j in 0..nc {
+                let src = &row[j * gr.q..j * gr.q + tw];
+                let c = c0 + j;
+                if s0 + tw <= mr {
+                    // The row's tiles within one panel column (7x7 and 14x14 maps): one
+                    // fixed-size copy (a per-element loop costs 3x the whole transform).
+                    let at = base + (q0 * ic + c) * mr + s0;
+                    // SAFETY: as below; the `tw` floats stay inside this panel column.
+                    let d = unsafe { dst.ptr().add(at) };
+                    let done = unsafe {
+                        match tw {
+                            1 => put::<1>(d, src),
+                            2 => put::<2>(d, src),
+                            3 => put::<3>(d, src),
+                            4 => put::<4>(d, src),
+                            5 => put::<5>(d, src),
+                            6 => put::<6>(d, src),
+                            7 => put::<7>(d, src),
+                            8 => put::<8>(d, src),
+                            _ => false,
+                        }
+                    };
+                    if done {
+                        continue;
+                    }
+                }
+                let (mut q, mut sl) = (q0, s0);
+                for &v in src {
+                    let at = base + (q * ic + c) * mr + sl;
+                    debug_assert!(at < base + lay.len);
+                    // SAFETY: inside position xi's panels (the caller's contract).
+                    unsafe { *dst.ptr().add(at) = v };
+                    sl += 1;
+                    if sl == mr {
+                        sl = 0;
+                        q += 1;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Write the `N` floats of `src` at `d`; `true` (for a `match` over run lengths).
+///
+/// # Safety
+/// `d` must be valid for `N` float writes.
+#[inline(always)]
+unsafe fn put<const N: usize>(d: *mut f32, src: &[f32]) -> bool {
+    let v: [f32; N] = src[..N].try_into().expect("N floats");
+    // SAFETY: forwarded from the caller.
+    unsafe { std::ptr::write_unaligned(d as *mut [f32; N], v) };
+    true
 }
 
 /// Channels per input-transform task: their padded rows are laid side by side, so each

@@ -270,6 +270,34 @@ pub fn sgemm_gather_a_packed_b_serial(
     gather_a_packed_b(a, b, c, ldc, ep, false)
 }
 
+/// `C = ep(A * B)` on the calling thread for an A its producer wrote straight into the
+/// microkernel's panel layout (`apk`: panel `q`, column `p`, row `r` at
+/// `(q * k + p) * mr + r`, `mr = b.family().tile().0`, rows past `m` ignored) and a
+/// pre-packed `B` (`k = b.k()`): for transforms that can lay their output out as A panels
+/// while it is still in cache (Winograd with the tiles as the GEMMs' rows), instead of a
+/// [`GatherA`] packed afterwards.
+///
+/// # Panics
+/// If `apk` is shorter than the panels of `m` rows, or C / the epilogue are too short (a
+/// programming error).
+pub fn sgemm_panels_packed_b_serial(
+    apk: &[f32],
+    m: usize,
+    b: &PackedB,
+    c: &mut [f32],
+    ldc: usize,
+    ep: &Epilogue,
+) {
+    let kern = dispatch::kernels(b.family).expect("PackedB is only built for supported families");
+    let need = m.div_ceil(kern.mr) * kern.mr * b.k;
+    assert!(
+        apk.len() >= need,
+        "sgemm_panels_packed_b: {} floats of A panels, {m} rows need {need}",
+        apk.len()
+    );
+    packed_a_b(kern, apk, m, b, c, ldc, ep, false)
+}
+
 fn gather_a_packed_b(
     a: &GatherA,
     b: &PackedB,

@@ -41,16 +41,14 @@ pub(super) fn g_col(g0: f64, g1: f64, g2: f64) -> [f64; 6] {
 impl WinogradF43 {
     /// `weight` `[out_c, in_c, 3, 3]`.
     pub fn new(weight: &[f32], in_c: usize, out_c: usize) -> WinogradF43 {
-        let plane = out_c * in_c;
-        let mats = super::winograd_t::transformed_weights(
+        let mut u = Vec::with_capacity(36);
+        super::winograd_t::for_each_transformed(
             super::winograd_t::Tile::F43,
             weight,
             in_c,
             out_c,
+            |_, m| u.push(PackedA::new(out_c, in_c, m, in_c)),
         );
-        let u = (0..36)
-            .map(|xi| PackedA::new(out_c, in_c, &mats[xi * plane..(xi + 1) * plane], in_c))
-            .collect();
         WinogradF43 { in_c, out_c, u }
     }
 

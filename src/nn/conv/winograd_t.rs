@@ -53,16 +53,20 @@ fn g_col23(g0: f64, g1: f64, g2: f64) -> [f64; 4] {
 }
 
 /// `U = G g G^T` of every (output, input) channel pair of `weight` `[out_c, in_c, 3, 3]`, in
-/// f64: `alpha^2` matrices `[out_c, in_c]`, position `xi = r * alpha + s` first.
-pub(super) fn transformed_weights(
+/// f64, handed to `f` one position `xi = r * alpha + s` at a time as the matrix
+/// `[out_c, in_c]`, in position order. Built one row `r` of the tile at a time (`alpha`
+/// matrices), so the transient is `alpha` matrices, not all `alpha^2` (YOLOv5s's 256-channel
+/// F(4,3) layer: 1.6 MB instead of 9.4).
+pub(super) fn for_each_transformed(
     tile: Tile,
     weight: &[f32],
     in_c: usize,
     out_c: usize,
-) -> Vec<f32> {
+    mut f: impl FnMut(usize, &[f32]),
+) {
     let a = tile.alpha();
     let plane = out_c * in_c;
-    let mut mats = vec![0.0f32; a * a * plane];
+    let mut mats = vec![0.0f32; a * plane];
     let gc = |g0: f64, g1: f64, g2: f64| -> [f64; 6] {
         match tile {
             Tile::F43 => g_col(g0, g1, g2),
@@ -72,26 +76,25 @@ pub(super) fn transformed_weights(
             }
         }
     };
-    for o in 0..out_c {
-        for c in 0..in_c {
-            let k = &weight[(o * in_c + c) * 9..(o * in_c + c) * 9 + 9];
-            // t = G g (alpha x 3), then U = t G^T (alpha x alpha).
-            let mut t = [[0.0f64; 3]; 6];
-            for col in 0..3 {
-                let v = gc(k[col] as f64, k[3 + col] as f64, k[6 + col] as f64);
-                for r in 0..a {
-                    t[r][col] = v[r];
+    for r in 0..a {
+        for o in 0..out_c {
+            for c in 0..in_c {
+                let k = &weight[(o * in_c + c) * 9..(o * in_c + c) * 9 + 9];
+                // Row r of t = G g (alpha x 3), then U[r][..] = t[r] G^T.
+                let mut t = [0.0f64; 3];
+                for (col, tc) in t.iter_mut().enumerate() {
+                    *tc = gc(k[col] as f64, k[3 + col] as f64, k[6 + col] as f64)[r];
                 }
-            }
-            for r in 0..a {
-                let v = gc(t[r][0], t[r][1], t[r][2]);
+                let v = gc(t[0], t[1], t[2]);
                 for s in 0..a {
-                    mats[(r * a + s) * plane + o * in_c + c] = v[s] as f32;
+                    mats[s * plane + o * in_c + c] = v[s] as f32;
                 }
             }
         }
+        for s in 0..a {
+            f(r * a + s, &mats[s * plane..(s + 1) * plane]);
+        }
     }
-    mats
 }
 
 /// Transformed weights of one layer, each position's `U^T` packed as a B operand.
@@ -109,13 +112,10 @@ impl WinogradT {
     pub fn new(tile: Tile, weight: &[f32], in_c: usize, out_c: usize) -> WinogradT {
         let a = tile.alpha();
         let x = a * a;
-        let plane = out_c * in_c;
-        let mats = transformed_weights(tile, weight, in_c, out_c);
-        let u = (0..x)
-            .map(|xi| {
-                PackedB::from_transposed(out_c, in_c, &mats[xi * plane..(xi + 1) * plane], in_c)
-            })
-            .collect();
+        let mut u = Vec::with_capacity(x);
+        for_each_transformed(tile, weight, in_c, out_c, |_, m| {
+            u.push(PackedB::from_transposed(out_c, in_c, m, in_c))
+        });
         WinogradT {
             tile,
             in_c,

@@ -106,6 +106,9 @@ pub(crate) type GemvFn =
 /// Row-dot product for unpacked A: see [`dot_rows`].
 pub(crate) type DotFn = unsafe fn(k: usize, a: *const f32, bt: *const f32, n: usize, out: *mut f32);
 
+/// Rows of B ahead that [`micro`] prefetches.
+const PREFETCH_ROWS: usize = 64;
+
 /// `MR x (NV*W)` register-blocked microkernel: `kc` rank-1 updates from the packed panels,
 /// then the fused store (see [`store_tile`]).
 #[inline(always)]
@@ -126,6 +129,15 @@ pub(crate) unsafe fn micro<S: Simd, const MR: usize, const NV: usize>(
         let mut a = a;
         let mut b = b;
         for _ in 0..kc {
+            // B panels stream from memory when they are weights read once (a Winograd
+            // position's `U^T`, a small map's `W^T`): prefetch the row 64 steps ahead
+            // (12 KB of a 48-wide panel), further than the hardware prefetcher runs.
+            // ResNet-18, 2 threads: 7.84 -> 7.37 ms (16 rows ahead: 7.69; 128: 7.38; the
+            // 1024^3 SGEMM, B in cache, unchanged). `wrapping_add`: the address may lie past
+            // the panel, and a prefetch never faults.
+            for v in 0..NV {
+                S::prefetch(b.wrapping_add(PREFETCH_ROWS * bs + v * S::W));
+            }
             rank1::<S, MR, NV>(&mut acc, a, load_b::<S, NV>(b));
             a = a.add(MR);
             b = b.add(bs);

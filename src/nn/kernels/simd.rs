@@ -108,6 +108,10 @@ pub(crate) type DotFn = unsafe fn(k: usize, a: *const f32, bt: *const f32, n: us
 
 /// Rows of B ahead that [`micro`] prefetches.
 const PREFETCH_ROWS: usize = 64;
+/// Steps of packed A ahead that [`micro_rows`] prefetches (4 KB of an 8-row panel): a
+/// direct convolution's A is its weights, streamed once per band of output rows (YOLOv5s's
+/// 3x3 s2 256->512 layer in the network, 2 threads: 3.10 -> 2.69 ms).
+const PREFETCH_A_STEPS: usize = 128;
 
 /// `MR x (NV*W)` register-blocked microkernel: `kc` rank-1 updates from the packed panels,
 /// then the fused store (see [`store_tile`]).
@@ -187,6 +191,7 @@ pub(crate) unsafe fn micro_rows<S: Simd, const MR: usize, const NV: usize>(
                 for v in 0..NV {
                     S::prefetch(bp.add((NV + v) * S::W));
                 }
+                S::prefetch(a.wrapping_add(PREFETCH_A_STEPS * MR));
                 rank1::<S, MR, NV>(&mut acc, a, load_b::<S, NV>(bp));
                 a = a.add(MR);
             }

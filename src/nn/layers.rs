@@ -158,8 +158,9 @@ impl ConvAlgo {
 
     /// The default choice for `g` at load time (what weights to prepare): Winograd for
     /// 3x3 stride-1 layers with at least 64 channels each side, where its transforms pay off
-    /// (not under the low-memory policy, `crate::runtime::low_memory`: its transformed
-    /// weights are 4x the layer's); the direct implicit GEMM otherwise. Per call, [`ConvAlgo::pick`] refines it with the
+    /// (under the low-memory policy, `crate::runtime::low_memory`, only where its
+    /// transformed weights, 4x the layer's, stay within [`LOW_MEMORY_WINOGRAD_BYTES`]); the
+    /// direct implicit GEMM otherwise. Per call, [`ConvAlgo::pick`] refines it with the
     /// image size.
     pub fn auto(g: &ConvGeom) -> ConvAlgo {
         if g.is_pointwise() && !crate::runtime::low_memory() {
@@ -169,7 +170,8 @@ impl ConvAlgo {
         } else if ConvAlgo::WinogradF43.supports(g)
             && g.in_c >= 64
             && g.out_c >= 64
-            && !crate::runtime::low_memory()
+            && (!crate::runtime::low_memory()
+                || 36 * g.in_c * g.out_c * 4 <= LOW_MEMORY_WINOGRAD_BYTES)
         {
             ConvAlgo::WinogradF43
         } else {
@@ -254,6 +256,11 @@ pub struct Conv2d {
     /// the output size.
     auto: bool,
 }
+
+/// Under the low-memory policy, a layer keeps a Winograd form only if its F(4,3) weights
+/// take at most this many bytes: 64->64 layers (0.59 MB), not 128->128 (2.4 MB). YOLOv5s at
+/// 640, 2 threads: its three 64-channel 3x3 layers 3.25 -> 2.2 ms for 1.8 MB.
+pub const LOW_MEMORY_WINOGRAD_BYTES: usize = 1 << 20;
 
 /// Outputs of at most this many pixels (a 7x7 or 8x8 map) run [`ConvAlgo::Im2colT`]
 /// under the automatic choice: pixels as the GEMM's rows (measured: ResNet-18 layer4 3x3

@@ -514,12 +514,25 @@ fn transposed_a_packed_b_every_family() {
                                 row_offs: &rows,
                                 col_offs: &cols,
                             };
-                            // Pre-packed A (the process's family) and per-call gathering.
-                            if with_ep && f == family() {
-                                let pa = PackedA::from_gather(&ga);
-                                sgemm_packed_a_b(&pa, &pb, &mut got, ldc, &ep);
-                            } else {
-                                sgemm_gather_a_packed_b(&ga, &pb, &mut got, ldc, &ep);
+                            // Pre-packed A (the process's family), A panels written by
+                            // their producer (rows past m hold values that must be ignored),
+                            // and per-call gathering.
+                            match seed % 3 {
+                                0 if f == family() => {
+                                    let pa = PackedA::from_gather(&ga);
+                                    sgemm_packed_a_b(&pa, &pb, &mut got, ldc, &ep);
+                                }
+                                1 => {
+                                    let mr = f.tile().0;
+                                    let mut apk = vec![7.0f32; m.div_ceil(mr) * mr * k];
+                                    for i in 0..m {
+                                        for p in 0..k {
+                                            apk[((i / mr) * k + p) * mr + i % mr] = a[i * k + p];
+                                        }
+                                    }
+                                    sgemm_panels_packed_b_serial(&apk, m, &pb, &mut got, ldc, &ep);
+                                }
+                                _ => sgemm_gather_a_packed_b(&ga, &pb, &mut got, ldc, &ep),
                             }
                             for i in 0..m {
                                 for j in 0..ldc {

@@ -256,6 +256,15 @@ pub fn bench(args: BenchArgs, threads: usize) -> Result<()> {
             },
         ));
         err?;
+        if args.profile {
+            twinchange::nn::profile::set_enabled(true);
+            for _ in 0..5 {
+                net.shape_features_from_tensor(&views, &mut ws)?;
+            }
+            eprintln!("  shape_{k}_views:");
+            twinchange::nn::profile::print(5);
+            twinchange::nn::profile::set_enabled(false);
+        }
     } else {
         let pts = Tensor::from_vec(
             &[1, 3, 2500],

@@ -630,7 +630,10 @@ mod tests {
                         .zip(&want)
                         .map(|(a, b)| (a - b).abs())
                         .fold(0.0f32, f32::max);
-                    assert!(err <= 1e-4, "{ic}->{oc} {h}x{w} ts {ts} bands {bands}: err {err}");
+                    assert!(
+                        err <= 1e-4,
+                        "{ic}->{oc} {h}x{w} ts {ts} bands {bands}: err {err}"
+                    );
                 }
             }
         }

@@ -10,9 +10,11 @@
 //!   4x4 tiles of F(4,3) waste 24% of their outputs and its 512x512 weights (38 MB) stream
 //!   from memory; F(2,3) reads 17 MB.
 //!
-//! `V` is the input transform's `[c][xi][T]` (for F(4,3) the very same function as
-//! `winograd_f43`): a GEMM's A operand is gathered from it with consecutive rows, so each
-//! panel column is one contiguous run. The GEMMs run one position per task. The output
+//! The input transform runs per group of 32 channels laid side by side, and each group's
+//! task writes its results straight into every position's A (tiles x channels) in the
+//! microkernel's panel layout while they are still in its cache: no gather and pack per
+//! GEMM, whose A would otherwise come from lines the other core just wrote (ResNet-18
+//! layer3, 2 threads: 0.39 -> 0.31 ms). The GEMMs run one position per task. The output
 //! transform runs vectorised across output channels (`C^T` has them contiguous) into a
 //! pixels x channels map, which is transposed into NCHW with the fused epilogue (as
 //! `im2col_t`).
@@ -170,7 +172,7 @@ impl WinogradT {
         let a = self.tile.alpha();
         let xs = a * a;
         let (th, tw) = (oh.div_ceil(m), ow.div_ceil(m));
-        // GEMM rows: the tiles, compact (each channel's spare tile is skipped by the gather),
+        // GEMM rows: the tiles, compact (each channel's spare tile is never copied to A),
         // image after image.
         let t = th * tw;
         let nt = n * t;

@@ -243,33 +243,6 @@ pub struct GatherA<'a> {
     pub col_offs: &'a [usize],
 }
 
-/// `C = epilogue(A * B)` for a gathered `A` ([`GatherA`], `m = row_offs.len()`,
-/// `k = col_offs.len() = b.k()`) and a pre-packed `B`, with B's family. A is packed per
-/// call into a per-thread buffer (it is small: the products this serves have few rows).
-///
-/// # Panics
-/// If an offset pair reaches past `a.data`, `k` disagrees, or C / the epilogue are too
-/// short (a programming error).
-pub fn sgemm_gather_a_packed_b(a: &GatherA, b: &PackedB, c: &mut [f32], ldc: usize, ep: &Epilogue) {
-    gather_a_packed_b(a, b, c, ldc, ep, true)
-}
-
-/// [`sgemm_gather_a_packed_b`] on the calling thread only (A is packed serially too): for
-/// callers that already split independent products over threads (Winograd's per-position
-/// GEMMs).
-///
-/// # Panics
-/// As [`sgemm_gather_a_packed_b`].
-pub fn sgemm_gather_a_packed_b_serial(
-    a: &GatherA,
-    b: &PackedB,
-    c: &mut [f32],
-    ldc: usize,
-    ep: &Epilogue,
-) {
-    gather_a_packed_b(a, b, c, ldc, ep, false)
-}
-
 /// `C = ep(A * B)` on the calling thread for an A its producer wrote straight into the
 /// microkernel's panel layout (`apk`: panel `q`, column `p`, row `r` at
 /// `(q * k + p) * mr + r`, `mr = b.family().tile().0`, rows past `m` ignored) and a
@@ -298,14 +271,14 @@ pub fn sgemm_panels_packed_b_serial(
     packed_a_b(kern, apk, m, b, c, ldc, ep, false)
 }
 
-fn gather_a_packed_b(
-    a: &GatherA,
-    b: &PackedB,
-    c: &mut [f32],
-    ldc: usize,
-    ep: &Epilogue,
-    parallel: bool,
-) {
+/// `C = epilogue(A * B)` for a gathered `A` ([`GatherA`], `m = row_offs.len()`,
+/// `k = col_offs.len() = b.k()`) and a pre-packed `B`, with B's family. A is packed per
+/// call into a per-thread buffer (it is small: the products this serves have few rows).
+///
+/// # Panics
+/// If an offset pair reaches past `a.data`, `k` disagrees, or C / the epilogue are too
+/// short (a programming error).
+pub fn sgemm_gather_a_packed_b(a: &GatherA, b: &PackedB, c: &mut [f32], ldc: usize, ep: &Epilogue) {
     let m = a.row_offs.len();
     assert_eq!(
         a.col_offs.len(),
@@ -320,7 +293,7 @@ fn gather_a_packed_b(
     }
     let kern = dispatch::kernels(b.family).expect("PackedB is only built for supported families");
     let mut buf = GBUF.take();
-    gemm::pack_gather_a(a, kern.mr, &mut buf, parallel);
+    gemm::pack_gather_a(a, kern.mr, &mut buf, true);
     packed_a_b(
         kern,
         &buf.as_slice()[..m.div_ceil(kern.mr) * kern.mr * b.k],
@@ -329,7 +302,7 @@ fn gather_a_packed_b(
         c,
         ldc,
         ep,
-        parallel,
+        true,
     );
     GBUF.set(buf);
 }

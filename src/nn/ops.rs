@@ -227,8 +227,8 @@ fn max_pool_plane_body(ip: &[f32], g: &PoolGeom, tmp: &mut [f32], op: &mut [f32]
         let y0 = (oy * s) as isize - p as isize;
         let (ys, ye) = (y0.max(0) as usize, ((y0 + k as isize) as usize).min(h));
         {
-            let mut srcs: [&[f32]; 16] = [&[]; 16];
-            let rows = (ye - ys).min(16);
+            let mut srcs: [&[f32]; 5] = [&[]; 5];
+            let rows = (ye - ys).min(5);
             for (r, sl) in srcs.iter_mut().enumerate().take(rows) {
                 *sl = &ip[(ys + r) * w..(ys + r + 1) * w];
             }
@@ -258,8 +258,8 @@ fn max_pool_plane_body(ip: &[f32], g: &PoolGeom, tmp: &mut [f32], op: &mut [f32]
             phases
         };
         let out = &mut op[(oy - oy0) * ow..(oy - oy0 + 1) * ow];
-        let mut srcs: [&[f32]; 16] = [&[]; 16];
-        let taps = k.min(16);
+        let mut srcs: [&[f32]; 5] = [&[]; 5];
+        let taps = k.min(5);
         for (kx, sl) in srcs.iter_mut().enumerate().take(taps) {
             *sl = &phases[(kx % s) * q + kx / s..(kx % s) * q + kx / s + ow];
         }

@@ -14,9 +14,9 @@ struct Cli {
     /// Worker threads (default: TWINCHANGE_THREADS, else all cores).
     #[arg(long, global = true)]
     threads: Option<usize>,
-    /// Keep one packed copy of each layer's weights and no transformed forms (no
-    /// Winograd): less resident memory, slower 3x3 convolutions (default:
-    /// TWINCHANGE_LOW_MEMORY, else off).
+    /// Keep one packed copy of each layer's weights and transformed (Winograd) forms only
+    /// where they are small (<= 1 MiB a layer): less resident memory, slower wide 3x3
+    /// convolutions (default: TWINCHANGE_LOW_MEMORY, else off).
     #[arg(long, global = true)]
     low_memory: bool,
     #[command(subcommand)]

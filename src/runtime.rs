@@ -76,6 +76,9 @@ pub fn release_freed_memory() {
     }
 }
 
+/// How long a [`hot`] section's spinner waits without finding work before it returns.
+const SPIN_IDLE_MAX: std::time::Duration = std::time::Duration::from_millis(1);
+
 thread_local! {
     /// Inside a [`hot`] section on this thread (nested sections run directly).
     static HOT: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
@@ -118,14 +121,26 @@ pub fn hot<R: Send>(f: impl FnOnce() -> R + Send) -> R {
             if Some(ctx.index()) == me {
                 return;
             }
-            HOT.with(|h| h.set(true));
+            let prev = HOT.with(|h| h.replace(true));
+            // A worker can pick its spinner up while it waits inside a job it stole from
+            // `f` (a nested join): `f` then waits for that job and the spinner for `f`. So a
+            // spinner that has found no work for SPIN_IDLE_MAX returns, and its worker goes on
+            // (and sleeps the usual way): such a stall is bounded, and a normal pass, whose
+            // gaps between parallel regions are far shorter, keeps its spinners.
+            let mut idle_since: Option<std::time::Instant> = None;
             while !done.load(Ordering::Acquire) {
                 match rayon::yield_now() {
-                    Some(rayon::Yield::Executed) => {}
-                    _ => std::hint::spin_loop(),
+                    Some(rayon::Yield::Executed) => idle_since = None,
+                    _ => {
+                        let t0 = *idle_since.get_or_insert_with(std::time::Instant::now);
+                        if t0.elapsed() >= SPIN_IDLE_MAX {
+                            break;
+                        }
+                        std::hint::spin_loop();
+                    }
                 }
             }
-            HOT.with(|h| h.set(false));
+            HOT.with(|h| h.set(prev));
         });
         let _done = Done(done);
         HOT.with(|h| h.set(true));
@@ -164,6 +179,38 @@ mod hot_tests {
                 assert!(r.is_err());
                 // The pool still works after the panic.
                 assert_eq!(hot(|| (0..100u32).into_par_iter().sum::<u32>()), 4950);
+            });
+        }
+    }
+
+    /// Many short sections of nested parallel work (joins inside stolen jobs, where a
+    /// worker may pick its spinner up): every one finishes with the right result. A smoke
+    /// test: the pick-up that once hung a section for good (a `bench pose` run, seen once
+    /// in some ten thousand passes; the stacks showed the spinner on top of a job stolen
+    /// from the section) is too rare to force here; `SPIN_IDLE_MAX` bounds it.
+    #[test]
+    fn hot_sections_with_nested_joins_finish() {
+        let p = pool(2);
+        // Entered from outside the pool each time, as the CLI does (either worker may run
+        // the section, the other may still be awake from the last one).
+        for i in 0..3000u64 {
+            p.install(|| {
+                let s = hot(|| {
+                    (0..64u64)
+                        .into_par_iter()
+                        .map(|j| {
+                            let (a, b) = rayon::join(
+                                || (0..(i % 7) * 50 + j).sum::<u64>(),
+                                || (0..j).into_par_iter().sum::<u64>(),
+                            );
+                            a + b
+                        })
+                        .sum::<u64>()
+                });
+                let want: u64 = (0..64u64)
+                    .map(|j| (0..(i % 7) * 50 + j).sum::<u64>() + (0..j).sum::<u64>())
+                    .sum();
+                assert_eq!(s, want);
             });
         }
     }

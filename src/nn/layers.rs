@@ -545,6 +545,20 @@ impl Conv2d {
             );
             return Ok(());
         }
+        // F(4,3) on a batch: one image per task, so that each image's bands run mostly on
+        // one core with its V and M in that core's L2 (12 views of 224x224, 2 threads: 85 ->
+        // 79 ms; every per-image algorithm so: 78.4, the direct convolutions neutral).
+        if n > 1 && picked == ConvAlgo::WinogradF43 && rayon::current_num_threads() > 1 {
+            out.data_mut()[..n * out_sz]
+                .par_chunks_mut(out_sz)
+                .enumerate()
+                .for_each(|(b, ob)| {
+                    let xb = &x.data()[b * in_sz..(b + 1) * in_sz];
+                    let rb = residual.map(|r| &r.data()[b * out_sz..(b + 1) * out_sz]);
+                    self.image(xb, h, w, oh, ow, rb, ob, act, residual_after_act);
+                });
+            return Ok(());
+        }
         for b in 0..n {
             let xb = &x.data()[b * in_sz..(b + 1) * in_sz];
             let ob = &mut out.data_mut()[b * out_sz..(b + 1) * out_sz];

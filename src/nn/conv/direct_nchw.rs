@@ -169,21 +169,6 @@ pub fn pad_band(
     }
 }
 
-/// [`pad_band`] for a whole small image with the channels in parallel.
-pub fn pad_image(g: &ConvGeom, x: &[f32], h: usize, w: usize, pp: PhasePlanes, out: &mut [f32]) {
-    assert_eq!(out.len(), pp.len(g), "pad_image: buffer size");
-    let (npy, npx) = phases(g);
-    let per_c = npy * npx * pp.hq * pp.wq;
-    let one = |(c, oc): (usize, &mut [f32])| {
-        pad_channel_band(&x[c * h * w..(c + 1) * h * w], h, w, 0, pp.hq, pp.wq, g, oc)
-    };
-    if out.len() >= 1 << 14 && rayon::current_num_threads() > 1 {
-        out.par_chunks_mut(per_c).enumerate().for_each(one);
-    } else {
-        out.chunks_mut(per_c).enumerate().for_each(one);
-    }
-}
-
 super::multiversion! {
     /// Phase rows `q0 .. q0 + hq` of one channel's planes ([`phases`]) into `oc`.
     fn pad_channel_band => pad_channel_band_body(
@@ -254,7 +239,7 @@ fn padded_row(plane: &[f32], h: usize, w: usize, yy: usize, g: &ConvGeom, dst: &
     let pw = g.pw.min(dst.len());
     let n = w.min(dst.len() - pw);
     dst[..pw].fill(0.0);
-    dst[pw..pw + n].copy_from_slice(&src[..n]);
+    super::copy_short(&mut dst[pw..pw + n], &src[..n]);
     dst[pw + n..].fill(0.0);
 }
 

@@ -190,6 +190,10 @@ impl WinogradF43 {
         assert!(out.len() >= oc * ohw && x.len() >= ic * h * w);
         let dst = crate::nn::SendPtr(out.as_mut_ptr());
         let none = Epilogue::default();
+        // B row offsets (channel c of V at c * 36 * tt) for the two band heights, made once.
+        let short = th / bands;
+        let offs_of = |rows: usize| -> Vec<usize> { (0..ic).map(|c| c * 36 * rows * ts).collect() };
+        let (offs_short, offs_long) = (offs_of(short), offs_of(short + 1));
         let band = |b: usize| {
             let (ty0, ty1) = (th * b / bands, th * (b + 1) / bands);
             let rows = ty1 - ty0;
@@ -208,11 +212,15 @@ impl WinogradF43 {
                 }
                 {
                     let _s = crate::nn::profile::span(|| "  winograd: 36 gemms".into());
-                    let offs: Vec<usize> = (0..ic).map(|c| c * 36 * tt).collect();
+                    let offs = if rows == short {
+                        &offs_short
+                    } else {
+                        &offs_long
+                    };
                     for (xi, mx) in m.chunks_exact_mut(oc * tt).enumerate() {
                         let b = kernels::RowsB {
                             data: &v[xi * tt..],
-                            offs: &offs,
+                            offs,
                             rows: 1,
                             cols: tt,
                             row_stride: tt,

@@ -167,12 +167,7 @@ impl ConvAlgo {
             // (Under the low-memory policy the direct path, which never packs B, saves the
             // GEMM's per-thread B panel buffers; the speed is the same.)
             ConvAlgo::Direct1x1
-        } else if ConvAlgo::WinogradF43.supports(g)
-            && g.in_c >= 64
-            && g.out_c >= 64
-            && (!crate::runtime::low_memory()
-                || 36 * g.in_c * g.out_c * 4 <= LOW_MEMORY_WINOGRAD_BYTES)
-        {
+        } else if ConvAlgo::WinogradF43.supports(g) && g.in_c >= 64 && g.out_c >= 64 {
             ConvAlgo::WinogradF43
         } else {
             ConvAlgo::Direct
@@ -261,6 +256,22 @@ pub struct Conv2d {
 /// take at most this many bytes: 64->64 layers (0.59 MB), not 128->128 (2.4 MB). YOLOv5s at
 /// 640, 2 threads: its three 64-channel 3x3 layers 3.25 -> 2.2 ms for 1.8 MB.
 pub const LOW_MEMORY_WINOGRAD_BYTES: usize = 1 << 20;
+
+/// A layer keeps its F(4,3) weights transformed (36 matrices, 4x its own weights) only if
+/// they take at most this many bytes (64->64 layers: 0.59 MB); larger layers transform
+/// them per call ([`conv::winograd_f43::WinogradF43::streamed`]). `TWINCHANGE_WINOGRAD_STORED_MAX`
+/// (bytes) overrides it, for measurements.
+pub const WINOGRAD_STORED_MAX_BYTES: usize = 1 << 20;
+
+fn winograd_stored_max_bytes() -> usize {
+    static V: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *V.get_or_init(|| {
+        std::env::var("TWINCHANGE_WINOGRAD_STORED_MAX")
+            .ok()
+            .and_then(|s| s.trim().parse().ok())
+            .unwrap_or(WINOGRAD_STORED_MAX_BYTES)
+    })
+}
 
 /// Outputs of at most this many pixels (a 7x7 or 8x8 map) run [`ConvAlgo::Im2colT`]
 /// under the automatic choice: pixels as the GEMM's rows (measured: ResNet-18 layer4 3x3
@@ -369,7 +380,11 @@ impl Conv2d {
     fn winograd_f43(&self) -> &conv::winograd_f43::WinogradF43 {
         let g = &self.geom;
         self.winograd.get_or_init(|| {
-            conv::winograd_f43::WinogradF43::new(&self.packed.unpack(), g.in_c, g.out_c)
+            if 36 * g.in_c * g.out_c * 4 <= winograd_stored_max_bytes() {
+                conv::winograd_f43::WinogradF43::new(&self.packed.unpack(), g.in_c, g.out_c)
+            } else {
+                conv::winograd_f43::WinogradF43::streamed(g.in_c, g.out_c)
+            }
         })
     }
 
@@ -638,7 +653,9 @@ impl Conv2d {
         let _span = crate::nn::profile::span(|| self.span_label(h, w, algo.name()));
         match algo {
             ConvAlgo::Direct1x1 => conv::direct_1x1::forward(&self.packed, xb, ohw, ob, &ep),
-            ConvAlgo::WinogradF43 => self.winograd_f43().forward(g, xb, h, w, oh, ow, ob, &ep),
+            ConvAlgo::WinogradF43 => {
+                self.winograd_f43().forward(g, &self.packed, xb, h, w, oh, ow, ob, &ep)
+            }
             ConvAlgo::Direct => {
                 conv::direct_nchw::forward(g, &self.packed, xb, h, w, oh, ow, ob, &ep)
             }

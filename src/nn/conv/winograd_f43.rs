@@ -16,14 +16,24 @@ use crate::nn::kernels::{self, Epilogue, PackedA};
 use crate::nn::layers::{with_scratch, with_small_scratch};
 use rayon::prelude::*;
 
-/// Transformed, packed weights of one layer.
+/// The F(4,3) form of one layer's weights.
 #[derive(Clone, Debug)]
 pub struct WinogradF43 {
     in_c: usize,
     out_c: usize,
-    /// 36 matrices `[out_c, in_c]`, one per position of the 6x6 tile.
+    /// 36 matrices `[out_c, in_c]`, one per position of the 6x6 tile, transformed once and
+    /// packed; empty when the layer's weights are transformed per call instead
+    /// ([`WinogradF43::streamed`]).
     u: Vec<PackedA>,
 }
+
+/// Floats of the six `U` matrices of one block of output channels (one tile row) that
+/// [`WinogradF43::streamed`] weights are made in: 384 KB, in L2 with the positions' `V`
+/// while the GEMMs read them. Each `V` is read from L2 once per block, so the blocks are
+/// as wide as that allows (128 channels of 128 inputs, 64 of 256); measured, 2 threads:
+/// YOLOv5s 128->128 on 40x40, blocks of 32 / 64 / 128 channels 1.15 / 1.11 / 0.93 ms
+/// (stored: 0.84).
+const STREAM_BLOCK_FLOATS: usize = 96 * 1024;
 
 /// `G g` for one 3-vector: the 6 rows of the kernel transform.
 #[inline]
@@ -52,9 +62,123 @@ impl WinogradF43 {
         WinogradF43 { in_c, out_c, u }
     }
 
+    /// A layer whose `U = G g G^T` is not kept but made per call from its packed 3x3
+    /// weights (the `w` of [`WinogradF43::forward`]), 32 output channels and one tile row
+    /// at a time, each block used by the GEMMs while it is in L1: no memory beyond the
+    /// layer's own weights (instead of 4x them), 126 multiply-adds per weight and call
+    /// (2-6% of the GEMMs' on YOLOv5 maps), and 4x less weight traffic from memory.
+    pub fn streamed(in_c: usize, out_c: usize) -> WinogradF43 {
+        WinogradF43 {
+            in_c,
+            out_c,
+            u: Vec::new(),
+        }
+    }
+
+    /// Whether `U` is made per call ([`WinogradF43::streamed`]).
+    pub fn is_streamed(&self) -> bool {
+        self.u.is_empty()
+    }
+
     /// Bytes held by the transformed weights.
     pub fn bytes(&self) -> usize {
         self.u.iter().map(PackedA::bytes).sum()
+    }
+
+    /// The 36 products `M[xi] = U[xi] V[xi]` (`M[xi]` is `out_c x t` at `xi * out_c * t`;
+    /// channel `c` of `V[xi]` at `offs[c] + xi * t`), over the threads if `parallel`.
+    /// `w`: the layer's packed 3x3 weights `[out_c, in_c * 9]`, read when streamed.
+    fn gemms(&self, w: &PackedA, v: &[f32], t: usize, offs: &[usize], m: &mut [f32], parallel: bool) {
+        let oc = self.out_c;
+        let none = Epilogue::default();
+        let b_at = |xi: usize| kernels::RowsB {
+            data: &v[xi * t..],
+            offs,
+            rows: 1,
+            cols: t,
+            row_stride: t,
+        };
+        if self.is_streamed() {
+            return self.gemms_streamed(w, &b_at, t, m, parallel);
+        }
+        if parallel {
+            m.par_chunks_mut(oc * t).enumerate().for_each(|(xi, mx)| {
+                kernels::sgemm_packed_rows(&self.u[xi], &b_at(xi), mx, t, &none);
+            });
+        } else {
+            for (xi, mx) in m.chunks_exact_mut(oc * t).enumerate() {
+                // SAFETY: `mx` is this position's `oc x t` block of M, borrowed mutably.
+                unsafe {
+                    kernels::sgemm_packed_rows_serial(&self.u[xi], &b_at(xi), mx.as_mut_ptr(), t, &none)
+                };
+            }
+        }
+    }
+
+    /// [`WinogradF43::gemms`] with `U` made from `w` per block of output channels and tile
+    /// row: the block's six `U` of row `r` (panels in `w`'s layout) are transformed into a
+    /// per-thread buffer and multiplied at once. Blocks run in parallel.
+    fn gemms_streamed<'v>(
+        &self,
+        w: &PackedA,
+        b_at: &(dyn Fn(usize) -> kernels::RowsB<'v> + Sync),
+        t: usize,
+        m: &mut [f32],
+        parallel: bool,
+    ) {
+        let (ic, oc) = (self.in_c, self.out_c);
+        assert!(
+            w.m() == oc && w.k() == 9 * ic,
+            "winograd_f43: weights {}x{} for a {ic}->{oc} 3x3 layer",
+            w.m(),
+            w.k()
+        );
+        assert!(m.len() >= 36 * oc * t);
+        let family = w.family();
+        let (mr, _) = family.tile();
+        let panel = 9 * ic * mr;
+        let panels = oc.div_ceil(mr);
+        let per_block = (STREAM_BLOCK_FLOATS / (6 * ic * mr)).max(1);
+        let blocks = panels.div_ceil(per_block);
+        let src = w.data();
+        let mp = crate::nn::SendPtr(m.as_mut_ptr());
+        let none = Epilogue::default();
+        // Work units: (block, tile row r) pairs, each the six U of its row for its block
+        // of output channels and their six GEMMs (fine enough to balance two cores).
+        let unit = |un: usize| {
+            let (bk, r) = (un / 6, un % 6);
+            let (q0, q1) = (bk * per_block, ((bk + 1) * per_block).min(panels));
+            let np = q1 - q0;
+            let (i0, i1) = (q0 * mr, (q1 * mr).min(oc));
+            let us = np * ic * mr;
+            with_small_scratch(6 * us, |u| {
+                for (j, q) in (q0..q1).enumerate() {
+                    transform_row(&src[q * panel..(q + 1) * panel], mr, ic, r, &mut u[j * ic * mr..], us);
+                }
+                for s in 0..6 {
+                    let xi = r * 6 + s;
+                    // SAFETY: rows i0..i1 of M[xi] lie inside `m` (asserted); units write
+                    // disjoint (rows, position) blocks.
+                    unsafe {
+                        kernels::sgemm_panels_rows_serial(
+                            family,
+                            &u[s * us..(s + 1) * us],
+                            i1 - i0,
+                            ic,
+                            &b_at(xi),
+                            mp.ptr().add(xi * oc * t + i0 * t),
+                            t,
+                            &none,
+                        )
+                    };
+                }
+            });
+        };
+        if parallel && rayon::current_num_threads() > 1 {
+            (0..6 * blocks).into_par_iter().for_each(unit);
+        } else {
+            (0..6 * blocks).for_each(unit);
+        }
     }
 
     /// One image: `x` `[in_c, h, w]` into `out` `[out_c, oh, ow]` (stride 1, pad `g.ph/pw`).
@@ -62,6 +186,7 @@ impl WinogradF43 {
     pub fn forward(
         &self,
         g: &ConvGeom,
+        w_packed: &PackedA,
         x: &[f32],
         h: usize,
         w: usize,
@@ -84,7 +209,7 @@ impl WinogradF43 {
         let (ic, oc) = (self.in_c, self.out_c);
         let bands = band_count(t, th, rayon::current_num_threads());
         if bands > 1 {
-            return self.forward_bands(g, x, h, w, oh, ow, ts, bands, out, ep);
+            return self.forward_bands(g, w_packed, x, h, w, oh, ow, ts, bands, out, ep);
         }
         with_scratch(ic * 36 * t + 36 * oc * t, |buf| {
             let (v, m) = buf.split_at_mut(ic * 36 * t);
@@ -110,19 +235,8 @@ impl WinogradF43 {
             // 36 GEMMs.
             let span = crate::nn::profile::span(|| "  winograd: 36 gemms".into());
             // B = V[xi] (`[c][T]` at leading dimension 36T) is read in place: no packing.
-            let v = &*v;
-            let none = Epilogue::default();
             let offs: Vec<usize> = (0..ic).map(|c| c * 36 * t).collect();
-            m.par_chunks_mut(oc * t).enumerate().for_each(|(xi, mx)| {
-                let b = kernels::RowsB {
-                    data: &v[xi * t..],
-                    offs: &offs,
-                    rows: 1,
-                    cols: t,
-                    row_stride: t,
-                };
-                kernels::sgemm_packed_rows(&self.u[xi], &b, mx, t, &none);
-            });
+            self.gemms(w_packed, v, t, &offs, m, true);
             drop(span);
             // Output transform with the fused epilogue, one output channel per task.
             let _span = crate::nn::profile::span(|| "  winograd: output transform".into());
@@ -174,6 +288,7 @@ impl WinogradF43 {
     fn forward_bands(
         &self,
         g: &ConvGeom,
+        w_packed: &PackedA,
         x: &[f32],
         h: usize,
         w: usize,
@@ -189,7 +304,6 @@ impl WinogradF43 {
         let ohw = oh * ow;
         assert!(out.len() >= oc * ohw && x.len() >= ic * h * w);
         let dst = crate::nn::SendPtr(out.as_mut_ptr());
-        let none = Epilogue::default();
         // B row offsets (channel c of V at c * 36 * tt) for the two band heights, made once.
         let short = th / bands;
         let offs_of = |rows: usize| -> Vec<usize> { (0..ic).map(|c| c * 36 * rows * ts).collect() };
@@ -217,26 +331,7 @@ impl WinogradF43 {
                     } else {
                         &offs_long
                     };
-                    for (xi, mx) in m.chunks_exact_mut(oc * tt).enumerate() {
-                        let b = kernels::RowsB {
-                            data: &v[xi * tt..],
-                            offs,
-                            rows: 1,
-                            cols: tt,
-                            row_stride: tt,
-                        };
-                        // SAFETY: `mx` is this position's `oc x tt` block of M, borrowed
-                        // mutably.
-                        unsafe {
-                            kernels::sgemm_packed_rows_serial(
-                                &self.u[xi],
-                                &b,
-                                mx.as_mut_ptr(),
-                                tt,
-                                &none,
-                            )
-                        };
-                    }
+                    self.gemms(w_packed, v, tt, offs, m, false);
                 }
                 let _s = crate::nn::profile::span(|| "  winograd: output transform".into());
                 let m = &*m;
@@ -258,6 +353,138 @@ impl WinogradF43 {
         };
         (0..bands).into_par_iter().for_each(band);
     }
+}
+
+super::multiversion! {
+    /// Row `r` of `U = G g G^T` for one panel of packed 3x3 weights: `src` is the panel
+    /// (`[in_c][9][mr]`, a packed `[out, in_c * 9]` panel of `mr` rows), and position
+    /// `r * 6 + s` goes to `dst[s * stride ..]` as a packed `[in_c][mr]` panel.
+    fn transform_row => transform_row_body(
+        src: &[f32], mr: usize, ic: usize, r: usize, dst: &mut [f32], stride: usize,
+    )
+}
+
+#[inline(always)]
+fn transform_row_body(src: &[f32], mr: usize, ic: usize, r: usize, dst: &mut [f32], stride: usize) {
+    assert!(src.len() >= 9 * ic * mr && dst.len() >= 5 * stride + ic * mr);
+    // `P` rows of the panel per step, `N = P * MR` lanes: a whole number of vectors where
+    // the panel height is not one (8 rows on AVX-512: two rows, 16 lanes; 6 on AVX2: four
+    // rows, three 8-lane vectors); the last rows of the panel one at a time.
+    macro_rules! rows {
+        ($mr:literal, $n:literal) => {{
+            let main = ic / ($n / $mr) * ($n / $mr);
+            match r {
+                0 => transform_rows::<$mr, $n, 0>(src, 0, main, dst, stride),
+                1 => transform_rows::<$mr, $n, 1>(src, 0, main, dst, stride),
+                2 => transform_rows::<$mr, $n, 2>(src, 0, main, dst, stride),
+                3 => transform_rows::<$mr, $n, 3>(src, 0, main, dst, stride),
+                4 => transform_rows::<$mr, $n, 4>(src, 0, main, dst, stride),
+                _ => transform_rows::<$mr, $n, 5>(src, 0, main, dst, stride),
+            }
+            if main < ic {
+                match r {
+                    0 => transform_rows::<$mr, $mr, 0>(src, main, ic, dst, stride),
+                    1 => transform_rows::<$mr, $mr, 1>(src, main, ic, dst, stride),
+                    2 => transform_rows::<$mr, $mr, 2>(src, main, ic, dst, stride),
+                    3 => transform_rows::<$mr, $mr, 3>(src, main, ic, dst, stride),
+                    4 => transform_rows::<$mr, $mr, 4>(src, main, ic, dst, stride),
+                    _ => transform_rows::<$mr, $mr, 5>(src, main, ic, dst, stride),
+                }
+            }
+        }};
+    }
+    match mr {
+        4 => rows!(4, 16),
+        6 => rows!(6, 24),
+        8 => rows!(8, 16),
+        _ => {
+            // Any other panel height, one row of the panel at a time (no family has one).
+            for i in 0..ic {
+                for l in 0..mr {
+                    let k = |tap: usize| src[(i * 9 + tap) * mr + l];
+                    let t: [f32; 3] = std::array::from_fn(|b| g_row(r, k(b), k(3 + b), k(6 + b)));
+                    let u = g6(t[0], t[1], t[2]);
+                    for (s, &us) in u.iter().enumerate() {
+                        dst[s * stride + i * mr + l] = us;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// [`transform_row_body`] for panels of `MR` rows, tile row `R`, inputs `i0 .. i1` (a
+/// multiple of `N / MR` of them), `N / MR` inputs per step in vectors of `N` lanes: the
+/// `N` values of a tap are `N / MR` runs of `MR`, and the six outputs of a step are
+/// contiguous runs of `N` in the packed `[in_c][MR]` panels.
+#[inline(always)]
+fn transform_rows<const MR: usize, const N: usize, const R: usize>(
+    src: &[f32],
+    i0: usize,
+    i1: usize,
+    dst: &mut [f32],
+    stride: usize,
+) {
+    let p = N / MR;
+    let mut i = i0;
+    while i < i1 {
+        let g = &src[i * 9 * MR..(i + p) * 9 * MR];
+        let tap = |k: usize| -> [f32; N] {
+            let mut x = [0.0f32; N];
+            for q in 0..p {
+                x[q * MR..(q + 1) * MR].copy_from_slice(&g[(q * 9 + k) * MR..(q * 9 + k + 1) * MR]);
+            }
+            x
+        };
+        // t[b] = row R of G applied down column b (ky), then U[R][s] = t G^T.
+        let mut t = [[0.0f32; N]; 3];
+        for (b, tb) in t.iter_mut().enumerate() {
+            let (x0, x1, x2) = (tap(b), tap(3 + b), tap(6 + b));
+            for l in 0..N {
+                tb[l] = g_row(R, x0[l], x1[l], x2[l]);
+            }
+        }
+        let mut u = [[0.0f32; N]; 6];
+        for l in 0..N {
+            let v = g6(t[0][l], t[1][l], t[2][l]);
+            for s in 0..6 {
+                u[s][l] = v[s];
+            }
+        }
+        for (s, us) in u.iter().enumerate() {
+            dst[s * stride + i * MR..s * stride + i * MR + N].copy_from_slice(us);
+        }
+        i += p;
+    }
+}
+
+/// Row `r` of `G (x0, x1, x2)^T` (F(4,3)'s kernel transform, as [`g_col`] in f32).
+#[inline(always)]
+fn g_row(r: usize, x0: f32, x1: f32, x2: f32) -> f32 {
+    match r {
+        0 => x0 * 0.25,
+        1 => (x0 + x1 + x2) * (-1.0 / 6.0),
+        2 => (x0 - x1 + x2) * (-1.0 / 6.0),
+        3 => x0 * (1.0 / 24.0) + x1 * (1.0 / 12.0) + x2 * (1.0 / 6.0),
+        4 => x0 * (1.0 / 24.0) - x1 * (1.0 / 12.0) + x2 * (1.0 / 6.0),
+        _ => x2,
+    }
+}
+
+/// All six rows of `G (x0, x1, x2)^T` with the shared sums computed once.
+#[inline(always)]
+fn g6(x0: f32, x1: f32, x2: f32) -> [f32; 6] {
+    let a = x0 + x2;
+    let p = x0 * (1.0 / 24.0) + x2 * (1.0 / 6.0);
+    let q = x1 * (1.0 / 12.0);
+    [
+        x0 * 0.25,
+        (a + x1) * (-1.0 / 6.0),
+        (a - x1) * (-1.0 / 6.0),
+        p + q,
+        p - q,
+        x2,
+    ]
 }
 
 /// `B^T d` of F(4,3) for one 6-vector (applied lane by lane).
@@ -596,11 +823,23 @@ mod tests {
     use crate::nn::rng::SplitMix64;
 
     /// Any split into bands of tile rows gives the whole-map result (bias, residual and
-    /// activation included), on maps whose last tile row and column are partial.
+    /// activation included), on maps whose last tile row and column are partial, with the
+    /// weights transformed once (stored) and per call (streamed, in the panel layout of
+    /// every kernel family this CPU runs: 4-, 6- and 8-row panels), and the unbanded
+    /// parallel path too.
     #[test]
-    fn bands_match_the_whole_map() {
+    fn bands_and_streamed_weights_match_the_reference() {
         let mut r = SplitMix64::new(11);
-        for &(ic, oc, h, w) in &[(5, 7, 13, 14), (16, 9, 22, 9), (3, 4, 17, 30)] {
+        let families: Vec<kernels::Family> = [
+            kernels::Family::Scalar,
+            kernels::Family::Avx2,
+            kernels::Family::Avx512,
+            kernels::Family::Neon,
+        ]
+        .into_iter()
+        .filter(|&f| PackedA::new_for(f, 1, 1, &[0.0], 1).is_ok())
+        .collect();
+        for &(ic, oc, h, w) in &[(5, 7, 13, 14), (16, 9, 22, 9), (3, 4, 17, 30), (9, 70, 8, 12)] {
             let g = ConvGeom {
                 in_c: ic,
                 out_c: oc,
@@ -615,7 +854,6 @@ mod tests {
             let bias = r.fill(oc, -1.0, 1.0);
             let x = r.fill(ic * h * w, -1.0, 1.0);
             let res = r.fill(oc * h * w, -1.0, 1.0);
-            let wg = WinogradF43::new(&wt, ic, oc);
             let ep = Epilogue {
                 bias: Some(&bias),
                 col_bias: None,
@@ -628,21 +866,36 @@ mod tests {
             for (v, &rv) in want.iter_mut().zip(&res) {
                 *v = v.max(0.0) + rv;
             }
+            let check = |out: &[f32], what: &str| {
+                let err = out
+                    .iter()
+                    .zip(&want)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0f32, f32::max);
+                assert!(err <= 1e-4, "{ic}->{oc} {h}x{w} {what}: err {err}");
+            };
+            let stored = WinogradF43::new(&wt, ic, oc);
+            let streamed = WinogradF43::streamed(ic, oc);
+            let own = PackedA::new(oc, ic * 9, &wt, ic * 9);
+            let mut forms = vec![("stored".to_string(), &stored, own.clone())];
+            for &f in &families {
+                let pw = PackedA::new_for(f, oc, ic * 9, &wt, ic * 9).unwrap();
+                forms.push((format!("streamed {f}"), &streamed, pw));
+            }
             let th = h.div_ceil(4);
-            for ts in [w.div_ceil(4), w.div_ceil(4) + 1] {
-                for bands in 1..=th {
-                    let mut out = vec![f32::NAN; oc * h * w];
-                    wg.forward_bands(&g, &x, h, w, h, w, ts, bands, &mut out, &ep);
-                    let err = out
-                        .iter()
-                        .zip(&want)
-                        .map(|(a, b)| (a - b).abs())
-                        .fold(0.0f32, f32::max);
-                    assert!(
-                        err <= 1e-4,
-                        "{ic}->{oc} {h}x{w} ts {ts} bands {bands}: err {err}"
-                    );
+            for (name, wg, pw) in &forms {
+                for ts in [w.div_ceil(4), w.div_ceil(4) + 1] {
+                    for bands in 1..=th {
+                        let mut out = vec![f32::NAN; oc * h * w];
+                        wg.forward_bands(&g, pw, &x, h, w, h, w, ts, bands, &mut out, &ep);
+                        check(&out, &format!("{name} ts {ts} bands {bands}"));
+                    }
                 }
+                // The unbanded parallel phases (2 threads).
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+                let mut out = vec![f32::NAN; oc * h * w];
+                pool.install(|| wg.forward(&g, pw, &x, h, w, h, w, &mut out, &ep));
+                check(&out, &format!("{name} whole map"));
             }
         }
     }

@@ -293,16 +293,18 @@ pub(crate) fn dot_unpacked(
 /// (tiles of at most `NR` columns that never cross a row), K in `KC` blocks so that a tile's B rows stay
 /// in L1 while every A panel passes over them; (tile, A panel) pairs are split evenly over
 /// the threads. The caller has checked every size.
+/// A is `apanel`: the panels of `m x k` packed as in [`PackedA`] for `kern`'s family.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn run_rows(
     kern: &Kernels,
-    a: &PackedA,
+    apanel: &[f32],
+    (m, k): (usize, usize),
     b: &super::RowsB,
     c: *mut f32,
     ldc: usize,
     ep: &Epilogue,
     parallel: bool,
 ) {
-    let (m, k) = (a.m(), a.k());
     // Rows that follow each other in memory form one long row.
     let (rows, cols) = if b.rows == 1 || b.row_stride == b.cols {
         (1, b.rows * b.cols)
@@ -332,7 +334,6 @@ pub(crate) fn run_rows(
     } else {
         1
     };
-    let apanel = a.data();
     let task = |t: usize| {
         let (u0, u1) = (units * t / tasks, units * (t + 1) / tasks);
         if u0 == u1 {

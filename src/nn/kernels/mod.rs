@@ -707,6 +707,44 @@ pub unsafe fn sgemm_packed_rows_serial(
     unsafe { rows_checked(a, b, c, ldc, ep, false) }
 }
 
+/// [`sgemm_packed_rows_serial`] for an A given as raw panels in the layout [`PackedA`]
+/// has for `family` (`a` holds the `ceil(m / MR)` panels of `m x k`): for an A made per
+/// call, panel by panel, and used while it is still in cache (Winograd weights transformed
+/// on the fly).
+///
+/// # Safety
+/// As [`sgemm_packed_rows_serial`].
+///
+/// # Panics
+/// If `a` is shorter than those panels, `family` cannot run here, or as
+/// [`sgemm_packed_rows`].
+#[allow(clippy::too_many_arguments)]
+pub unsafe fn sgemm_panels_rows_serial(
+    family: Family,
+    a: &[f32],
+    m: usize,
+    k: usize,
+    b: &RowsB,
+    c: *mut f32,
+    ldc: usize,
+    ep: &Epilogue,
+) {
+    let kern = dispatch::kernels(family).expect("sgemm_panels_rows_serial: family not supported");
+    let need = m.div_ceil(kern.mr) * kern.mr * k;
+    assert!(
+        a.len() >= need,
+        "sgemm_panels_rows: {} floats of A panels, {m} x {k} needs {need}",
+        a.len()
+    );
+    assert!(
+        m <= 1 || ldc >= b.rows * b.cols,
+        "sgemm: C leading dimension {ldc} < {} columns",
+        b.rows * b.cols
+    );
+    // SAFETY: forwarded from the caller.
+    unsafe { rows_checked_raw(kern, a, (m, k), b, c, ldc, ep, false) }
+}
+
 /// # Safety
 /// As [`sgemm_packed_rows_serial`].
 unsafe fn rows_checked(
@@ -717,16 +755,33 @@ unsafe fn rows_checked(
     ep: &Epilogue,
     parallel: bool,
 ) {
+    let kern = dispatch::kernels(a.family).expect("PackedA is only built for supported families");
+    // SAFETY: forwarded from the caller.
+    unsafe { rows_checked_raw(kern, a.data(), (a.m, a.k), b, c, ldc, ep, parallel) }
+}
+
+/// # Safety
+/// As [`sgemm_packed_rows_serial`]; `a` holds the panels of `m x k` for `kern`.
+#[allow(clippy::too_many_arguments)]
+unsafe fn rows_checked_raw(
+    kern: &dispatch::Kernels,
+    a: &[f32],
+    (m, k): (usize, usize),
+    b: &RowsB,
+    c: *mut f32,
+    ldc: usize,
+    ep: &Epilogue,
+    parallel: bool,
+) {
     assert_eq!(
         b.offs.len(),
-        a.k,
-        "sgemm_packed_rows: B has {} rows, A has {} columns",
+        k,
+        "sgemm_packed_rows: B has {} rows, A has {k} columns",
         b.offs.len(),
-        a.k
     );
     let n = b.rows * b.cols;
-    check_ep(a.m, n, ep);
-    if n == 0 || a.m == 0 {
+    check_ep(m, n, ep);
+    if n == 0 || m == 0 {
         return;
     }
     assert!(
@@ -735,9 +790,8 @@ unsafe fn rows_checked(
         b.row_stride,
         b.cols
     );
-    let kern = dispatch::kernels(a.family).expect("PackedA is only built for supported families");
-    if a.k == 0 {
-        for i in 0..a.m {
+    if k == 0 {
+        for i in 0..m {
             for j in 0..n {
                 // SAFETY: (i, j) inside C (caller's contract).
                 unsafe { *c.add(i * ldc + j) = ep.apply(i, j, 0.0) };
@@ -753,7 +807,7 @@ unsafe fn rows_checked(
         far + reach,
         b.data.len()
     );
-    gemm::run_rows(kern, a, b, c, ldc, ep, parallel);
+    gemm::run_rows(kern, a, (m, k), b, c, ldc, ep, parallel);
 }
 
 /// The kernels of the process's family (scalar if that family were unavailable).

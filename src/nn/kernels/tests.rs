@@ -23,9 +23,17 @@ enum Path {
     Source,
     /// B read in place through row offsets ([`RowsB`]), split into output rows.
     Rows,
+    /// As `Rows`, A handed over as raw panels on one thread ([`sgemm_panels_rows_serial`]).
+    RawPanels,
 }
 
-const PATHS: [Path; 4] = [Path::Plain, Path::Packed, Path::Source, Path::Rows];
+const PATHS: [Path; 5] = [
+    Path::Plain,
+    Path::Packed,
+    Path::Source,
+    Path::Rows,
+    Path::RawPanels,
+];
 
 /// `B` (`k x n` at `ldb`) re-laid out for [`sgemm_packed_rows`]: `n = rows * cols` with
 /// `rows` the largest divisor of `n` up to 4, each B row at its own (misaligned) offset and
@@ -154,6 +162,24 @@ fn check(family: Family, path: Path, m: usize, n: usize, k: usize, e: EpCase, se
                 row_stride,
             };
             sgemm_packed_rows(&pa, &rb, &mut got, ldc, &ep);
+        }
+        Path::RawPanels => {
+            let pa = PackedA::new_for(family, m, k, &a, lda).unwrap();
+            let (data, offs, rows, cols, row_stride) = rows_layout(&b, k, n, ldb);
+            let rb = RowsB {
+                data: &data,
+                offs: &offs,
+                rows,
+                cols,
+                row_stride,
+            };
+            // Exactly the panels, no slack: nothing past them may be read.
+            let (mr, _) = family.tile();
+            let panels = &pa.data()[..m.div_ceil(mr) * mr * k];
+            // SAFETY: `got` holds the m x n product at ldc and is borrowed mutably.
+            unsafe {
+                sgemm_panels_rows_serial(family, panels, m, k, &rb, got.as_mut_ptr(), ldc, &ep)
+            };
         }
     }
     for i in 0..m {

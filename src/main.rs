@@ -14,9 +14,9 @@ struct Cli {
     /// Worker threads (default: TWINCHANGE_THREADS, else all cores).
     #[arg(long, global = true)]
     threads: Option<usize>,
-    /// Keep one packed copy of each layer's weights and transformed (Winograd) forms only
-    /// where they are small (<= 1 MiB a layer): less resident memory, slower wide 3x3
-    /// convolutions (default: TWINCHANGE_LOW_MEMORY, else off).
+    /// Less resident memory, a little slower: no layer keeps Winograd-transformed weights
+    /// (each transforms them per call; by default only those over 1 MiB do) (default:
+    /// TWINCHANGE_LOW_MEMORY, else off).
     #[arg(long, global = true)]
     low_memory: bool,
     #[command(subcommand)]

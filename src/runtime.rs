@@ -32,10 +32,10 @@ pub fn init_threads(requested: Option<usize>) -> Result<usize> {
 
 static LOW_MEMORY: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
 
-/// Choose the memory policy for layers built from now on: with `low`, convolutions keep
-/// one packed copy of their weights and a transformed (Winograd) form only where it is
-/// small (`nn::layers::LOW_MEMORY_WINOGRAD_BYTES`), trading speed for resident memory (for
-/// small boards). `None` reads `TWINCHANGE_LOW_MEMORY`
+/// Choose the memory policy for layers built from now on: with `low`, no convolution
+/// keeps Winograd-transformed weights (by default those up to
+/// `nn::layers::WINOGRAD_STORED_MAX_BYTES` a layer do): each transforms them per call,
+/// trading a little speed for resident memory (for small boards). `None` reads `TWINCHANGE_LOW_MEMORY`
 /// (`1`/`true`/`yes`). Returns the policy in force.
 pub fn init_memory_policy(low: Option<bool>) -> Result<bool> {
     let low = match low {

@@ -14,40 +14,13 @@ thread_local! {
     static SMALL_SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
 }
 
-/// The large scratch buffers, shared by all threads: a layer's call takes one for its
-/// duration and puts it back, so the process holds as many as ever ran at once (one per
-/// concurrent layer call), not one per thread that ever ran a layer. (Per thread, every
-/// worker that once ran a forward pass kept the largest layer's buffer: 2 x 7.7 MB for
-/// YOLOv5s at 640 on 2 threads.)
-static SCRATCH_POOL: std::sync::Mutex<Vec<Vec<f32>>> = std::sync::Mutex::new(Vec::new());
-
-/// The pooled buffer to use for `len` floats: the smallest that holds them, else the
-/// largest (to be grown), else a new one.
-fn take_scratch(len: usize) -> Vec<f32> {
-    let mut pool = SCRATCH_POOL.lock().unwrap_or_else(|e| e.into_inner());
-    let fits = (0..pool.len())
-        .filter(|&i| pool[i].len() >= len)
-        .min_by_key(|&i| pool[i].len());
-    match fits.or_else(|| (0..pool.len()).max_by_key(|&i| pool[i].len())) {
-        Some(i) => pool.swap_remove(i),
-        None => Vec::new(),
-    }
-}
-
 /// Run `f` with a scratch buffer of `len` floats (reused across calls, contents
-/// unspecified), taken from the process-wide pool. Concurrent and nested calls (rayon work
-/// stealing) get separate buffers.
+/// unspecified, 64-byte aligned), taken from the process-wide pool the GEMMs' packing
+/// buffers share (`kernels::pack`). Concurrent and nested calls (rayon work stealing) get
+/// separate buffers. (Per thread, every worker that once ran a forward pass kept the
+/// largest layer's buffer: 2 x 7.7 MB for YOLOv5s at 640 on 2 threads.)
 pub(crate) fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
-    let mut buf = take_scratch(len);
-    if buf.len() < len {
-        buf.resize(len, 0.0);
-    }
-    let r = f(&mut buf[..len]);
-    SCRATCH_POOL
-        .lock()
-        .unwrap_or_else(|e| e.into_inner())
-        .push(buf);
-    r
+    kernels::with_pooled(len, f)
 }
 
 #[inline(always)]
@@ -158,14 +131,11 @@ impl ConvAlgo {
 
     /// The default choice for `g` at load time (what weights to prepare): Winograd for
     /// 3x3 stride-1 layers with at least 64 channels each side, where its transforms pay off
-    /// (under the low-memory policy, `crate::runtime::low_memory`, only where its
-    /// transformed weights, 4x the layer's, stay within [`LOW_MEMORY_WINOGRAD_BYTES`]); the
-    /// direct implicit GEMM otherwise. Per call, [`ConvAlgo::pick`] refines it with the
-    /// image size.
+    /// (its transformed weights kept only where they are small, see
+    /// [`WINOGRAD_STORED_MAX_BYTES`]); the direct implicit GEMM otherwise. Per call,
+    /// [`ConvAlgo::pick`] refines it with the image size.
     pub fn auto(g: &ConvGeom) -> ConvAlgo {
-        if g.is_pointwise() && !crate::runtime::low_memory() {
-            // (Under the low-memory policy the direct path, which never packs B, saves the
-            // GEMM's per-thread B panel buffers; the speed is the same.)
+        if g.is_pointwise() {
             ConvAlgo::Direct1x1
         } else if ConvAlgo::WinogradF43.supports(g) && g.in_c >= 64 && g.out_c >= 64 {
             ConvAlgo::WinogradF43
@@ -174,18 +144,33 @@ impl ConvAlgo {
         }
     }
 
-    /// The algorithm an automatically configured layer (load-time choice `chosen`) runs for
-    /// an `oh x ow` output: a Winograd layer runs with the tiles as the GEMMs' rows on maps
-    /// of at most [`WINOGRAD_T_MAX_TILES`] 4x4 tiles (F(2,3) on at most 4); other layers
-    /// with outputs of at most [`SMALL_IMAGE_PIXELS`] pixels run [`ConvAlgo::Im2colT`].
-    /// Measured per layer with `twinchange bench conv --algo ...`.
-    pub fn pick(chosen: ConvAlgo, oh: usize, ow: usize) -> ConvAlgo {
+    /// The algorithm an automatically configured layer (load-time choice `chosen`, geometry
+    /// `g`) runs for an `oh x ow` output: a Winograd layer runs with the tiles as the GEMMs'
+    /// rows on maps of at most [`WINOGRAD_T_MAX_TILES`] 4x4 tiles (F(2,3) on at most 4);
+    /// other layers with outputs of at most [`SMALL_IMAGE_PIXELS`] pixels run
+    /// [`ConvAlgo::Im2colT`]. Under the low-memory policy the tiles-as-rows forms, whose
+    /// transformed weights are kept, are not used: F(4,3) with its weights transformed per
+    /// call instead, or on at most 4 tiles [`ConvAlgo::Im2colT`] (`W^T`, 1x the weights). Measured per layer with `twinchange bench
+    /// conv --algo ...`.
+    pub fn pick(chosen: ConvAlgo, g: &ConvGeom, oh: usize, ow: usize) -> ConvAlgo {
         if chosen == ConvAlgo::WinogradF43 {
-            return match oh.div_ceil(4) * ow.div_ceil(4) {
+            let tiles = oh.div_ceil(4) * ow.div_ceil(4);
+            let t_algo = match tiles {
                 t if t <= 4 => ConvAlgo::WinogradF23T,
                 t if t <= WINOGRAD_T_MAX_TILES => ConvAlgo::WinogradF43T,
-                _ => ConvAlgo::WinogradF43,
+                _ => return ConvAlgo::WinogradF43,
             };
+            let positions = if t_algo == ConvAlgo::WinogradF23T { 16 } else { 36 };
+            if crate::runtime::low_memory()
+                && positions * g.in_c * g.out_c * 4 > winograd_stored_max_bytes()
+            {
+                return if tiles <= 4 {
+                    ConvAlgo::Im2colT
+                } else {
+                    ConvAlgo::WinogradF43
+                };
+            }
+            return t_algo;
         }
         if oh * ow <= SMALL_IMAGE_PIXELS {
             return ConvAlgo::Im2colT;
@@ -252,25 +237,26 @@ pub struct Conv2d {
     auto: bool,
 }
 
-/// Under the low-memory policy, a layer keeps a Winograd form only if its F(4,3) weights
-/// take at most this many bytes: 64->64 layers (0.59 MB), not 128->128 (2.4 MB). YOLOv5s at
-/// 640, 2 threads: its three 64-channel 3x3 layers 3.25 -> 2.2 ms for 1.8 MB.
-pub const LOW_MEMORY_WINOGRAD_BYTES: usize = 1 << 20;
-
 /// A layer keeps its F(4,3) weights transformed (36 matrices, 4x its own weights) only if
-/// they take at most this many bytes (64->64 layers: 0.59 MB); larger layers transform
-/// them per call ([`conv::winograd_f43::WinogradF43::streamed`]). `TWINCHANGE_WINOGRAD_STORED_MAX`
-/// (bytes) overrides it, for measurements.
+/// they take at most this many bytes (64->64 layers: 0.59 MB), and none under the
+/// low-memory policy; other layers transform them per call
+/// ([`conv::winograd_f43::WinogradF43::streamed`]). YOLOv5s at 640: 61.4 -> 30.8 MB of
+/// weights held (29.0 under the low-memory policy) for about the same speed.
+/// `TWINCHANGE_WINOGRAD_STORED_MAX` (bytes) overrides it, for measurements.
 pub const WINOGRAD_STORED_MAX_BYTES: usize = 1 << 20;
 
 fn winograd_stored_max_bytes() -> usize {
-    static V: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
-    *V.get_or_init(|| {
+    static V: std::sync::OnceLock<Option<usize>> = std::sync::OnceLock::new();
+    let env = *V.get_or_init(|| {
         std::env::var("TWINCHANGE_WINOGRAD_STORED_MAX")
             .ok()
             .and_then(|s| s.trim().parse().ok())
-            .unwrap_or(WINOGRAD_STORED_MAX_BYTES)
-    })
+    });
+    match env {
+        Some(v) => v,
+        None if crate::runtime::low_memory() => 0,
+        None => WINOGRAD_STORED_MAX_BYTES,
+    }
 }
 
 /// Outputs of at most this many pixels (a 7x7 or 8x8 map) run [`ConvAlgo::Im2colT`]
@@ -528,7 +514,7 @@ impl Conv2d {
         let out_sz = g.out_c * ohw;
         // Small maps of a batch run as one product (all images' pixels, or tiles, as its
         // rows).
-        let picked = ConvAlgo::pick(self.algo, oh, ow);
+        let picked = ConvAlgo::pick(self.algo, &self.geom, oh, ow);
         let ep = Epilogue {
             bias: self.bias.as_deref(),
             col_bias: None,
@@ -646,7 +632,7 @@ impl Conv2d {
             residual_after_act,
         };
         let algo = if self.auto {
-            ConvAlgo::pick(self.algo, oh, ow)
+            ConvAlgo::pick(self.algo, &self.geom, oh, ow)
         } else {
             self.algo
         };

@@ -179,7 +179,10 @@ static AVX512: Kernels = Kernels {
     w: 16,
     kc: 256,
     mc: 128,
-    nc: 3072,
+    // A 1 MB B block per task (was 3072 columns, 3 MB): the same speed for YOLOv5's 1x1
+    // layers and the 1024^3 SGEMM (`TWINCHANGE_GEMM_BLOCKS=256,128,N twinchange bench
+    // conv|gemm`, minima equal within 2%), 2 MB less resident for YOLOv5s on 2 threads.
+    nc: 1024,
     micro: super::x86_64::avx512::micro,
     micro_rows: super::x86_64::avx512::micro_rows,
     epilogue: super::x86_64::avx512::epilogue,

@@ -27,7 +27,6 @@ pub(crate) const GEMV_MAX_N: usize = 4;
 // Per-thread scratch, taken out while in use (so a nested call on the same thread, e.g. a
 // rayon steal while waiting, simply gets a fresh buffer) and put back for the next call.
 thread_local! {
-    static BBUF: Cell<ABuf> = Cell::new(ABuf::default());
     static BT: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
 }
 
@@ -114,11 +113,8 @@ unsafe fn run_block(
         BIn::Mat { b, ldb } if i1 - i0 <= 2 * mr => Some((b, ldb)),
         _ => None,
     };
-    let mut buf = BBUF.take();
-    unsafe {
-        let nc_cap = nc_max.min((j1 - j0).div_ceil(nr) * nr);
-        buf.reserve(kc_max.min(k) * nc_cap);
-        let bbuf = buf.as_mut_slice();
+    let nc_cap = nc_max.min((j1 - j0).div_ceil(nr) * nr);
+    super::pack::with_pooled(kc_max.min(k) * nc_cap, |bbuf| unsafe {
         // loop 5: jc
         let mut jc = j0;
         while jc < j1 {
@@ -186,8 +182,7 @@ unsafe fn run_block(
             }
             jc += nc;
         }
-    }
-    BBUF.set(buf);
+    })
 }
 
 /// Small `n`: stream each packed A panel once against the compact `k x n` B.

@@ -30,6 +30,7 @@ mod aarch64;
 mod dispatch;
 mod gemm;
 mod pack;
+pub(crate) use pack::with_pooled;
 mod scalar;
 mod simd;
 #[cfg(test)]

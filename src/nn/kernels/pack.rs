@@ -25,12 +25,9 @@ impl ABuf {
         self.len = len;
         self
     }
-    /// Grow (never shrink) to at least `len` floats; contents unspecified.
-    pub fn reserve(&mut self, len: usize) {
-        if self.lines.len() * 16 < len {
-            self.lines = vec![Line::default(); len.div_ceil(16)];
-        }
-        self.len = self.len.max(len);
+    /// Floats this buffer can hold without reallocating.
+    pub fn capacity(&self) -> usize {
+        self.lines.len() * 16
     }
     pub fn as_slice(&self) -> &[f32] {
         // SAFETY: `Line` is `repr(C)` over `[f32; 16]`, so the lines are contiguous floats.
@@ -40,6 +37,37 @@ impl ABuf {
         // SAFETY: as in `as_slice`.
         unsafe { std::slice::from_raw_parts_mut(self.lines.as_mut_ptr() as *mut f32, self.len) }
     }
+}
+
+/// The large scratch buffers, shared by all threads: the GEMM's packed B blocks and the
+/// layers' working buffers (`nn::layers::with_scratch`). A call takes one for its duration
+/// and puts it back, so the process holds as many as ever ran at once, sized by the largest
+/// uses, instead of one per thread and purpose (YOLOv5s at 640, 2 threads: the two
+/// threads' 3 MB B blocks of its 1x1 convolutions now reuse the buffers its 3x3 layers
+/// used, -4 MB peak).
+static POOL: std::sync::Mutex<Vec<ABuf>> = std::sync::Mutex::new(Vec::new());
+
+/// The pooled buffer to use for `len` floats: the smallest that holds them, else the
+/// largest (to be grown), else a new one.
+fn take_pooled(len: usize) -> ABuf {
+    let mut pool = POOL.lock().unwrap_or_else(|e| e.into_inner());
+    let fits = (0..pool.len())
+        .filter(|&i| pool[i].capacity() >= len)
+        .min_by_key(|&i| pool[i].capacity());
+    match fits.or_else(|| (0..pool.len()).max_by_key(|&i| pool[i].capacity())) {
+        Some(i) => pool.swap_remove(i),
+        None => ABuf::default(),
+    }
+}
+
+/// Run `f` with a 64-byte aligned scratch buffer of `len` floats (reused across calls,
+/// contents unspecified) from the process-wide pool. Concurrent and nested calls (rayon
+/// work stealing) get separate buffers.
+pub(crate) fn with_pooled<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
+    let mut buf = take_pooled(len).resized(len);
+    let r = f(buf.as_mut_slice());
+    POOL.lock().unwrap_or_else(|e| e.into_inner()).push(buf);
+    r
 }
 
 /// Pack the row-major `m x k` matrix `a` (leading dimension `lda`) into panels of `mr`

@@ -160,7 +160,11 @@ impl ConvAlgo {
                 t if t <= WINOGRAD_T_MAX_TILES => ConvAlgo::WinogradF43T,
                 _ => return ConvAlgo::WinogradF43,
             };
-            let positions = if t_algo == ConvAlgo::WinogradF23T { 16 } else { 36 };
+            let positions = if t_algo == ConvAlgo::WinogradF23T {
+                16
+            } else {
+                36
+            };
             if crate::runtime::low_memory()
                 && positions * g.in_c * g.out_c * 4 > winograd_stored_max_bytes()
             {
@@ -640,7 +644,8 @@ impl Conv2d {
         match algo {
             ConvAlgo::Direct1x1 => conv::direct_1x1::forward(&self.packed, xb, ohw, ob, &ep),
             ConvAlgo::WinogradF43 => {
-                self.winograd_f43().forward(g, &self.packed, xb, h, w, oh, ow, ob, &ep)
+                self.winograd_f43()
+                    .forward(g, &self.packed, xb, h, w, oh, ow, ob, &ep)
             }
             ConvAlgo::Direct => {
                 conv::direct_nchw::forward(g, &self.packed, xb, h, w, oh, ow, ob, &ep)

@@ -88,7 +88,15 @@ impl WinogradF43 {
     /// The 36 products `M[xi] = U[xi] V[xi]` (`M[xi]` is `out_c x t` at `xi * out_c * t`;
     /// channel `c` of `V[xi]` at `offs[c] + xi * t`), over the threads if `parallel`.
     /// `w`: the layer's packed 3x3 weights `[out_c, in_c * 9]`, read when streamed.
-    fn gemms(&self, w: &PackedA, v: &[f32], t: usize, offs: &[usize], m: &mut [f32], parallel: bool) {
+    fn gemms(
+        &self,
+        w: &PackedA,
+        v: &[f32],
+        t: usize,
+        offs: &[usize],
+        m: &mut [f32],
+        parallel: bool,
+    ) {
         let oc = self.out_c;
         let none = Epilogue::default();
         let b_at = |xi: usize| kernels::RowsB {
@@ -109,7 +117,13 @@ impl WinogradF43 {
             for (xi, mx) in m.chunks_exact_mut(oc * t).enumerate() {
                 // SAFETY: `mx` is this position's `oc x t` block of M, borrowed mutably.
                 unsafe {
-                    kernels::sgemm_packed_rows_serial(&self.u[xi], &b_at(xi), mx.as_mut_ptr(), t, &none)
+                    kernels::sgemm_packed_rows_serial(
+                        &self.u[xi],
+                        &b_at(xi),
+                        mx.as_mut_ptr(),
+                        t,
+                        &none,
+                    )
                 };
             }
         }
@@ -153,7 +167,14 @@ impl WinogradF43 {
             let us = np * ic * mr;
             with_small_scratch(6 * us, |u| {
                 for (j, q) in (q0..q1).enumerate() {
-                    transform_row(&src[q * panel..(q + 1) * panel], mr, ic, r, &mut u[j * ic * mr..], us);
+                    transform_row(
+                        &src[q * panel..(q + 1) * panel],
+                        mr,
+                        ic,
+                        r,
+                        &mut u[j * ic * mr..],
+                        us,
+                    );
                 }
                 for s in 0..6 {
                     let xi = r * 6 + s;
@@ -839,7 +860,12 @@ mod tests {
         .into_iter()
         .filter(|&f| PackedA::new_for(f, 1, 1, &[0.0], 1).is_ok())
         .collect();
-        for &(ic, oc, h, w) in &[(5, 7, 13, 14), (16, 9, 22, 9), (3, 4, 17, 30), (9, 70, 8, 12)] {
+        for &(ic, oc, h, w) in &[
+            (5, 7, 13, 14),
+            (16, 9, 22, 9),
+            (3, 4, 17, 30),
+            (9, 70, 8, 12),
+        ] {
             let g = ConvGeom {
                 in_c: ic,
                 out_c: oc,
@@ -892,7 +918,10 @@ mod tests {
                     }
                 }
                 // The unbanded parallel phases (2 threads).
-                let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(2)
+                    .build()
+                    .unwrap();
                 let mut out = vec![f32::NAN; oc * h * w];
                 pool.install(|| wg.forward(&g, pw, &x, h, w, h, w, &mut out, &ep));
                 check(&out, &format!("{name} whole map"));

@@ -16,7 +16,7 @@ fn rand_vec(rng: &mut SplitMix64, len: usize) -> Vec<f32> {
     (0..len).map(|_| rng.uniform_range(-1.0, 1.0)).collect()
 }
 
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Path {
     Plain,
     Packed,
@@ -150,7 +150,7 @@ fn check(family: Family, path: Path, m: usize, n: usize, k: usize, e: EpCase, se
             let src = MatSource { b: &b, k, n, ldb };
             sgemm_packed_src(&pa, &src, &mut got, ldc, &ep);
         }
-        Path::Rows => {
+        Path::Rows | Path::RawPanels => {
             let pa = PackedA::new_for(family, m, k, &a, lda).unwrap();
             // NaN in the gaps: a read outside the rows would poison C.
             let (data, offs, rows, cols, row_stride) = rows_layout(&b, k, n, ldb);
@@ -161,25 +161,17 @@ fn check(family: Family, path: Path, m: usize, n: usize, k: usize, e: EpCase, se
                 cols,
                 row_stride,
             };
-            sgemm_packed_rows(&pa, &rb, &mut got, ldc, &ep);
-        }
-        Path::RawPanels => {
-            let pa = PackedA::new_for(family, m, k, &a, lda).unwrap();
-            let (data, offs, rows, cols, row_stride) = rows_layout(&b, k, n, ldb);
-            let rb = RowsB {
-                data: &data,
-                offs: &offs,
-                rows,
-                cols,
-                row_stride,
-            };
-            // Exactly the panels, no slack: nothing past them may be read.
-            let (mr, _) = family.tile();
-            let panels = &pa.data()[..m.div_ceil(mr) * mr * k];
-            // SAFETY: `got` holds the m x n product at ldc and is borrowed mutably.
-            unsafe {
-                sgemm_panels_rows_serial(family, panels, m, k, &rb, got.as_mut_ptr(), ldc, &ep)
-            };
+            if path == Path::Rows {
+                sgemm_packed_rows(&pa, &rb, &mut got, ldc, &ep);
+            } else {
+                // Exactly the panels, no slack: nothing past them may be read.
+                let (mr, _) = family.tile();
+                let panels = &pa.data()[..m.div_ceil(mr) * mr * k];
+                // SAFETY: `got` holds the m x n product at ldc and is borrowed mutably.
+                unsafe {
+                    sgemm_panels_rows_serial(family, panels, m, k, &rb, got.as_mut_ptr(), ldc, &ep)
+                };
+            }
         }
     }
     for i in 0..m {

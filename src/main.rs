@@ -14,9 +14,9 @@ struct Cli {
     /// Worker threads (default: TWINCHANGE_THREADS, else all cores).
     #[arg(long, global = true)]
     threads: Option<usize>,
-    /// Less resident memory, a little slower: no layer keeps Winograd-transformed weights
-    /// (each transforms them per call; by default only those over 1 MiB do) (default:
-    /// TWINCHANGE_LOW_MEMORY, else off).
+    /// Less resident memory, slower on small maps: no layer keeps Winograd-transformed
+    /// weights (by default the small-map forms of ResNet's layer3/4 do; F(4,3) layers
+    /// never keep them) (default: TWINCHANGE_LOW_MEMORY, else off).
     #[arg(long, global = true)]
     low_memory: bool,
     #[command(subcommand)]

@@ -32,10 +32,10 @@ pub fn init_threads(requested: Option<usize>) -> Result<usize> {
 
 static LOW_MEMORY: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
 
-/// Choose the memory policy for layers built from now on: with `low`, no convolution
-/// keeps Winograd-transformed weights (by default those up to
-/// `nn::layers::WINOGRAD_STORED_MAX_BYTES` a layer do): each transforms them per call,
-/// trading a little speed for resident memory (for small boards). `None` reads `TWINCHANGE_LOW_MEMORY`
+/// Choose the memory policy for layers built from now on: with `low`, small maps do not
+/// use the tiles-as-rows Winograd forms, the only ones that keep transformed weights (1.8-4x
+/// the layer's; F(4,3) with weights made per call instead, `im2col_t` on a 7x7 or 8x8
+/// map), trading some speed for resident memory (for small boards). `None` reads `TWINCHANGE_LOW_MEMORY`
 /// (`1`/`true`/`yes`). Returns the policy in force.
 pub fn init_memory_policy(low: Option<bool>) -> Result<bool> {
     let low = match low {

@@ -131,8 +131,8 @@ impl ConvAlgo {
 
     /// The default choice for `g` at load time (what weights to prepare): Winograd for
     /// 3x3 stride-1 layers with at least 64 channels each side, where its transforms pay off
-    /// (its transformed weights kept only where they are small, see
-    /// [`WINOGRAD_STORED_MAX_BYTES`]); the direct implicit GEMM otherwise. Per call,
+    /// (its transformed weights never kept, see [`WINOGRAD_WHOLE_MAX_BYTES`]); the direct
+    /// implicit GEMM otherwise. Per call,
     /// [`ConvAlgo::pick`] refines it with the image size.
     pub fn auto(g: &ConvGeom) -> ConvAlgo {
         if g.is_pointwise() {
@@ -144,15 +144,15 @@ impl ConvAlgo {
         }
     }
 
-    /// The algorithm an automatically configured layer (load-time choice `chosen`, geometry
-    /// `g`) runs for an `oh x ow` output: a Winograd layer runs with the tiles as the GEMMs'
+    /// The algorithm an automatically configured layer (load-time choice `chosen`) runs for
+    /// an `oh x ow` output: a Winograd layer runs with the tiles as the GEMMs'
     /// rows on maps of at most [`WINOGRAD_T_MAX_TILES`] 4x4 tiles (F(2,3) on at most 4);
     /// other layers with outputs of at most [`SMALL_IMAGE_PIXELS`] pixels run
     /// [`ConvAlgo::Im2colT`]. Under the low-memory policy the tiles-as-rows forms, whose
     /// transformed weights are kept, are not used: F(4,3) with its weights transformed per
-    /// call instead, or on at most 4 tiles [`ConvAlgo::Im2colT`] (`W^T`, 1x the weights). Measured per layer with `twinchange bench
-    /// conv --algo ...`.
-    pub fn pick(chosen: ConvAlgo, g: &ConvGeom, oh: usize, ow: usize) -> ConvAlgo {
+    /// call instead, or on at most 4 tiles [`ConvAlgo::Im2colT`] (`W^T`, 1x the weights).
+    /// Measured per layer with `twinchange bench conv --algo ...`.
+    pub fn pick(chosen: ConvAlgo, oh: usize, ow: usize) -> ConvAlgo {
         if chosen == ConvAlgo::WinogradF43 {
             let tiles = oh.div_ceil(4) * ow.div_ceil(4);
             let t_algo = match tiles {
@@ -160,14 +160,7 @@ impl ConvAlgo {
                 t if t <= WINOGRAD_T_MAX_TILES => ConvAlgo::WinogradF43T,
                 _ => return ConvAlgo::WinogradF43,
             };
-            let positions = if t_algo == ConvAlgo::WinogradF23T {
-                16
-            } else {
-                36
-            };
-            if crate::runtime::low_memory()
-                && positions * g.in_c * g.out_c * 4 > winograd_stored_max_bytes()
-            {
+            if crate::runtime::low_memory() {
                 return if tiles <= 4 {
                     ConvAlgo::Im2colT
                 } else {
@@ -241,26 +234,22 @@ pub struct Conv2d {
     auto: bool,
 }
 
-/// A layer keeps its F(4,3) weights transformed (36 matrices, 4x its own weights) only if
-/// they take at most this many bytes (64->64 layers: 0.59 MB), and none under the
-/// low-memory policy; other layers transform them per call
-/// ([`conv::winograd_f43::WinogradF43::streamed`]). YOLOv5s at 640: 61.4 -> 30.8 MB of
-/// weights held (29.0 under the low-memory policy) for about the same speed.
-/// `TWINCHANGE_WINOGRAD_STORED_MAX` (bytes) overrides it, for measurements.
-pub const WINOGRAD_STORED_MAX_BYTES: usize = 1 << 20;
+/// F(4,3) layers never keep transformed weights (36 matrices, 4x the layer's own): a layer
+/// whose `U` takes at most this many bytes (64->64: 0.59 MB) makes it whole at the start of
+/// each call into a pooled scratch buffer (15 us for 64->64); larger ones make it per block
+/// inside the GEMMs (streamed, see [`conv::winograd_f43::WinogradF43::new`]). YOLOv5s at 640:
+/// 61.4 -> 29.0 MB of weights held, at the same speed within the noise of the machine it
+/// was measured on. `TWINCHANGE_WINOGRAD_WHOLE_MAX` (bytes) overrides it, for measurements.
+pub const WINOGRAD_WHOLE_MAX_BYTES: usize = 1 << 20;
 
-fn winograd_stored_max_bytes() -> usize {
-    static V: std::sync::OnceLock<Option<usize>> = std::sync::OnceLock::new();
-    let env = *V.get_or_init(|| {
-        std::env::var("TWINCHANGE_WINOGRAD_STORED_MAX")
+fn winograd_whole_max_bytes() -> usize {
+    static V: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *V.get_or_init(|| {
+        std::env::var("TWINCHANGE_WINOGRAD_WHOLE_MAX")
             .ok()
             .and_then(|s| s.trim().parse().ok())
-    });
-    match env {
-        Some(v) => v,
-        None if crate::runtime::low_memory() => 0,
-        None => WINOGRAD_STORED_MAX_BYTES,
-    }
+            .unwrap_or(WINOGRAD_WHOLE_MAX_BYTES)
+    })
 }
 
 /// Outputs of at most this many pixels (a 7x7 or 8x8 map) run [`ConvAlgo::Im2colT`]
@@ -370,11 +359,8 @@ impl Conv2d {
     fn winograd_f43(&self) -> &conv::winograd_f43::WinogradF43 {
         let g = &self.geom;
         self.winograd.get_or_init(|| {
-            if 36 * g.in_c * g.out_c * 4 <= winograd_stored_max_bytes() {
-                conv::winograd_f43::WinogradF43::new(&self.packed.unpack(), g.in_c, g.out_c)
-            } else {
-                conv::winograd_f43::WinogradF43::streamed(g.in_c, g.out_c)
-            }
+            let whole = 36 * g.in_c * g.out_c * 4 <= winograd_whole_max_bytes();
+            conv::winograd_f43::WinogradF43::new(g.in_c, g.out_c, whole)
         })
     }
 
@@ -452,7 +438,6 @@ impl Conv2d {
     /// Bytes of weights this layer holds (packed, plus any transformed copy).
     pub fn weight_bytes(&self) -> usize {
         self.packed.bytes()
-            + self.winograd.get().map_or(0, |w| w.bytes())
             + self.wt.get().map_or(0, |w| w.bytes())
             + self
                 .wino_t
@@ -518,7 +503,7 @@ impl Conv2d {
         let out_sz = g.out_c * ohw;
         // Small maps of a batch run as one product (all images' pixels, or tiles, as its
         // rows).
-        let picked = ConvAlgo::pick(self.algo, &self.geom, oh, ow);
+        let picked = ConvAlgo::pick(self.algo, oh, ow);
         let ep = Epilogue {
             bias: self.bias.as_deref(),
             col_bias: None,
@@ -636,7 +621,7 @@ impl Conv2d {
             residual_after_act,
         };
         let algo = if self.auto {
-            ConvAlgo::pick(self.algo, &self.geom, oh, ow)
+            ConvAlgo::pick(self.algo, oh, ow)
         } else {
             self.algo
         };

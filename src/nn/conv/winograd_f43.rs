@@ -16,15 +16,30 @@ use crate::nn::kernels::{self, Epilogue, PackedA};
 use crate::nn::layers::{with_scratch, with_small_scratch};
 use rayon::prelude::*;
 
-/// The F(4,3) form of one layer's weights.
+/// How one layer's F(4,3) weights `U = G g G^T` are made: never kept, always from the
+/// layer's packed 3x3 weights (the `w` of [`WinogradF43::forward`]), per call.
 #[derive(Clone, Debug)]
 pub struct WinogradF43 {
     in_c: usize,
     out_c: usize,
-    /// 36 matrices `[out_c, in_c]`, one per position of the 6x6 tile, transformed once and
-    /// packed; empty when the layer's weights are transformed per call instead
-    /// ([`WinogradF43::streamed`]).
-    u: Vec<PackedA>,
+    /// All 36 matrices at once into a pooled scratch buffer at the start of each call (small
+    /// layers: 126 multiply-adds per weight, 15 us for 64->64), then the GEMMs as if kept;
+    /// otherwise per block of output channels and tile row inside the GEMMs ("streamed").
+    whole: bool,
+}
+
+/// `U` as the GEMMs get it.
+#[derive(Clone, Copy)]
+enum UForm<'a> {
+    /// All 36 position matrices, each the `ceil(out_c / MR)` packed panels of `[out_c,
+    /// in_c]`, position `xi` at `xi * stride`.
+    Whole {
+        u: &'a [f32],
+        stride: usize,
+        family: kernels::Family,
+    },
+    /// Made block by block from the layer's packed 3x3 weights.
+    Streamed(&'a PackedA),
 }
 
 /// Floats of the six `U` matrices of one block of output channels (one tile row) that
@@ -49,55 +64,62 @@ pub(super) fn g_col(g0: f64, g1: f64, g2: f64) -> [f64; 6] {
 }
 
 impl WinogradF43 {
-    /// `weight` `[out_c, in_c, 3, 3]`.
-    pub fn new(weight: &[f32], in_c: usize, out_c: usize) -> WinogradF43 {
-        let mut u = Vec::with_capacity(36);
-        super::winograd_t::for_each_transformed(
-            super::winograd_t::Tile::F43,
-            weight,
-            in_c,
-            out_c,
-            |_, m| u.push(PackedA::new(out_c, in_c, m, in_c)),
-        );
-        WinogradF43 { in_c, out_c, u }
+    /// The F(4,3) form of a 3x3 `in_c -> out_c` layer: with `whole`, `U` is made whole at
+    /// the start of each call (its `36 * in_c * out_c` floats from the scratch pool, so
+    /// only for small layers); otherwise streamed: per block of output channels and tile
+    /// row, each block used by the GEMMs while it is in L2: no memory beyond the layer's
+    /// own weights, 126 multiply-adds per weight and call (5-20% of the GEMMs' on YOLOv5
+    /// maps), and 4x less weight traffic than kept transformed weights.
+    pub fn new(in_c: usize, out_c: usize, whole: bool) -> WinogradF43 {
+        WinogradF43 { in_c, out_c, whole }
     }
 
-    /// A layer whose `U = G g G^T` is not kept but made per call from its packed 3x3
-    /// weights (the `w` of [`WinogradF43::forward`]), 32 output channels and one tile row
-    /// at a time, each block used by the GEMMs while it is in L1: no memory beyond the
-    /// layer's own weights (instead of 4x them), 126 multiply-adds per weight and call
-    /// (2-6% of the GEMMs' on YOLOv5 maps), and 4x less weight traffic from memory.
-    pub fn streamed(in_c: usize, out_c: usize) -> WinogradF43 {
-        WinogradF43 {
-            in_c,
-            out_c,
-            u: Vec::new(),
-        }
-    }
-
-    /// Whether `U` is made per call ([`WinogradF43::streamed`]).
+    /// Whether `U` is made block by block inside the GEMMs (see [`WinogradF43::new`]).
     pub fn is_streamed(&self) -> bool {
-        self.u.is_empty()
+        !self.whole
     }
 
-    /// Bytes held by the transformed weights.
-    pub fn bytes(&self) -> usize {
-        self.u.iter().map(PackedA::bytes).sum()
+    /// Run `f` with this call's `U` made from `w`, the layer's packed 3x3 weights.
+    fn with_u<R>(&self, w: &PackedA, f: impl FnOnce(UForm) -> R) -> R {
+        let (ic, oc) = (self.in_c, self.out_c);
+        assert!(
+            w.m() == oc && w.k() == 9 * ic,
+            "winograd_f43: weights {}x{} for a {ic}->{oc} 3x3 layer",
+            w.m(),
+            w.k()
+        );
+        if !self.whole {
+            return f(UForm::Streamed(w));
+        }
+        let (mr, _) = w.family().tile();
+        let panels = oc.div_ceil(mr);
+        let (panel, stride) = (9 * ic * mr, panels * ic * mr);
+        let src = w.data();
+        with_scratch(36 * stride, |u| {
+            // Tile row r makes positions r*6 .. r*6+6: one contiguous chunk per row.
+            let row = |(r, ur): (usize, &mut [f32])| {
+                for q in 0..panels {
+                    let s = &src[q * panel..(q + 1) * panel];
+                    transform_row(s, mr, ic, r, &mut ur[q * ic * mr..], stride);
+                }
+            };
+            if 36 * stride >= 1 << 18 && rayon::current_num_threads() > 1 {
+                u.par_chunks_mut(6 * stride).enumerate().for_each(row);
+            } else {
+                u.chunks_mut(6 * stride).enumerate().for_each(row);
+            }
+            f(UForm::Whole {
+                u,
+                stride,
+                family: w.family(),
+            })
+        })
     }
 
     /// The 36 products `M[xi] = U[xi] V[xi]` (`M[xi]` is `out_c x t` at `xi * out_c * t`;
     /// channel `c` of `V[xi]` at `offs[c] + xi * t`), over the threads if `parallel`.
-    /// `w`: the layer's packed 3x3 weights `[out_c, in_c * 9]`, read when streamed.
-    fn gemms(
-        &self,
-        w: &PackedA,
-        v: &[f32],
-        t: usize,
-        offs: &[usize],
-        m: &mut [f32],
-        parallel: bool,
-    ) {
-        let oc = self.out_c;
+    fn gemms(&self, uf: UForm, v: &[f32], t: usize, offs: &[usize], m: &mut [f32], parallel: bool) {
+        let (ic, oc) = (self.in_c, self.out_c);
         let none = Epilogue::default();
         let b_at = |xi: usize| kernels::RowsB {
             data: &v[xi * t..],
@@ -106,19 +128,24 @@ impl WinogradF43 {
             cols: t,
             row_stride: t,
         };
-        if self.is_streamed() {
-            return self.gemms_streamed(w, &b_at, t, m, parallel);
-        }
+        let (u, stride, family) = match uf {
+            UForm::Streamed(w) => return self.gemms_streamed(w, &b_at, t, m, parallel),
+            UForm::Whole { u, stride, family } => (u, stride, family),
+        };
+        let a_at = |xi: usize| &u[xi * stride..(xi + 1) * stride];
         if parallel {
             m.par_chunks_mut(oc * t).enumerate().for_each(|(xi, mx)| {
-                kernels::sgemm_packed_rows(&self.u[xi], &b_at(xi), mx, t, &none);
+                kernels::sgemm_panels_rows(family, a_at(xi), oc, ic, &b_at(xi), mx, t, &none);
             });
         } else {
             for (xi, mx) in m.chunks_exact_mut(oc * t).enumerate() {
                 // SAFETY: `mx` is this position's `oc x t` block of M, borrowed mutably.
                 unsafe {
-                    kernels::sgemm_packed_rows_serial(
-                        &self.u[xi],
+                    kernels::sgemm_panels_rows_serial(
+                        family,
+                        a_at(xi),
+                        oc,
+                        ic,
                         &b_at(xi),
                         mx.as_mut_ptr(),
                         t,
@@ -141,12 +168,6 @@ impl WinogradF43 {
         parallel: bool,
     ) {
         let (ic, oc) = (self.in_c, self.out_c);
-        assert!(
-            w.m() == oc && w.k() == 9 * ic,
-            "winograd_f43: weights {}x{} for a {ic}->{oc} 3x3 layer",
-            w.m(),
-            w.k()
-        );
         assert!(m.len() >= 36 * oc * t);
         let family = w.family();
         let (mr, _) = family.tile();
@@ -216,6 +237,25 @@ impl WinogradF43 {
         out: &mut [f32],
         ep: &Epilogue,
     ) {
+        self.with_u(w_packed, |uf| {
+            self.forward_u(g, uf, x, h, w, oh, ow, out, ep)
+        })
+    }
+
+    /// [`WinogradF43::forward`] with this call's `U`.
+    #[allow(clippy::too_many_arguments)]
+    fn forward_u(
+        &self,
+        g: &ConvGeom,
+        uf: UForm,
+        x: &[f32],
+        h: usize,
+        w: usize,
+        oh: usize,
+        ow: usize,
+        out: &mut [f32],
+        ep: &Epilogue,
+    ) {
         let (th, tw) = (oh.div_ceil(4), ow.div_ceil(4));
         // Columns of V and M: tile (ty, tx) at ty * ts + tx. With one spare tile per tile
         // row (ts = tw + 1, see `input_transform_body`) unless that costs the GEMMs more than
@@ -230,7 +270,7 @@ impl WinogradF43 {
         let (ic, oc) = (self.in_c, self.out_c);
         let bands = band_count(t, th, rayon::current_num_threads());
         if bands > 1 {
-            return self.forward_bands(g, w_packed, x, h, w, oh, ow, ts, bands, out, ep);
+            return self.forward_bands(g, uf, x, h, w, oh, ow, ts, bands, out, ep);
         }
         with_scratch(ic * 36 * t + 36 * oc * t, |buf| {
             let (v, m) = buf.split_at_mut(ic * 36 * t);
@@ -257,7 +297,7 @@ impl WinogradF43 {
             let span = crate::nn::profile::span(|| "  winograd: 36 gemms".into());
             // B = V[xi] (`[c][T]` at leading dimension 36T) is read in place: no packing.
             let offs: Vec<usize> = (0..ic).map(|c| c * 36 * t).collect();
-            self.gemms(w_packed, v, t, &offs, m, true);
+            self.gemms(uf, v, t, &offs, m, true);
             drop(span);
             // Output transform with the fused epilogue, one output channel per task.
             let _span = crate::nn::profile::span(|| "  winograd: output transform".into());
@@ -309,7 +349,7 @@ impl WinogradF43 {
     fn forward_bands(
         &self,
         g: &ConvGeom,
-        w_packed: &PackedA,
+        uf: UForm,
         x: &[f32],
         h: usize,
         w: usize,
@@ -352,7 +392,7 @@ impl WinogradF43 {
                     } else {
                         &offs_long
                     };
-                    self.gemms(w_packed, v, tt, offs, m, false);
+                    self.gemms(uf, v, tt, offs, m, false);
                 }
                 let _s = crate::nn::profile::span(|| "  winograd: output transform".into());
                 let m = &*m;
@@ -844,10 +884,10 @@ mod tests {
     use crate::nn::rng::SplitMix64;
 
     /// Any split into bands of tile rows gives the whole-map result (bias, residual and
-    /// activation included), on maps whose last tile row and column are partial, with the
-    /// weights transformed once (stored) and per call (streamed, in the panel layout of
-    /// every kernel family this CPU runs: 4-, 6- and 8-row panels), and the unbanded
-    /// parallel path too.
+    /// activation included), on maps whose last tile row and column are partial, with `U`
+    /// made whole per call and streamed, from weights packed in the panel layout of every
+    /// kernel family this CPU runs (4-, 6- and 8-row panels), and the unbanded parallel
+    /// path too.
     #[test]
     fn bands_and_streamed_weights_match_the_reference() {
         let mut r = SplitMix64::new(11);
@@ -900,12 +940,12 @@ mod tests {
                     .fold(0.0f32, f32::max);
                 assert!(err <= 1e-4, "{ic}->{oc} {h}x{w} {what}: err {err}");
             };
-            let stored = WinogradF43::new(&wt, ic, oc);
-            let streamed = WinogradF43::streamed(ic, oc);
-            let own = PackedA::new(oc, ic * 9, &wt, ic * 9);
-            let mut forms = vec![("stored".to_string(), &stored, own.clone())];
+            let whole = WinogradF43::new(ic, oc, true);
+            let streamed = WinogradF43::new(ic, oc, false);
+            let mut forms = Vec::new();
             for &f in &families {
                 let pw = PackedA::new_for(f, oc, ic * 9, &wt, ic * 9).unwrap();
+                forms.push((format!("whole {f}"), &whole, pw.clone()));
                 forms.push((format!("streamed {f}"), &streamed, pw));
             }
             let th = h.div_ceil(4);
@@ -913,7 +953,9 @@ mod tests {
                 for ts in [w.div_ceil(4), w.div_ceil(4) + 1] {
                     for bands in 1..=th {
                         let mut out = vec![f32::NAN; oc * h * w];
-                        wg.forward_bands(&g, pw, &x, h, w, h, w, ts, bands, &mut out, &ep);
+                        wg.with_u(pw, |uf| {
+                            wg.forward_bands(&g, uf, &x, h, w, h, w, ts, bands, &mut out, &ep)
+                        });
                         check(&out, &format!("{name} ts {ts} bands {bands}"));
                     }
                 }

@@ -708,6 +708,40 @@ pub unsafe fn sgemm_packed_rows_serial(
     unsafe { rows_checked(a, b, c, ldc, ep, false) }
 }
 
+/// [`sgemm_packed_rows`] (over the threads) for an A given as raw panels, as
+/// [`sgemm_panels_rows_serial`].
+///
+/// # Panics
+/// As [`sgemm_panels_rows_serial`], or if C is too small.
+#[allow(clippy::too_many_arguments)]
+pub fn sgemm_panels_rows(
+    family: Family,
+    a: &[f32],
+    m: usize,
+    k: usize,
+    b: &RowsB,
+    c: &mut [f32],
+    ldc: usize,
+    ep: &Epilogue,
+) {
+    let kern = panels_kernels(family, a, m, k);
+    check_mat("C", m, b.rows * b.cols, c.len(), ldc);
+    // SAFETY: C was checked for the product and is borrowed mutably.
+    unsafe { rows_checked_raw(kern, a, (m, k), b, c.as_mut_ptr(), ldc, ep, true) }
+}
+
+/// The kernels of `family`, after checking that `a` holds the panels of `m x k`.
+fn panels_kernels(family: Family, a: &[f32], m: usize, k: usize) -> &'static dispatch::Kernels {
+    let kern = dispatch::kernels(family).expect("sgemm_panels_rows: family not supported");
+    let need = m.div_ceil(kern.mr) * kern.mr * k;
+    assert!(
+        a.len() >= need,
+        "sgemm_panels_rows: {} floats of A panels, {m} x {k} needs {need}",
+        a.len()
+    );
+    kern
+}
+
 /// [`sgemm_packed_rows_serial`] for an A given as raw panels in the layout [`PackedA`]
 /// has for `family` (`a` holds the `ceil(m / MR)` panels of `m x k`): for an A made per
 /// call, panel by panel, and used while it is still in cache (Winograd weights transformed
@@ -730,13 +764,7 @@ pub unsafe fn sgemm_panels_rows_serial(
     ldc: usize,
     ep: &Epilogue,
 ) {
-    let kern = dispatch::kernels(family).expect("sgemm_panels_rows_serial: family not supported");
-    let need = m.div_ceil(kern.mr) * kern.mr * k;
-    assert!(
-        a.len() >= need,
-        "sgemm_panels_rows: {} floats of A panels, {m} x {k} needs {need}",
-        a.len()
-    );
+    let kern = panels_kernels(family, a, m, k);
     assert!(
         m <= 1 || ldc >= b.rows * b.cols,
         "sgemm: C leading dimension {ldc} < {} columns",

@@ -167,10 +167,23 @@ fn check(family: Family, path: Path, m: usize, n: usize, k: usize, e: EpCase, se
                 // Exactly the panels, no slack: nothing past them may be read.
                 let (mr, _) = family.tile();
                 let panels = &pa.data()[..m.div_ceil(mr) * mr * k];
-                // SAFETY: `got` holds the m x n product at ldc and is borrowed mutably.
-                unsafe {
-                    sgemm_panels_rows_serial(family, panels, m, k, &rb, got.as_mut_ptr(), ldc, &ep)
-                };
+                if seed % 2 == 0 {
+                    sgemm_panels_rows(family, panels, m, k, &rb, &mut got, ldc, &ep);
+                } else {
+                    // SAFETY: `got` holds the m x n product at ldc and is borrowed mutably.
+                    unsafe {
+                        sgemm_panels_rows_serial(
+                            family,
+                            panels,
+                            m,
+                            k,
+                            &rb,
+                            got.as_mut_ptr(),
+                            ldc,
+                            &ep,
+                        )
+                    };
+                }
             }
         }
     }

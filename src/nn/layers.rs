@@ -236,7 +236,7 @@ pub struct Conv2d {
 
 /// F(4,3) layers never keep transformed weights (36 matrices, 4x the layer's own): a layer
 /// whose `U` takes at most this many bytes (64->64: 0.59 MB) makes it whole at the start of
-/// each call into a pooled scratch buffer (15 us for 64->64); larger ones make it per block
+/// each call into a pooled scratch buffer (about 0.03 ms for 64->64); larger ones make it per block
 /// inside the GEMMs (streamed, see [`conv::winograd_f43::WinogradF43::new`]). YOLOv5s at 640:
 /// 61.4 -> 29.0 MB of weights held, at the same speed within the noise of the machine it
 /// was measured on. `TWINCHANGE_WINOGRAD_WHOLE_MAX` (bytes) overrides it, for measurements.

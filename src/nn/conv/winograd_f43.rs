@@ -23,7 +23,7 @@ pub struct WinogradF43 {
     in_c: usize,
     out_c: usize,
     /// All 36 matrices at once into a pooled scratch buffer at the start of each call (small
-    /// layers: 126 multiply-adds per weight, 15 us for 64->64), then the GEMMs as if kept;
+    /// layers: 126 multiply-adds per weight, about 0.03 ms for 64->64), then the GEMMs as if kept;
     /// otherwise per block of output channels and tile row inside the GEMMs ("streamed").
     whole: bool,
 }
@@ -96,6 +96,7 @@ impl WinogradF43 {
         let (panel, stride) = (9 * ic * mr, panels * ic * mr);
         let src = w.data();
         with_scratch(36 * stride, |u| {
+            let span = crate::nn::profile::span(|| "  winograd: weight transform".into());
             // Tile row r makes positions r*6 .. r*6+6: one contiguous chunk per row.
             let row = |(r, ur): (usize, &mut [f32])| {
                 for q in 0..panels {
@@ -108,6 +109,7 @@ impl WinogradF43 {
             } else {
                 u.chunks_mut(6 * stride).enumerate().for_each(row);
             }
+            drop(span);
             f(UForm::Whole {
                 u,
                 stride,

@@ -219,9 +219,6 @@ pub struct Conv2d {
     packed: PackedA,
     bias: Option<Vec<f32>>,
     algo: ConvAlgo,
-    /// Transformed weights for [`ConvAlgo::WinogradF43`]; built at first use (a layer that
-    /// only ever sees small maps runs a tiles-as-rows variant and never builds them).
-    winograd: std::sync::OnceLock<conv::winograd_f43::WinogradF43>,
     /// `W^T` packed as a B operand, for [`ConvAlgo::Im2colT`]; built at first use.
     wt: std::sync::OnceLock<kernels::PackedB>,
     /// Transformed weights for [`ConvAlgo::WinogradF23T`] / [`ConvAlgo::WinogradF43T`];
@@ -307,7 +304,6 @@ impl Conv2d {
             packed,
             bias,
             algo: ConvAlgo::Im2col,
-            winograd: std::sync::OnceLock::new(),
             wt: std::sync::OnceLock::new(),
             wino_t: Default::default(),
             taps: conv::im2col::taps(&geom),
@@ -355,13 +351,12 @@ impl Conv2d {
         })
     }
 
-    /// Weights transformed for Winograd F(4,3) (built at first use).
-    fn winograd_f43(&self) -> &conv::winograd_f43::WinogradF43 {
+    /// How this layer runs Winograd F(4,3): `U` made whole per call where it is small,
+    /// streamed otherwise (nothing is kept, see [`WINOGRAD_WHOLE_MAX_BYTES`]).
+    fn winograd_f43(&self) -> conv::winograd_f43::WinogradF43 {
         let g = &self.geom;
-        self.winograd.get_or_init(|| {
-            let whole = 36 * g.in_c * g.out_c * 4 <= winograd_whole_max_bytes();
-            conv::winograd_f43::WinogradF43::new(g.in_c, g.out_c, whole)
-        })
+        let whole = 36 * g.in_c * g.out_c * 4 <= winograd_whole_max_bytes();
+        conv::winograd_f43::WinogradF43::new(g.in_c, g.out_c, whole)
     }
 
     /// Weights transformed for a tiles-as-rows Winograd, `algo` [`ConvAlgo::WinogradF23T`]

@@ -17,8 +17,8 @@ use crate::nn::layers::{with_scratch, with_small_scratch};
 use rayon::prelude::*;
 
 /// How one layer's F(4,3) weights `U = G g G^T` are made: never kept, always from the
-/// layer's packed 3x3 weights (the `w` of [`WinogradF43::forward`]), per call.
-#[derive(Clone, Debug)]
+/// layer's packed 3x3 weights (the `w_packed` of [`WinogradF43::forward`]), per call.
+#[derive(Clone, Copy, Debug)]
 pub struct WinogradF43 {
     in_c: usize,
     out_c: usize,
@@ -43,11 +43,11 @@ enum UForm<'a> {
 }
 
 /// Floats of the six `U` matrices of one block of output channels (one tile row) that
-/// [`WinogradF43::streamed`] weights are made in: 384 KB, in L2 with the positions' `V`
-/// while the GEMMs read them. Each `V` is read from L2 once per block, so the blocks are
-/// as wide as that allows (128 channels of 128 inputs, 64 of 256); measured, 2 threads:
-/// YOLOv5s 128->128 on 40x40, blocks of 32 / 64 / 128 channels 1.15 / 1.11 / 0.93 ms
-/// (stored: 0.84).
+/// streamed weights ([`WinogradF43::new`]) are made in: 384 KB, in L2 with the positions'
+/// `V` while the GEMMs read them. Each `V` is read from L2 once per block, so the blocks are
+/// as wide as that allows (128 channels of 128 inputs, 64 of 256); measured (`twinchange
+/// --threads 2 bench conv --case yolov5s_c3_bottleneck_3x3_128`, minima): blocks of 32 / 64
+/// / 128 channels 1.15 / 1.11 / 0.93 ms (weights kept transformed, as before: 0.84).
 const STREAM_BLOCK_FLOATS: usize = 96 * 1024;
 
 /// `G g` for one 3-vector: the 6 rows of the kernel transform.
@@ -72,11 +72,6 @@ impl WinogradF43 {
     /// maps), and 4x less weight traffic than kept transformed weights.
     pub fn new(in_c: usize, out_c: usize, whole: bool) -> WinogradF43 {
         WinogradF43 { in_c, out_c, whole }
-    }
-
-    /// Whether `U` is made block by block inside the GEMMs (see [`WinogradF43::new`]).
-    pub fn is_streamed(&self) -> bool {
-        !self.whole
     }
 
     /// Run `f` with this call's `U` made from `w`, the layer's packed 3x3 weights.
@@ -225,7 +220,8 @@ impl WinogradF43 {
         }
     }
 
-    /// One image: `x` `[in_c, h, w]` into `out` `[out_c, oh, ow]` (stride 1, pad `g.ph/pw`).
+    /// One image: `x` `[in_c, h, w]` into `out` `[out_c, oh, ow]` (stride 1, pad `g.ph/pw`),
+    /// `w_packed` the layer's packed 3x3 weights `[out_c, in_c * 9]` that `U` is made from.
     #[allow(clippy::too_many_arguments)]
     pub fn forward(
         &self,
@@ -460,19 +456,8 @@ fn transform_row_body(src: &[f32], mr: usize, ic: usize, r: usize, dst: &mut [f3
         4 => rows!(4, 16),
         6 => rows!(6, 24),
         8 => rows!(8, 16),
-        _ => {
-            // Any other panel height, one row of the panel at a time (no family has one).
-            for i in 0..ic {
-                for l in 0..mr {
-                    let k = |tap: usize| src[(i * 9 + tap) * mr + l];
-                    let t: [f32; 3] = std::array::from_fn(|b| g_row(r, k(b), k(3 + b), k(6 + b)));
-                    let u = g6(t[0], t[1], t[2]);
-                    for (s, &us) in u.iter().enumerate() {
-                        dst[s * stride + i * mr + l] = us;
-                    }
-                }
-            }
-        }
+        // Every family's panels have 4, 6 or 8 rows (`kernels::*::MR`).
+        _ => unreachable!("winograd_f43: no weight transform for {mr}-row panels"),
     }
 }
 

@@ -42,9 +42,9 @@ impl ABuf {
 /// The large scratch buffers, shared by all threads: the GEMM's packed B blocks and the
 /// layers' working buffers (`nn::layers::with_scratch`). A call takes one for its duration
 /// and puts it back, so the process holds as many as ever ran at once, sized by the largest
-/// uses, instead of one per thread and purpose (YOLOv5s at 640, 2 threads: the two
-/// threads' 3 MB B blocks of its 1x1 convolutions now reuse the buffers its 3x3 layers
-/// used, -4 MB peak).
+/// uses, instead of one per thread and purpose (the B blocks of YOLOv5s's 1x1 layers reuse
+/// the buffers its 3x3 layers used: peak RSS 78.5 -> 74.6 MB, `twinchange --threads 2
+/// bench yolo --config s`, with 3 MB B blocks).
 static POOL: std::sync::Mutex<Vec<ABuf>> = std::sync::Mutex::new(Vec::new());
 
 /// The pooled buffer to use for `len` floats: the smallest that holds them, else the

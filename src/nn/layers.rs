@@ -130,14 +130,15 @@ impl ConvAlgo {
     }
 
     /// The default choice for `g` at load time (what weights to prepare): Winograd for
-    /// 3x3 stride-1 layers with at least 64 channels each side, where its transforms pay off
+    /// 3x3 stride-1 layers with at least [`WINOGRAD_MIN_CHANNELS`] channels each side, where its transforms pay off
     /// (its transformed weights never kept, see [`WINOGRAD_WHOLE_MAX_BYTES`]); the direct
     /// implicit GEMM otherwise. Per call,
     /// [`ConvAlgo::pick`] refines it with the image size.
     pub fn auto(g: &ConvGeom) -> ConvAlgo {
+        let wmin = winograd_min_channels();
         if g.is_pointwise() {
             ConvAlgo::Direct1x1
-        } else if ConvAlgo::WinogradF43.supports(g) && g.in_c >= 64 && g.out_c >= 64 {
+        } else if ConvAlgo::WinogradF43.supports(g) && g.in_c >= wmin && g.out_c >= wmin {
             ConvAlgo::WinogradF43
         } else {
             ConvAlgo::Direct
@@ -246,6 +247,23 @@ fn winograd_whole_max_bytes() -> usize {
             .ok()
             .and_then(|s| s.trim().parse().ok())
             .unwrap_or(WINOGRAD_WHOLE_MAX_BYTES)
+    })
+}
+
+/// 3x3 stride-1 layers with at least this many input and output channels run Winograd
+/// F(4,3) under the automatic choice. Measured (interleaved minima, `twinchange --threads 2
+/// bench conv --case bottleneck_3x3 --algo direct|winograd_f43`, Intel Xeon VM): 32->32 on
+/// 80x80 0.35 ms vs 0.67 direct, on 160x160 1.48 vs 1.73; 16->16 on 160x160 0.57 vs 0.44
+/// direct. `TWINCHANGE_WINOGRAD_MIN_CHANNELS` overrides it, for measurements.
+pub const WINOGRAD_MIN_CHANNELS: usize = 32;
+
+fn winograd_min_channels() -> usize {
+    static V: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *V.get_or_init(|| {
+        std::env::var("TWINCHANGE_WINOGRAD_MIN_CHANNELS")
+            .ok()
+            .and_then(|s| s.trim().parse().ok())
+            .unwrap_or(WINOGRAD_MIN_CHANNELS)
     })
 }
 

@@ -286,13 +286,20 @@ pub fn forward(
     let bands = want.div_ceil(threads).saturating_mul(threads).clamp(1, oh);
     let ohw = oh * ow;
     // Output rows that fill less than 3/4 of their vectors (20 columns in two 16-lane
-    // vectors) are multiplied as padded rows joined end to end (see below).
+    // vectors), or for kernels larger than 1x1 less than 9/10 (40 columns in three), are
+    // multiplied as padded rows joined end to end (see below): the lanes of those tiles
+    // are wasted, the joined rows waste only the `wq - ow` columns between rows (YOLOv5s's
+    // 3x3 s2 128->256 on 80x80, 40 columns: 4.01 -> 3.84 ms; 128->128 2.06 -> 1.99 ms,
+    // interleaved minima, 2 threads). For a 1x1 layer the staging pass costs more than
+    // the lanes save below 3/4.
     let lanes = a.family().lanes();
+    let spatial = g.kh * g.kw > 1;
+    let fill_max = if spatial { 0.9 } else { 0.75 };
+    let fill = (ow as f64) < fill_max * (ow.div_ceil(lanes) * lanes) as f64;
     // So are rows of at most one vector for kernels larger than 1x1: one-vector tiles
     // load a B vector per 8 multiply-adds (ResNet-18's 3x3 s2 128->256 to 14x14: 0.42 ->
-    // 0.36 ms, 2 threads); for a 1x1 layer the staging pass costs more than that saves.
-    let fill = (ow as f64) < 0.75 * (ow.div_ceil(lanes) * lanes) as f64;
-    let wide = oh > 1 && (fill || (ow <= lanes && g.kh * g.kw > 1));
+    // 0.36 ms, 2 threads).
+    let wide = oh > 1 && (fill || (ow <= lanes && spatial));
     let dst = SendPtr(out.as_mut_ptr());
     // Bands have `oh / bands` or one more rows: the two tap-offset tables, made once.
     let plane_of = |rows: usize| PhasePlanes {

@@ -24,6 +24,9 @@ const PARALLEL_MIN_FLOPS: usize = 1 << 21;
 /// Up to this `n`, the packed path uses the GEMV-like panel product instead of packing B.
 pub(crate) const GEMV_MAX_N: usize = 4;
 
+/// Bytes of A [`run_rows`] keeps in cache while the tiles pass over it (an L2 share).
+pub(crate) const ROWS_A_BLOCK_BYTES: usize = 256 * 1024;
+
 // Per-thread scratch, taken out while in use (so a nested call on the same thread, e.g. a
 // rayon steal while waiting, simply gets a fresh buffer) and put back for the next call.
 thread_local! {
@@ -329,52 +332,84 @@ pub(crate) fn run_rows(
     } else {
         1
     };
+    // A larger than an L2 share is multiplied in blocks of `mcp` panels: every tile of the
+    // task passes over one block (for one K block) before the next, so A comes from memory
+    // once per call instead of once per tile (YOLOv5s's 3x3 s2 256->512: 4.7 MB of weights,
+    // 2 tiles per band). Smaller A keeps the tile-major order, every panel in cache.
+    let a_bytes = mp * mr * k * 4;
+    let mcp = if a_bytes > ROWS_A_BLOCK_BYTES {
+        (ROWS_A_BLOCK_BYTES / (mr * kc_max.min(k) * 4)).max(1)
+    } else {
+        mp
+    };
     let task = |t: usize| {
         let (u0, u1) = (units * t / tasks, units * (t + 1) / tasks);
         if u0 == u1 {
             return;
         }
-        for tile in u0 / mp..=(u1 - 1) / mp {
-            let p0 = u0.max(tile * mp) - tile * mp;
-            let p1 = u1.min((tile + 1) * mp) - tile * mp;
+        let (t0, t1) = (u0 / mp, (u1 - 1) / mp);
+        // One (tile, K block, panels) step: the microkernel over panels `qs` of `tile`.
+        let run = |tile: usize, pc: usize, kc: usize, qs: std::ops::Range<usize>| {
             let (y, tx) = (tile / tpr, tile % tpr);
             let (v0, v1) = (vecs * tx / tpr, vecs * (tx + 1) / tpr);
             let x0 = v0 * w;
             let tcols = (v1 * w).min(cols) - x0;
             let nv = v1 - v0;
             let j0 = y * cols + x0;
+            let last = pc + kc == k;
             // SAFETY: the caller checked that every row read lies inside `b.data` and
             // that the C tile lies inside C; tasks write disjoint (tile, panel) blocks of C.
             unsafe {
                 let bp = b.data.as_ptr().add(y * b.row_stride + x0);
+                for q in qs {
+                    let i = q * mr;
+                    let tail = Tail {
+                        load_c: pc > 0,
+                        ep: if last { Some(ep) } else { None },
+                        i0: i,
+                        j0,
+                    };
+                    (kern.micro_rows)(
+                        nv,
+                        kc,
+                        apanel.as_ptr().add(q * k * mr + pc * mr),
+                        bp,
+                        b.offs.as_ptr().add(pc),
+                        c.ptr().add(i * ldc + j0),
+                        ldc,
+                        mr.min(m - i),
+                        tcols,
+                        &tail,
+                    );
+                }
+            }
+        };
+        // The task's panels of `tile` (it may share the first and last tile).
+        let panels = |tile: usize| u0.max(tile * mp) - tile * mp..u1.min((tile + 1) * mp) - tile * mp;
+        if mcp >= mp {
+            for tile in t0..=t1 {
                 let mut pc = 0;
                 while pc < k {
                     let kc = kc_max.min(k - pc);
-                    let last = pc + kc == k;
-                    for q in p0..p1 {
-                        let i = q * mr;
-                        let tail = Tail {
-                            load_c: pc > 0,
-                            ep: if last { Some(ep) } else { None },
-                            i0: i,
-                            j0,
-                        };
-                        (kern.micro_rows)(
-                            nv,
-                            kc,
-                            apanel.as_ptr().add(q * k * mr + pc * mr),
-                            bp,
-                            b.offs.as_ptr().add(pc),
-                            c.ptr().add(i * ldc + j0),
-                            ldc,
-                            mr.min(m - i),
-                            tcols,
-                            &tail,
-                        );
-                    }
+                    run(tile, pc, kc, panels(tile));
                     pc += kc;
                 }
             }
+            return;
+        }
+        let mut pc = 0;
+        while pc < k {
+            let kc = kc_max.min(k - pc);
+            for qb in (0..mp).step_by(mcp) {
+                for tile in t0..=t1 {
+                    let ps = panels(tile);
+                    let qs = ps.start.max(qb)..ps.end.min(qb + mcp);
+                    if !qs.is_empty() {
+                        run(tile, pc, kc, qs);
+                    }
+                }
+            }
+            pc += kc;
         }
     };
     if tasks == 1 {

@@ -302,6 +302,13 @@ fn large(f: Family) -> (usize, usize, usize) {
     }
 }
 
+/// Rows of A in one A block of the in-place-B path ([`super::gemm::run_rows`]).
+fn rows_a_block(f: Family) -> usize {
+    let (kc, _, _) = f.blocks();
+    let mr = f.tile().0;
+    (super::gemm::ROWS_A_BLOCK_BYTES / (mr * kc * 4)).max(1) * mr
+}
+
 #[test]
 fn blocks_and_threads_every_family() {
     for f in families() {
@@ -313,6 +320,8 @@ fn blocks_and_threads_every_family() {
             (lm, 2 * nr + 3, 2 * lk + 1, 3), // three K blocks, residual before act
             (3 * mr + 1, 4 * nr, 3, 2),      // short K
             (lm, 3, lk, 4),                  // GEMV-like
+            // A beyond the A block of the in-place-B path (blocks of panels per K block)
+            (rows_a_block(f) + mr + 3, 2 * nr + 3, lk, 1),
         ];
         for threads in [1, 3] {
             pool(threads).install(|| {

@@ -26,7 +26,7 @@ impl PConv {
     /// `weight` `[c2, c1, kh, kw]`, `bias` `[c2]`.
     #[allow(clippy::too_many_arguments)]
     pub fn new(
-        weight: &[f32],
+        weight: Vec<f32>,
         bias: Vec<f32>,
         c1: usize,
         c2: usize,
@@ -56,7 +56,7 @@ impl PConv {
             ph,
             pw,
             conv: Conv2d::new(
-                weight.to_vec(),
+                weight,
                 Some(bias),
                 c1,
                 c2,
@@ -189,7 +189,7 @@ mod tests {
             let x = rng.fill(c1 * h * w, -1.0, 1.0);
             let wt = rng.fill(c2 * c1 * k * k, -1.0, 1.0);
             let b = rng.fill(c2, -1.0, 1.0);
-            let conv = PConv::new(&wt, b.clone(), c1, c2, (k, k), (s, s), (p, p)).unwrap();
+            let conv = PConv::new(wt.clone(), b.clone(), c1, c2, (k, k), (s, s), (p, p)).unwrap();
             let (oh, ow) = conv.out_hw(h, w).unwrap();
             let mut out = vec![0f32; c2 * oh * ow];
             let res = rng.fill(c2 * oh * ow, -1.0, 1.0);

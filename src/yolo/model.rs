@@ -75,6 +75,9 @@ enum Def {
     Op,
     /// A concat of these values along channels (its parts live inside its buffer).
     Concat(Vec<Vid>),
+    /// A range of channels of another value's buffer (`Value::alias` says which), with the
+    /// spatial size of value `.0`.
+    View(Vid),
 }
 
 #[derive(Clone, Debug)]
@@ -241,7 +244,7 @@ impl Builder<'_> {
     ) -> Result<usize> {
         let (wt, b) = self.read_conv_bn(prefix, c1, c2, k)?;
         self.convs
-            .push(PConv::new(&wt, b, c1, c2, (k, k), (s, s), (p, p))?);
+            .push(PConv::new(wt, b, c1, c2, (k, k), (s, s), (p, p))?);
         Ok(self.convs.len() - 1)
     }
 
@@ -267,7 +270,7 @@ impl Builder<'_> {
             }
         }
         self.convs.push(PConv::new(
-            &w2,
+            w2,
             b,
             c1,
             c2,
@@ -305,6 +308,60 @@ impl Builder<'_> {
         let t = self.conv_op(cv1, x, None, a);
         let add = shortcut && c1 == c2;
         Ok(self.conv_op(cv2, t, if add { Some(x) } else { None }, a))
+    }
+
+    /// Channels `off .. off + c` of `of` (whose buffer holds them) as a value of their own.
+    fn view(&mut self, of: Vid, off: usize, c: usize) -> Vid {
+        self.values.push(Value {
+            c,
+            def: Def::View(of),
+            alias: Some((of, off)),
+        });
+        self.values.len() - 1
+    }
+
+    /// A C3 block: `cv3(cat(m(cv1(x)), cv2(x)))`. The two 1x1 convs on `x` run as one GEMM
+    /// (their weights stacked: the input is read once, and the product has twice the rows),
+    /// writing `[cv1(x), cv2(x)]` into a buffer that also takes the bottlenecks' output:
+    /// `[cv1(x) | cv2(x) | m(..)]`. `cv3` then reads the last two thirds in place, its input
+    /// channels permuted at load to that order. Same arithmetic as ultralytics' module.
+    #[allow(clippy::too_many_arguments)]
+    fn c3(
+        &mut self,
+        p: &str,
+        x: Vid,
+        c1: usize,
+        c2: usize,
+        c_: usize,
+        n: usize,
+        shortcut: bool,
+    ) -> Result<Vid> {
+        let act = self.act;
+        let mut w = Vec::with_capacity(2 * c_ * c1);
+        let mut b = Vec::with_capacity(2 * c_);
+        for cv in ["cv1", "cv2"] {
+            let (wi, bi) = self.read_conv_bn(&format!("{p}.{cv}"), c1, c_, 1)?;
+            w.extend_from_slice(&wi);
+            b.extend_from_slice(&bi);
+        }
+        self.convs
+            .push(PConv::new(w, b, c1, 2 * c_, (1, 1), (1, 1), (0, 0))?);
+        let both = self.conv_op(self.convs.len() - 1, x, None, act);
+        let mut y = self.view(both, 0, c_);
+        for j in 0..n {
+            y = self.bottleneck(&format!("{p}.m.{j}"), y, c_, c_, c_, shortcut)?;
+        }
+        let (mut w3, b3) = self.read_conv_bn(&format!("{p}.cv3"), 2 * c_, c2, 1)?;
+        // cv3's input channels: ultralytics' [m(..), cv2(x)] -> ours [cv2(x), m(..)].
+        for row in w3.chunks_exact_mut(2 * c_) {
+            row.rotate_left(c_);
+        }
+        self.convs
+            .push(PConv::new(w3, b3, 2 * c_, c2, (1, 1), (1, 1), (0, 0))?);
+        let cv3 = self.convs.len() - 1;
+        let all = self.concat(vec![both, y]);
+        let tail = self.view(all, c_, 2 * c_);
+        Ok(self.conv_op(cv3, tail, None, act))
     }
 
     fn concat(&mut self, parts: Vec<Vid>) -> Vid {
@@ -373,16 +430,7 @@ impl YoloModel {
                     shortcut,
                     c_,
                 } => {
-                    let cv1 = b.load_conv_raw(&format!("{p}.cv1"), *c1, *c_, 1, 1, 0)?;
-                    let cv2 = b.load_conv_raw(&format!("{p}.cv2"), *c1, *c_, 1, 1, 0)?;
-                    let cv3 = b.load_conv_raw(&format!("{p}.cv3"), 2 * c_, *c2, 1, 1, 0)?;
-                    let mut y = b.conv_op(cv1, x, None, act);
-                    let z = b.conv_op(cv2, x, None, act);
-                    for j in 0..*n {
-                        y = b.bottleneck(&format!("{p}.m.{j}"), y, *c_, *c_, *c_, *shortcut)?;
-                    }
-                    let cat = b.concat(vec![y, z]);
-                    b.conv_op(cv3, cat, None, act)
+                    b.c3(&p, x, *c1, *c2, *c_, *n, *shortcut)?
                 }
                 LayerKind::Bottleneck {
                     c1,
@@ -694,6 +742,12 @@ impl YoloModel {
                 }
                 let (hh, ww) = hw.unwrap_or((0, 0));
                 shapes[v] = (c, hh, ww);
+                known[v] = true;
+                return Ok(shapes[v]);
+            }
+            if let Def::View(of) = values[v].def {
+                let (_, hh, ww) = resolve(of, values, shapes, known)?;
+                shapes[v] = (values[v].c, hh, ww);
                 known[v] = true;
                 return Ok(shapes[v]);
             }

@@ -281,7 +281,7 @@ pub fn forward(
     let full = PhasePlanes::new(g, oh, ow);
     let halo = (g.kh - 1) / g.sh;
     let threads = rayon::current_num_threads();
-    let per_row = g.in_c * phases(g).0 * phases(g).1 * full.wq;
+
     let want = full.len(g).div_ceil(BAND_FLOATS).max(2 * threads);
     let bands = want.div_ceil(threads).saturating_mul(threads).clamp(1, oh);
     let ohw = oh * ow;
@@ -301,11 +301,22 @@ pub fn forward(
     // 0.36 ms, 2 threads).
     let wide = oh > 1 && (fill || (ow <= lanes && spatial));
     let dst = SendPtr(out.as_mut_ptr());
-    // Bands have `oh / bands` or one more rows: the two tap-offset tables, made once.
+    // Phase rows padded to a whole number of vectors, so that every tap whose column shift
+    // is even starts its B loads on a vector boundary instead of splitting cache lines
+    // (YOLOv5s's 3x3 s2 32->64 on 320x320: 4.34 -> 3.91 ms, 64->128 on 160x160: 3.84 ->
+    // 3.52 ms; interleaved minima, 2 threads). Joined rows keep the tight stride (the
+    // columns between rows are computed).
+    let wq_al = if wide {
+        full.wq
+    } else {
+        full.wq.div_ceil(lanes) * lanes
+    };
     let plane_of = |rows: usize| PhasePlanes {
         hq: rows + halo,
-        wq: full.wq,
+        wq: wq_al,
     };
+    let per_row = g.in_c * phases(g).0 * phases(g).1 * wq_al;
+    // Bands have `oh / bands` or one more rows: the two tap-offset tables, made once.
     let short = oh / bands;
     offsets(g, plane_of(short), &mut offs);
     let mut offs_long = Vec::with_capacity(g.k());

@@ -185,10 +185,11 @@ pub fn bench_conv(args: BenchConvArgs, threads: usize) -> Result<()> {
             twinchange::runtime::hot(|| {
                 for _ in 0..20 {
                     conv.forward(&x, &mut out, Act::Relu)?;
+                    twinchange::nn::profile::end_pass();
                 }
                 Ok::<_, Error>(())
             })?;
-            twinchange::nn::profile::print(20);
+            twinchange::nn::profile::print();
             twinchange::nn::profile::set_enabled(false);
         }
         ran += 1;

@@ -228,8 +228,9 @@ pub fn bench(args: BenchArgs, threads: usize) -> Result<()> {
         twinchange::nn::profile::set_enabled(true);
         for _ in 0..20 {
             r18.forward(&x, &mut bufs, &mut out)?;
+            twinchange::nn::profile::end_pass();
         }
-        twinchange::nn::profile::print(20);
+        twinchange::nn::profile::print();
         twinchange::nn::profile::set_enabled(false);
     }
 
@@ -260,9 +261,10 @@ pub fn bench(args: BenchArgs, threads: usize) -> Result<()> {
             twinchange::nn::profile::set_enabled(true);
             for _ in 0..5 {
                 net.shape_features_from_tensor(&views, &mut ws)?;
+                twinchange::nn::profile::end_pass();
             }
             eprintln!("  shape_{k}_views:");
-            twinchange::nn::profile::print(5);
+            twinchange::nn::profile::print();
             twinchange::nn::profile::set_enabled(false);
         }
     } else {

@@ -266,8 +266,9 @@ pub fn bench(args: BenchArgs, threads: usize) -> Result<()> {
             twinchange::nn::profile::set_enabled(true);
             for _ in 0..20 {
                 model.forward(&x)?;
+                twinchange::nn::profile::end_pass();
             }
-            twinchange::nn::profile::print(20);
+            twinchange::nn::profile::print();
             twinchange::nn::profile::set_enabled(false);
         }
         if !args.json {

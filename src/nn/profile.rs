@@ -1,13 +1,23 @@
 //! Opt-in per-layer timing for `twinchange bench yolo|pose --profile`: layers wrap their
 //! work in [`span`], which costs one relaxed atomic load while profiling is off.
-//! Spans are aggregated by label (layers of the same shape share a row).
+//! Spans are aggregated by label (layers of the same shape share a row), per pass: the
+//! report gives each row's median over the passes (shared machines are noisy; a mean is
+//! dominated by the slow passes), comparable with `tools/ort_profile.py`'s per-node medians.
 
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 static ON: AtomicBool = AtomicBool::new(false);
-static ROWS: Mutex<Vec<(String, f64, u64)>> = Mutex::new(Vec::new());
+/// Per label: seconds in the current pass, calls, and the totals of finished passes.
+static ROWS: Mutex<Vec<Row>> = Mutex::new(Vec::new());
+
+struct Row {
+    label: String,
+    pass: f64,
+    calls: u64,
+    passes: Vec<f64>,
+}
 
 /// Switch recording on or off (and clear what was recorded).
 pub fn set_enabled(on: bool) {
@@ -30,12 +40,17 @@ impl Drop for Span {
     fn drop(&mut self) {
         let dt = self.t0.elapsed().as_secs_f64();
         let mut rows = ROWS.lock().unwrap_or_else(|e| e.into_inner());
-        match rows.iter_mut().find(|r| r.0 == self.label) {
+        match rows.iter_mut().find(|r| r.label == self.label) {
             Some(r) => {
-                r.1 += dt;
-                r.2 += 1;
+                r.pass += dt;
+                r.calls += 1;
             }
-            None => rows.push((std::mem::take(&mut self.label), dt, 1)),
+            None => rows.push(Row {
+                label: std::mem::take(&mut self.label),
+                pass: dt,
+                calls: 1,
+                passes: Vec::new(),
+            }),
         }
     }
 }
@@ -53,26 +68,64 @@ pub fn span(label: impl FnOnce() -> String) -> Option<Span> {
     }
 }
 
-/// The rows recorded so far, `(label, total seconds, calls)`, slowest first.
-pub fn take() -> Vec<(String, f64, u64)> {
-    let mut rows = std::mem::take(&mut *ROWS.lock().unwrap_or_else(|e| e.into_inner()));
-    rows.sort_by(|a, b| b.1.total_cmp(&a.1));
-    rows
+/// Close the current pass: every row's time in it becomes one sample (rows that did not
+/// run in it get a zero).
+pub fn end_pass() {
+    let mut rows = ROWS.lock().unwrap_or_else(|e| e.into_inner());
+    for r in rows.iter_mut() {
+        r.passes.push(std::mem::take(&mut r.pass));
+    }
 }
 
-/// Print the recorded rows to stderr as time per pass (`passes` forward passes were run).
-pub fn print(passes: usize) {
+fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// The rows recorded so far, `(label, median seconds per pass, calls)`, slowest first
+/// (closing the current pass if spans ran since the last [`end_pass`]).
+pub fn take() -> Vec<(String, f64, u64)> {
+    let open = ROWS
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .iter()
+        .any(|r| r.pass > 0.0);
+    if open {
+        end_pass();
+    }
+    let rows = std::mem::take(&mut *ROWS.lock().unwrap_or_else(|e| e.into_inner()));
+    let mut out: Vec<(String, f64, u64)> = rows
+        .into_iter()
+        .map(|mut r| {
+            let passes = r.passes.len().max(1) as u64;
+            (r.label, median(&mut r.passes), r.calls / passes)
+        })
+        .collect();
+    out.sort_by(|a, b| b.1.total_cmp(&a.1));
+    out
+}
+
+/// Print the recorded rows to stderr: each row's median time per pass, its share of the
+/// sum of medians, and its calls per pass.
+pub fn print() {
     let rows = take();
     let total: f64 = rows.iter().map(|r| r.1).sum();
-    let p = passes.max(1) as f64;
-    eprintln!("  per-layer time over {passes} passes (ms per pass, share):");
+    eprintln!("  per-layer time (median ms per pass, share of the sum of medians, calls per pass):");
     for (label, t, calls) in rows {
         eprintln!(
             "  {:>8.3} ms {:>5.1}%  x{:<3} {label}",
-            1e3 * t / p,
+            1e3 * t,
             100.0 * t / total.max(1e-12),
-            calls / passes.max(1) as u64
+            calls
         );
     }
-    eprintln!("  {:>8.3} ms total", 1e3 * total / p);
+    eprintln!("  {:>8.3} ms sum of medians", 1e3 * total);
 }

@@ -13,13 +13,17 @@ pub struct BenchConvArgs {
     /// Run only cases whose name contains one of these (comma-separated); default all.
     #[arg(long)]
     pub case: Option<String>,
-    /// Force an algorithm: direct_1x1, im2col, direct, im2col_explicit, winograd_f43 (default: the automatic choice;
+    /// Force an algorithm: direct_1x1, im2col, direct, im2col_t, im2col_explicit, winograd_f43, winograd_f23_t, winograd_f43_t (default: the automatic choice;
     /// cases it cannot compute are skipped).
     #[arg(long)]
     pub algo: Option<String>,
     /// Batch size N.
     #[arg(long, default_value_t = 1)]
     pub batch: usize,
+    /// Activation fused into the layer: relu (ResNet's), silu (YOLOv5's: an exp and a
+    /// division per output, which small-K layers feel), none.
+    #[arg(long, default_value = "relu")]
+    pub act: String,
     /// Minimum seconds of timed runs per case.
     #[arg(long, default_value_t = 1.0)]
     pub min_seconds: f64,
@@ -111,6 +115,16 @@ pub fn bench_conv(args: BenchConvArgs, threads: usize) -> Result<()> {
         return Err(Error::invalid("--batch must be at least 1"));
     }
     let algo = args.algo.as_deref().map(ConvAlgo::parse).transpose()?;
+    let act = match args.act.as_str() {
+        "relu" => Act::Relu,
+        "silu" => Act::Silu,
+        "none" => Act::None,
+        a => {
+            return Err(Error::invalid(format!(
+                "--act: unknown activation '{a}' (relu, silu, none)"
+            )));
+        }
+    };
     let filters: Vec<&str> = args
         .case
         .as_deref()
@@ -168,7 +182,7 @@ pub fn bench_conv(args: BenchConvArgs, threads: usize) -> Result<()> {
         // Inside a hot section, as the models run their layers (see `runtime::hot`).
         let r = twinchange::runtime::hot(|| {
             measure(&case, threads, flops, 2, 5, args.min_seconds, || {
-                if let Err(e) = conv.forward(&x, &mut out, Act::Relu) {
+                if let Err(e) = conv.forward(&x, &mut out, act) {
                     err = Some(e);
                 }
             })
@@ -184,7 +198,7 @@ pub fn bench_conv(args: BenchConvArgs, threads: usize) -> Result<()> {
             twinchange::nn::profile::set_enabled(true);
             twinchange::runtime::hot(|| {
                 for _ in 0..20 {
-                    conv.forward(&x, &mut out, Act::Relu)?;
+                    conv.forward(&x, &mut out, act)?;
                     twinchange::nn::profile::end_pass();
                 }
                 Ok::<_, Error>(())

@@ -9,6 +9,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 static ON: AtomicBool = AtomicBool::new(false);
+/// Passes closed by [`end_pass`] since recording was switched on.
+static PASSES: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+
 /// Per label: seconds in the current pass, calls, and the totals of finished passes.
 static ROWS: Mutex<Vec<Row>> = Mutex::new(Vec::new());
 
@@ -22,6 +25,7 @@ struct Row {
 /// Switch recording on or off (and clear what was recorded).
 pub fn set_enabled(on: bool) {
     ROWS.lock().unwrap_or_else(|e| e.into_inner()).clear();
+    PASSES.store(0, Ordering::Relaxed);
     ON.store(on, Ordering::Relaxed);
 }
 
@@ -49,7 +53,8 @@ impl Drop for Span {
                 label: std::mem::take(&mut self.label),
                 pass: dt,
                 calls: 1,
-                passes: Vec::new(),
+                // Zero for the passes closed before this label first ran.
+                passes: vec![0.0; PASSES.load(Ordering::Relaxed)],
             }),
         }
     }
@@ -75,6 +80,7 @@ pub fn end_pass() {
     for r in rows.iter_mut() {
         r.passes.push(std::mem::take(&mut r.pass));
     }
+    PASSES.fetch_add(1, Ordering::Relaxed);
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -118,7 +124,9 @@ pub fn take() -> Vec<(String, f64, u64)> {
 pub fn print() {
     let rows = take();
     let total: f64 = rows.iter().map(|r| r.1).sum();
-    eprintln!("  per-layer time (median ms per pass, share of the sum of medians, calls per pass):");
+    eprintln!(
+        "  per-layer time (median ms per pass, share of the sum of medians, calls per pass):"
+    );
     for (label, t, calls) in rows {
         eprintln!(
             "  {:>8.3} ms {:>5.1}%  x{:<3} {label}",
@@ -128,4 +136,60 @@ pub fn print() {
         );
     }
     eprintln!("  {:>8.3} ms sum of medians", 1e3 * total);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Rows report the median of their per-pass totals (a slow pass does not move it),
+    /// calls per pass, and a row missing from a pass counts zero for it.
+    #[test]
+    fn rows_report_per_pass_medians() {
+        set_enabled(true);
+        let add = |label: &str, secs: f64| {
+            let mut rows = ROWS.lock().unwrap();
+            match rows.iter_mut().find(|r| r.label == label) {
+                Some(r) => {
+                    r.pass += secs;
+                    r.calls += 1;
+                }
+                None => rows.push(Row {
+                    label: label.to_string(),
+                    pass: secs,
+                    calls: 1,
+                    passes: vec![0.0; PASSES.load(Ordering::Relaxed)],
+                }),
+            }
+        };
+        for (a, b) in [(1.0, 0.5), (1.2, 0.5), (9.0, 0.5)] {
+            add("a", a / 2.0);
+            add("a", a / 2.0);
+            add("b", b);
+            end_pass();
+        }
+        // "c" runs in the fourth and fifth passes only (take() closes the fifth).
+        add("a", 1.1);
+        add("c", 3.0);
+        end_pass();
+        add("c", 3.0);
+        let rows = take();
+        set_enabled(false);
+        let get = |l: &str| rows.iter().find(|r| r.0 == l).cloned().unwrap();
+        // a: 1.0, 1.2, 9.0, 1.1, 0 -> 1.1; b: 0.5 x 3, 0, 0 -> 0.5; c: 0, 0, 0, 3, 3 -> 0.
+        assert!((get("a").1 - 1.1).abs() < 1e-12, "{rows:?}");
+        assert!((get("b").1 - 0.5).abs() < 1e-12, "{rows:?}");
+        assert_eq!(get("c").1, 0.0, "{rows:?}");
+        // Slowest first (other tests may record spans meanwhile: compare positions).
+        let pos = |l: &str| rows.iter().position(|r| r.0 == l).unwrap();
+        assert!(pos("a") < pos("b") && pos("b") < pos("c"), "{rows:?}");
+        assert!(span(|| "off".into()).is_none());
+    }
+
+    #[test]
+    fn medians_of_even_and_empty_samples() {
+        assert_eq!(median(&mut []), 0.0);
+        assert_eq!(median(&mut [4.0, 1.0, 3.0, 2.0]), 2.5);
+        assert_eq!(median(&mut [5.0]), 5.0);
+    }
 }

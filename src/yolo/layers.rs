@@ -55,15 +55,7 @@ impl PConv {
             sw,
             ph,
             pw,
-            conv: Conv2d::new(
-                weight,
-                Some(bias),
-                c1,
-                c2,
-                (kh, kw),
-                (sh, sw),
-                (ph, pw),
-            )?,
+            conv: Conv2d::new(weight, Some(bias), c1, c2, (kh, kw), (sh, sw), (ph, pw))?,
         })
     }
 

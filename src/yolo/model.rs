@@ -429,9 +429,7 @@ impl YoloModel {
                     n,
                     shortcut,
                     c_,
-                } => {
-                    b.c3(&p, x, *c1, *c2, *c_, *n, *shortcut)?
-                }
+                } => b.c3(&p, x, *c1, *c2, *c_, *n, *shortcut)?,
                 LayerKind::Bottleneck {
                     c1,
                     c2,

@@ -385,7 +385,8 @@ pub(crate) fn run_rows(
             }
         };
         // The task's panels of `tile` (it may share the first and last tile).
-        let panels = |tile: usize| u0.max(tile * mp) - tile * mp..u1.min((tile + 1) * mp) - tile * mp;
+        let panels =
+            |tile: usize| u0.max(tile * mp) - tile * mp..u1.min((tile + 1) * mp) - tile * mp;
         if mcp >= mp {
             for tile in t0..=t1 {
                 let mut pc = 0;

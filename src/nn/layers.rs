@@ -242,11 +242,21 @@ pub const WINOGRAD_WHOLE_MAX_BYTES: usize = 1 << 20;
 
 fn winograd_whole_max_bytes() -> usize {
     static V: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
-    *V.get_or_init(|| {
-        std::env::var("TWINCHANGE_WINOGRAD_WHOLE_MAX")
+    env_override(
+        &V,
+        "TWINCHANGE_WINOGRAD_WHOLE_MAX",
+        WINOGRAD_WHOLE_MAX_BYTES,
+    )
+}
+
+/// A tuning constant, or the environment variable `var` where it parses (read once into
+/// `cell`: for measurements, not a user setting).
+fn env_override(cell: &std::sync::OnceLock<usize>, var: &str, default: usize) -> usize {
+    *cell.get_or_init(|| {
+        std::env::var(var)
             .ok()
             .and_then(|s| s.trim().parse().ok())
-            .unwrap_or(WINOGRAD_WHOLE_MAX_BYTES)
+            .unwrap_or(default)
     })
 }
 
@@ -259,12 +269,11 @@ pub const WINOGRAD_MIN_CHANNELS: usize = 32;
 
 fn winograd_min_channels() -> usize {
     static V: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
-    *V.get_or_init(|| {
-        std::env::var("TWINCHANGE_WINOGRAD_MIN_CHANNELS")
-            .ok()
-            .and_then(|s| s.trim().parse().ok())
-            .unwrap_or(WINOGRAD_MIN_CHANNELS)
-    })
+    env_override(
+        &V,
+        "TWINCHANGE_WINOGRAD_MIN_CHANNELS",
+        WINOGRAD_MIN_CHANNELS,
+    )
 }
 
 /// Outputs of at most this many pixels (a 7x7 or 8x8 map) run [`ConvAlgo::Im2colT`]

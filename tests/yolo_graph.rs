@@ -1,0 +1,117 @@
+//! The YOLOv5 graph's rewrites against their definitions, without torch: a C3 block (run
+//! with cv1 and cv2 as one GEMM into a shared buffer, cv3 reading it in place with permuted
+//! input channels) gives the same head output as the same weights laid out as separate
+//! Conv, Bottleneck and Concat layers.
+
+use serde_json::{Value, json};
+use twinchange::nn::{Tensor, Weights};
+use twinchange::yolo::YoloModel;
+use twinchange::yolo::random::random_weights;
+
+/// Three stride-2 convs (stride 8 for the Detect head), then `body`, then Detect on `head_from`.
+fn yaml(body: Vec<Value>, head_from: usize) -> Value {
+    let mut backbone = vec![
+        json!([-1, 1, "Conv", [16, 3, 2]]),
+        json!([-1, 1, "Conv", [16, 3, 2]]),
+        json!([-1, 1, "Conv", [16, 3, 2]]),
+    ];
+    backbone.extend(body);
+    json!({
+        "nc": 2, "depth_multiple": 1.0, "width_multiple": 1.0, "ch": 3,
+        "anchors": [[10, 13, 16, 30, 33, 23]],
+        "backbone": backbone,
+        "head": [[[head_from], 1, "Detect", ["nc", "anchors"]]],
+    })
+}
+
+/// `w`'s tensors renamed by `rename` (None: dropped), with `like`'s metadata.
+fn renamed(w: &Weights, like: &Weights, rename: impl Fn(&str) -> String) -> Weights {
+    let mut tensors = Vec::new();
+    for n in w.names() {
+        let (shape, data) = w.get_any(n).unwrap();
+        tensors.push((rename(n), shape, data));
+    }
+    Weights::from_tensors("renamed.safetensors", tensors, like.metadata().clone()).unwrap()
+}
+
+fn head_output(w: &Weights, x: &Tensor) -> Vec<f32> {
+    let mut m = YoloModel::from_weights(w).unwrap();
+    m.forward(x).unwrap().to_vec()
+}
+
+#[test]
+fn fused_c3_matches_its_definition() {
+    let (h, w) = (96, 128);
+    let x = {
+        let mut s = 0x9e37_79b9_u32;
+        let v: Vec<f32> = (0..3 * h * w)
+            .map(|_| {
+                s ^= s << 13;
+                s ^= s >> 17;
+                s ^= s << 5;
+                (s >> 8) as f32 / (1u32 << 24) as f32
+            })
+            .collect();
+        Tensor::from_vec(&[1, 3, h, w], v).unwrap()
+    };
+    for (n, shortcut) in [(1, true), (2, true), (1, false), (3, false)] {
+        // A: the C3 module (c1 16, c2 32, hidden 16: yaml widths are rounded up to multiples of 8).
+        let ya = yaml(vec![json!([-1, n, "C3", [32, shortcut]])], 3);
+        let wa = random_weights(&ya, 7 + n as u64).unwrap();
+        // B: its definition, layer by layer: cv1, m (n Bottlenecks 16->16, e = 1), cv2 on
+        // the C3's input, Concat [m, cv2], cv3.
+        let yb = yaml(
+            vec![
+                json!([-1, 1, "Conv", [16, 1, 1]]),
+                json!([-1, n, "Bottleneck", [16, shortcut, 1, 1.0]]),
+                json!([2, 1, "Conv", [16, 1, 1]]),
+                json!([[4, 5], 1, "Concat", [1]]),
+                json!([-1, 1, "Conv", [32, 1, 1]]),
+            ],
+            7,
+        );
+        let wb_like = random_weights(&yb, 1).unwrap();
+        let wb = renamed(&wa, &wb_like, |name| {
+            let rest = |p: &str| name.strip_prefix(p).map(str::to_string);
+            if let Some(r) = rest("model.3.cv1.") {
+                format!("model.3.{r}")
+            } else if let Some(r) = rest("model.3.m.") {
+                // "j.cv1.conv.weight": a lone Bottleneck is not a Sequential.
+                if n == 1 {
+                    format!("model.4.{}", r.split_once('.').unwrap().1)
+                } else {
+                    format!("model.4.{r}")
+                }
+            } else if let Some(r) = rest("model.3.cv2.") {
+                format!("model.5.{r}")
+            } else if let Some(r) = rest("model.3.cv3.") {
+                format!("model.7.{r}")
+            } else if let Some(r) = rest("model.4.") {
+                format!("model.8.{r}")
+            } else {
+                name.to_string()
+            }
+        });
+        assert_eq!(
+            wb.names().len(),
+            wb_like.names().len(),
+            "n={n}: every tensor of B comes from A"
+        );
+        for name in wb_like.names() {
+            let (sa, _) = wb.get_any(name).unwrap();
+            let (sb, _) = wb_like.get_any(name).unwrap();
+            assert_eq!(sa, sb, "n={n}: {name}");
+        }
+        let (ya_out, yb_out) = (head_output(&wa, &x), head_output(&wb, &x));
+        assert_eq!(ya_out.len(), yb_out.len());
+        let scale = yb_out.iter().fold(0f32, |m, v| m.max(v.abs()));
+        let err = ya_out
+            .iter()
+            .zip(&yb_out)
+            .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+        assert!(
+            err <= 1e-5 * scale.max(1.0),
+            "n={n} shortcut={shortcut}: max |fused - definition| {err} (scale {scale})"
+        );
+    }
+}

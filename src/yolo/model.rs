@@ -347,6 +347,14 @@ impl Builder<'_> {
         self.convs
             .push(PConv::new(w, b, c1, 2 * c_, (1, 1), (1, 1), (0, 0))?);
         let both = self.conv_op(self.convs.len() - 1, x, None, act);
+        if n == 0 {
+            // No bottlenecks (the spec parser requires n >= 1; kept total): the concat is
+            // `[cv1(x), cv2(x)]`, which `both` already is.
+            let cv3 = self.load_conv_raw(&format!("{p}.cv3"), 2 * c_, c2, 1, 1, 0)?;
+            return Ok(self.conv_op(cv3, both, None, act));
+        }
+        // The last bottleneck's output is an op value, which the concat places in its
+        // slice in place (no copy).
         let mut y = self.view(both, 0, c_);
         for j in 0..n {
             y = self.bottleneck(&format!("{p}.m.{j}"), y, c_, c_, c_, shortcut)?;

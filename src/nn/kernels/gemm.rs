@@ -335,7 +335,9 @@ pub(crate) fn run_rows(
     // A larger than an L2 share is multiplied in blocks of `mcp` panels: every tile of the
     // task passes over one block (for one K block) before the next, so A comes from memory
     // once per call instead of once per tile (YOLOv5s's 3x3 s2 256->512: 4.7 MB of weights,
-    // 2 tiles per band). Smaller A keeps the tile-major order, every panel in cache.
+    // 2 tiles per band). On the 2-vCPU Intel VM this measured equal within noise (yolov5s
+    // minima 70.9 vs 71.0 ms), where the weights stay in its large L3; it bounds the traffic
+    // on machines with less. Smaller A keeps the tile-major order, every panel in cache.
     let a_bytes = mp * mr * k * 4;
     let mcp = if a_bytes > ROWS_A_BLOCK_BYTES {
         (ROWS_A_BLOCK_BYTES / (mr * kc_max.min(k) * 4)).max(1)

@@ -32,7 +32,7 @@ pub fn init_threads(requested: Option<usize>) -> Result<usize> {
 
 static LOW_MEMORY: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
 
-/// Choose the memory policy for layers built from now on: with `low`, small maps do not
+/// Choose the memory policy (read by every layer call from now on): with `low`, small maps do not
 /// use the tiles-as-rows Winograd forms, the only ones that keep transformed weights (1.8-4x
 /// the layer's; F(4,3) with weights made per call instead, `im2col_t` on a 7x7 or 8x8
 /// map), trading some speed for resident memory (for small boards). `None` reads `TWINCHANGE_LOW_MEMORY`

@@ -13,8 +13,9 @@ pub struct BenchConvArgs {
     /// Run only cases whose name contains one of these (comma-separated); default all.
     #[arg(long)]
     pub case: Option<String>,
-    /// Force an algorithm: direct_1x1, im2col, direct, im2col_t, im2col_explicit, winograd_f43, winograd_f23_t, winograd_f43_t (default: the automatic choice;
-    /// cases it cannot compute are skipped).
+    /// Force an algorithm: direct_1x1, im2col, direct, im2col_t, im2col_explicit,
+    /// winograd_f43, winograd_f23_t, winograd_f43_t (default: the automatic choice; cases it
+    /// cannot compute are skipped).
     #[arg(long)]
     pub algo: Option<String>,
     /// Batch size N.

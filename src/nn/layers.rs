@@ -129,11 +129,10 @@ impl ConvAlgo {
         }
     }
 
-    /// The default choice for `g` at load time (what weights to prepare): Winograd for
-    /// 3x3 stride-1 layers with at least [`WINOGRAD_MIN_CHANNELS`] channels each side, where its transforms pay off
-    /// (its transformed weights never kept, see [`WINOGRAD_WHOLE_MAX_BYTES`]); the direct
-    /// implicit GEMM otherwise. Per call,
-    /// [`ConvAlgo::pick`] refines it with the image size.
+    /// The default choice for `g` at load time: Winograd for 3x3 stride-1 layers with at
+    /// least [`WINOGRAD_MIN_CHANNELS`] channels each side, where its transforms pay off (its
+    /// transformed weights never kept, see [`WINOGRAD_WHOLE_MAX_BYTES`]); the direct
+    /// implicit GEMM otherwise. Per call, [`ConvAlgo::pick`] refines it with the image size.
     pub fn auto(g: &ConvGeom) -> ConvAlgo {
         let wmin = winograd_min_channels();
         if g.is_pointwise() {

@@ -281,7 +281,6 @@ pub fn forward(
     let full = PhasePlanes::new(g, oh, ow);
     let halo = (g.kh - 1) / g.sh;
     let threads = rayon::current_num_threads();
-
     let want = full.len(g).div_ceil(BAND_FLOATS).max(2 * threads);
     let bands = want.div_ceil(threads).saturating_mul(threads).clamp(1, oh);
     let ohw = oh * ow;

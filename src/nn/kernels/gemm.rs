@@ -315,7 +315,7 @@ pub(crate) fn run_rows(
     }
     let c = SendPtr(c);
     let (mr, nr, w) = (kern.mr, kern.nr, kern.w);
-    let (kc_max, _, _) = kern.blocks();
+    let kc_max = even_kc(k, kern.blocks().0);
     // Tiles per row, with the row's vectors spread evenly over them (160 columns of 16-lane
     // vectors: 3+3+2+2 vectors rather than 3+3+3+1).
     let tpr = cols.div_ceil(nr);
@@ -420,6 +420,16 @@ pub(crate) fn run_rows(
     } else {
         (0..tasks).into_par_iter().for_each(task);
     }
+}
+
+/// The K block length for `k` in blocks of at most `kc_max`: the blocks as even as
+/// possible (288 = 144 + 144 rather than 256 + 32), so no block is a short pass that
+/// reloads and stores the C tile for a few rank-1 updates. YOLOv5s's 3x3 s2 32->64 on
+/// 320x320 (k = 288): 4.35-4.46 -> 4.19-4.25 ms; 128->256 on 80x80 (k = 1152, 5 x 231):
+/// 3.97-4.08 -> 3.95-3.97 ms (minima of three interleaved rounds, 2 threads).
+pub(crate) fn even_kc(k: usize, kc_max: usize) -> usize {
+    let blocks = k.div_ceil(kc_max.max(1)).max(1);
+    k.div_ceil(blocks).max(1)
 }
 
 /// `C = A * B` for `A` given transposed (`at`, `k x m` at `ldat`) and pre-packed `B`:

@@ -42,6 +42,14 @@ pub(crate) trait Simd: Copy {
     unsafe fn pow2i(n: Self::V) -> Self::V;
     /// Sum of the lanes.
     unsafe fn hsum(v: Self::V) -> f32;
+    /// Whether the offset-row microkernel ([`micro_rows`]) prefetches, on each rank-1 step,
+    /// the lines the next tile of the same output row will read. Where the hardware
+    /// prefetchers follow those row streams by themselves the hints only take load slots:
+    /// on the 2-vCPU Intel VM both x86-64 families run faster without them (3x3 s2 layers,
+    /// interleaved minima, 2 threads, AVX-512: YOLOv5n's 16->32 on 320x320 1.15 -> 1.11 ms,
+    /// YOLOv5s's 64->128 on 160x160 3.64 -> 3.53 ms; AVX2: 1.53 -> 1.44 ms, 5.75 -> 5.48 ms).
+    /// NEON keeps them (not measured on a Cortex-A72 yet).
+    const PREFETCH_NEXT_TILE: bool = true;
     /// Hint that the cache line at `p` will be read soon (no-op where unsupported).
     #[inline(always)]
     unsafe fn prefetch(p: *const f32) {
@@ -188,8 +196,10 @@ pub(crate) unsafe fn micro_rows<S: Simd, const MR: usize, const NV: usize>(
             for p in 0..kc {
                 let bp = b.add(*offs.add(p));
                 // The next tile of the same output row reads the rows' next columns.
-                for v in 0..NV {
-                    S::prefetch(bp.add((NV + v) * S::W));
+                if S::PREFETCH_NEXT_TILE {
+                    for v in 0..NV {
+                        S::prefetch(bp.add((NV + v) * S::W));
+                    }
                 }
                 S::prefetch(a.wrapping_add(PREFETCH_A_STEPS * MR));
                 rank1::<S, MR, NV>(&mut acc, a, load_b::<S, NV>(bp));

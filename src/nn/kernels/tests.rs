@@ -302,11 +302,33 @@ fn large(f: Family) -> (usize, usize, usize) {
     }
 }
 
-/// Rows of A in one A block of the in-place-B path ([`super::gemm::run_rows`]).
-fn rows_a_block(f: Family) -> usize {
-    let (kc, _, _) = f.blocks();
+/// Rows of A in one A block of the in-place-B path ([`super::gemm::run_rows`]) for depth `k`.
+fn rows_a_block(f: Family, k: usize) -> usize {
+    let kc = super::gemm::even_kc(k, f.blocks().0);
     let mr = f.tile().0;
-    (super::gemm::ROWS_A_BLOCK_BYTES / (mr * kc * 4)).max(1) * mr
+    (super::gemm::ROWS_A_BLOCK_BYTES / (mr * kc.min(k) * 4)).max(1) * mr
+}
+
+#[test]
+fn even_k_blocks() {
+    for kc_max in [1, 7, 256] {
+        for k in 1..1200 {
+            let kc = super::gemm::even_kc(k, kc_max);
+            let blocks = k.div_ceil(kc);
+            // As few blocks as blocks of kc_max need, none longer, the last the shortest
+            // by less than one per block.
+            assert!(
+                kc <= kc_max && blocks == k.div_ceil(kc_max),
+                "k {k} kc_max {kc_max}"
+            );
+            assert!(
+                k - (blocks - 1) * kc + blocks > kc,
+                "k {k} kc_max {kc_max}: uneven"
+            );
+        }
+    }
+    assert_eq!(super::gemm::even_kc(288, 256), 144);
+    assert_eq!(super::gemm::even_kc(2304, 256), 256);
 }
 
 #[test]
@@ -321,7 +343,7 @@ fn blocks_and_threads_every_family() {
             (3 * mr + 1, 4 * nr, 3, 2),      // short K
             (lm, 3, lk, 4),                  // GEMV-like
             // A beyond the A block of the in-place-B path (blocks of panels per K block)
-            (rows_a_block(f) + mr + 3, 2 * nr + 3, lk, 1),
+            (rows_a_block(f, lk) + mr + 3, 2 * nr + 3, lk, 1),
         ];
         for threads in [1, 3] {
             pool(threads).install(|| {

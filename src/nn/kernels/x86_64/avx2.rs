@@ -24,6 +24,8 @@ unsafe fn mask(n: usize) -> __m256i {
 impl Simd for Avx2 {
     const W: usize = 8;
     type V = __m256;
+    /// As for AVX-512 (see [`Simd::PREFETCH_NEXT_TILE`]).
+    const PREFETCH_NEXT_TILE: bool = false;
     #[inline(always)]
     unsafe fn zero() -> __m256 {
         unsafe { _mm256_setzero_ps() }

@@ -19,6 +19,8 @@ fn mask(n: usize) -> __mmask16 {
 impl Simd for Avx512 {
     const W: usize = 16;
     type V = __m512;
+    /// The hardware prefetchers follow the rows (measured, see [`Simd::PREFETCH_NEXT_TILE`]).
+    const PREFETCH_NEXT_TILE: bool = false;
     #[inline(always)]
     unsafe fn zero() -> __m512 {
         unsafe { _mm512_setzero_ps() }

@@ -424,9 +424,9 @@ pub(crate) fn run_rows(
 
 /// The K block length for `k` in blocks of at most `kc_max`: the blocks as even as
 /// possible (288 = 144 + 144 rather than 256 + 32), so no block is a short pass that
-/// reloads and stores the C tile for a few rank-1 updates. YOLOv5s's 3x3 s2 32->64 on
-/// 320x320 (k = 288): 4.35-4.46 -> 4.19-4.25 ms; 128->256 on 80x80 (k = 1152, 5 x 231):
-/// 3.97-4.08 -> 3.95-3.97 ms (minima of three interleaved rounds, 2 threads).
+/// reloads and stores the C tile for a few rank-1 updates. 3x3 s2 32->64 (k = 288) on
+/// 320x320: 4.28 -> 4.15 ms, on 160x160: 1.015 -> 0.985 ms; layers whose k splits evenly
+/// already are unchanged (minima of four interleaved rounds, 2 threads, Intel VM).
 pub(crate) fn even_kc(k: usize, kc_max: usize) -> usize {
     let blocks = k.div_ceil(kc_max.max(1)).max(1);
     k.div_ceil(blocks).max(1)

@@ -42,6 +42,12 @@ pub(crate) trait Simd: Copy {
     unsafe fn pow2i(n: Self::V) -> Self::V;
     /// Sum of the lanes.
     unsafe fn hsum(v: Self::V) -> f32;
+    /// `e^-x` (what SiLU and the sigmoid need; tanh takes `e^-(-2x)`): [`exp_vec`] of the
+    /// negated argument unless the family has something faster.
+    #[inline(always)]
+    unsafe fn exp_neg(x: Self::V) -> Self::V {
+        unsafe { exp_vec::<Self>(Self::sub(Self::zero(), x)) }
+    }
     /// Whether the offset-row microkernel ([`micro_rows`]) prefetches, on each rank-1 step,
     /// the lines the next tile of the same output row will read. Where the hardware
     /// prefetchers follow those row streams by themselves the hints only take load slots:
@@ -378,17 +384,20 @@ pub(crate) unsafe fn act_vec<S: Simd>(act: Act, x: S::V) -> S::V {
             }
             Act::Silu => {
                 let one = S::splat(1.0);
-                S::div(x, S::add(one, exp_vec::<S>(S::sub(S::zero(), x))))
+                S::div(x, S::add(one, S::exp_neg(x)))
             }
             Act::Sigmoid => {
                 let one = S::splat(1.0);
-                S::div(one, S::add(one, exp_vec::<S>(S::sub(S::zero(), x))))
+                S::div(one, S::add(one, S::exp_neg(x)))
             }
             Act::Tanh => {
                 // tanh(x) = 1 - 2 / (1 + e^{2x}); saturates correctly at both ends.
                 let one = S::splat(1.0);
                 let two = S::splat(2.0);
-                S::sub(one, S::div(two, S::add(one, exp_vec::<S>(S::mul(two, x)))))
+                S::sub(
+                    one,
+                    S::div(two, S::add(one, S::exp_neg(S::mul(S::splat(-2.0), x)))),
+                )
             }
         }
     }

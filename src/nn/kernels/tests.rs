@@ -656,3 +656,56 @@ fn deinterleave4_every_family() {
         }
     }
 }
+
+/// The vectorised activations on every family against f64, over the whole f32 range the
+/// exponentials meet: saturation (|x| up to 1e30), both sides of the f32 exp range, tiny
+/// arguments and the lanes of a partial vector. Relative error within 1e-6, or absolute 1e-30
+/// near zero (1e-8 for the saturated |x| > 1e3; tanh 2e-7, see below).
+#[test]
+fn activations_over_the_f32_range_every_family() {
+    let mut xs: Vec<f32> = vec![0.0, -0.0, 1e-30, -1e-30, 1e-7, -1e-7, 1e30, -1e30];
+    for &m in &[
+        0.5f32, 1.0, 2.0, 10.0, 20.0, 43.0, 44.0, 80.0, 87.0, 88.0, 89.0, 100.0, 200.0,
+    ] {
+        xs.extend([m, -m, m * 1.013, -m * 0.987]);
+    }
+    let mut rng = SplitMix64::new(5);
+    xs.extend((0..200).map(|_| rng.uniform_range(-30.0, 30.0)));
+    xs.push(3.0); // 245 values: a partial last vector for every width
+    let reference = |act: Act, x: f64| -> f64 {
+        match act {
+            Act::Silu => x / (1.0 + (-x).exp()),
+            Act::Sigmoid => 1.0 / (1.0 + (-x).exp()),
+            Act::Tanh => x.tanh(),
+            _ => unreachable!(),
+        }
+    };
+    for f in families() {
+        let k = super::dispatch::kernels(f).expect("available family");
+        for act in [Act::Silu, Act::Sigmoid, Act::Tanh] {
+            let ep = Epilogue {
+                act,
+                ..Default::default()
+            };
+            let mut got = vec![f32::NAN; xs.len()];
+            // SAFETY: both buffers hold xs.len() floats.
+            unsafe { (k.epilogue)(got.as_mut_ptr(), xs.as_ptr(), xs.len(), 0, 0, &ep) };
+            for (&x, &g) in xs.iter().zip(&got) {
+                let want = reference(act, x as f64);
+                let err = (g as f64 - want).abs();
+                // The generic exp clamps its argument to e^88 (not infinity): SiLU of -1e30
+                // comes out as -6e-9, not -0.
+                // tanh as 1 - 2 / (1 + e^2x) cancels near 0: absolute f32 rounding there.
+                let sat = match act {
+                    Act::Tanh => 2e-7,
+                    _ if x.abs() > 1e3 => 1e-8,
+                    _ => 1e-30,
+                };
+                assert!(
+                    err <= 1e-6 * want.abs() || err <= sat,
+                    "{f} {act:?}({x:e}) = {g:e}, want {want:e}"
+                );
+            }
+        }
+    }
+}

@@ -300,7 +300,16 @@ pub(crate) unsafe fn store_tile<S: Simd, const MR: usize, const NV: usize>(
             }
             return;
         }
-        for (r, accr) in acc.iter().enumerate() {
+        // Edge tile: copy the accumulators out first, with constant indices only, so that
+        // `acc` itself is never indexed at run time: otherwise it lives on the stack in
+        // every call (zeroed by a memset call up front, spilled after the K loop).
+        let mut spill = [[S::zero(); NV]; MR];
+        for r in 0..MR {
+            for v in 0..NV {
+                spill[r][v] = acc[r][v];
+            }
+        }
+        for (r, accr) in spill.iter().enumerate() {
             if r >= rows {
                 break;
             }

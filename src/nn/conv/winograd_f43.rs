@@ -302,7 +302,7 @@ impl WinogradF43 {
             let m = &*m;
             let ohw = oh * ow;
             let tr_out = |o: usize, op: &mut [f32]| {
-                with_small_scratch(40 * t + 4 * (tw + 1), |s| {
+                with_small_scratch(40 * t, |s| {
                     output_transform(m, o, oc, t, th, tw, ts, 0, oh, ow, op, ep, s)
                 });
             };
@@ -395,7 +395,7 @@ impl WinogradF43 {
                 let _s = crate::nn::profile::span(|| "  winograd: output transform".into());
                 let m = &*m;
                 let (oy0, oy1) = (4 * ty0, (4 * ty1).min(oh));
-                with_small_scratch(40 * tt + 4 * (tw + 1), |s| {
+                with_small_scratch(40 * tt, |s| {
                     for o in 0..oc {
                         // SAFETY: rows oy0..oy1 of plane o lie inside `out` (asserted);
                         // bands write disjoint rows.
@@ -799,8 +799,7 @@ fn output_transform_body(
     // m is [36][oc][t]; position xi of channel o starts at (xi*oc + o)*t, t = th*ts.
     debug_assert_eq!(t, th * ts);
     let (tmp, rest) = scratch.split_at_mut(24 * t);
-    let (y, rest) = rest.split_at_mut(16 * t);
-    let row = &mut rest[..4 * tw];
+    let y = &mut rest[..16 * t];
     let mrow = |xi: usize| &m[(xi * oc + o) * t..(xi * oc + o + 1) * t];
     // Step 1: tmp[r][j] = sum_i AT[r][i] M[i*6 + j]   (layout [r][j][t]).
     for j in 0..6 {
@@ -844,8 +843,11 @@ fn output_transform_body(
         let (y2, y3) = rest.split_at_mut(t);
         at_pass(d, [y0, y1, y2, y3], t);
     }
-    // Interleave the tiles into output rows (skipping each tile row's spare tile), then the
-    // epilogue row by row.
+    // Interleave the tiles into output rows (skipping each tile row's spare tile) in `tmp`
+    // (free again after step 2: 24t floats, at least the 16t + 3 the rows take), each row
+    // written whole (4 * tw columns, the next row overwriting the overhang), then the
+    // epilogue over all of them in one call: on 20- and 40-column maps a call per row cost
+    // about as much as its SiLU.
     for oy in 0..oh {
         let (ty, r) = (oy >> 2, oy & 3);
         let base = ty * ts;
@@ -853,15 +855,16 @@ fn output_transform_body(
         let y1 = &y[(r * 4 + 1) * t + base..(r * 4 + 1) * t + base + tw];
         let y2 = &y[(r * 4 + 2) * t + base..(r * 4 + 2) * t + base + tw];
         let y3 = &y[(r * 4 + 3) * t + base..(r * 4 + 3) * t + base + tw];
-        for (e, ch) in row[..4 * tw].chunks_exact_mut(4).enumerate() {
+        let dst = &mut tmp[oy * ow..oy * ow + 4 * tw];
+        for (e, ch) in dst.chunks_exact_mut(4).enumerate() {
             ch[0] = y0[e];
             ch[1] = y1[e];
             ch[2] = y2[e];
             ch[3] = y3[e];
         }
-        let j0 = oy * ow;
-        kernels::epilogue_row(&mut op[j0..j0 + ow], &row[..ow], o, (oy0 + oy) * ow, ep);
     }
+    let n = oh * ow;
+    kernels::epilogue_row(&mut op[..n], &tmp[..n], o, oy0 * ow, ep);
 }
 
 #[cfg(test)]

@@ -159,19 +159,31 @@ pub(crate) fn pack_b(
     w: usize,
     dst: &mut [f32],
 ) {
-    let mut j = 0;
-    let mut q = 0;
-    while j < nc {
-        let wp = panel_width(nc - j, nr, w);
-        let cols = (nc - j).min(wp);
-        let panel = &mut dst[q * nr * kc..q * nr * kc + wp * kc];
-        for p in 0..kc {
-            let row = &mut panel[p * wp..(p + 1) * wp];
-            b.row(pc + p, jc + j, &mut row[..cols]);
-            row[cols..].fill(0.0);
+    // Four rows of B at a time across all the block's panels, then the next four: four
+    // forward streams the hardware prefetchers keep up with, where a panel at a time walks
+    // all `kc` rows at once (64 to 256 streams; B is a layer's input fresh from memory).
+    // YOLOv5s's 1x1 64->64 on 160x160 in the network, 2 threads: 2.48-2.69 -> 2.25-2.31 ms
+    // per pass (rows in twos 2.32-2.46, eights 2.27-2.46, sixteens 2.27-2.52); in
+    // isolation 64->32 0.571-0.578 -> 0.531-0.552 ms, K = 256 layers equal within 1-3%.
+    const ROWS: usize = 4;
+    let mut p0 = 0;
+    while p0 < kc {
+        let p1 = kc.min(p0 + ROWS);
+        let mut j = 0;
+        let mut q = 0;
+        while j < nc {
+            let wp = panel_width(nc - j, nr, w);
+            let cols = (nc - j).min(wp);
+            let panel = &mut dst[q * nr * kc..q * nr * kc + wp * kc];
+            for p in p0..p1 {
+                let row = &mut panel[p * wp..(p + 1) * wp];
+                b.row(pc + p, jc + j, &mut row[..cols]);
+                row[cols..].fill(0.0);
+            }
+            j += wp.min(nc - j);
+            q += 1;
         }
-        j += wp.min(nc - j);
-        q += 1;
+        p0 = p1;
     }
 }
 

@@ -162,9 +162,10 @@ pub(crate) fn pack_b(
     // Four rows of B at a time across all the block's panels, then the next four: four
     // forward streams the hardware prefetchers keep up with, where a panel at a time walks
     // all `kc` rows at once (64 to 256 streams; B is a layer's input fresh from memory).
-    // YOLOv5s's 1x1 64->64 on 160x160 in the network, 2 threads: 2.48-2.69 -> 2.25-2.31 ms
-    // per pass (rows in twos 2.32-2.46, eights 2.27-2.46, sixteens 2.27-2.52); in
-    // isolation 64->32 0.571-0.578 -> 0.531-0.552 ms, K = 256 layers equal within 1-3%.
+    // YOLOv5s's 1x1 64->64 on 160x160 in the network (`twinchange --threads 2 bench yolo
+    // --config s --profile`, its row): 2.48-2.69 -> 2.25-2.31 ms per pass (rows in twos
+    // 2.32-2.46, eights 2.27-2.46, sixteens 2.27-2.52); in isolation (`bench conv --case
+    // c3_1x1 --act silu`) 64->32 0.571-0.578 -> 0.531-0.552 ms, K = 256 layers within 1-3%.
     const ROWS: usize = 4;
     let mut p0 = 0;
     while p0 < kc {

@@ -132,8 +132,6 @@ pub struct YoloModel {
     slots: Vec<Vec<f32>>,
     slot_ptrs: Vec<SlotPtr>,
     scratch: Vec<f32>,
-    /// The Detect head's A operand (a level's map, transposed and packed), reused.
-    head_a: Option<crate::nn::kernels::PackedA>,
     /// Its gather tables (cells, channel offsets), reused between passes.
     head_offs: (Vec<usize>, Vec<usize>),
 }
@@ -577,7 +575,6 @@ impl YoloModel {
             slots: Vec::new(),
             slot_ptrs: Vec::new(),
             scratch: Vec::new(),
-            head_a: None,
             head_offs: (Vec::new(), Vec::new()),
         };
         m.place_concats();
@@ -993,7 +990,9 @@ impl YoloModel {
         // touches the slots meanwhile.
         let out_all: &mut [f32] =
             unsafe { std::slice::from_raw_parts_mut(self.slot_ptrs[oslot].0.add(ooff), olen) };
-        let mut out_rest: &mut [f32] = out_all;
+        let out = crate::nn::SendPtr(out_all.as_mut_ptr());
+        let threads = rayon::current_num_threads();
+        let mut base = 0;
         for (l, &v) in self.detect.inputs.iter().enumerate() {
             let (c, ny, nx) = plan.shapes[v];
             let (slot, o) = plan.loc[v].expect("Detect inputs are planned");
@@ -1001,50 +1000,62 @@ impl YoloModel {
             // SAFETY: as above (read-only, disjoint from the output).
             let x: &[f32] =
                 unsafe { std::slice::from_raw_parts(self.slot_ptrs[slot].0.add(o), c * cells) };
-            // A = X^T (cells x c), gathered from the NCHW map once per level (the offset
-            // tables are kept between passes).
+            // A = X^T (cells x c), gathered from the NCHW map block by block: each block of
+            // cells is packed once and multiplied by the three anchors' weights while it is
+            // in cache, then decoded (the offset tables are kept between passes).
             let (rows_off, tap_off) = &mut self.head_offs;
             rows_off.clear();
             rows_off.extend(0..cells);
             tap_off.clear();
             tap_off.extend((0..c).map(|ch| ch * cells));
-            let ga = crate::nn::kernels::GatherA {
-                data: x,
-                row_offs: rows_off,
-                col_offs: tap_off,
-            };
-            let sp = crate::nn::profile::span(|| "  head: pack X^T".to_string());
-            match &mut self.head_a {
-                Some(pa) => pa.repack_gather(&ga),
-                None => self.head_a = Some(crate::nn::kernels::PackedA::from_gather(&ga)),
-            }
-            drop(sp);
-            let pa = self.head_a.as_ref().expect("packed above");
+            let (rows_off, tap_off) = (&*rows_off, &*tap_off);
+            let blocks = (cells * c * 4)
+                .div_ceil(HEAD_BLOCK_BYTES)
+                .max(if threads > 1 { 2 * threads } else { 1 })
+                .min(cells.div_ceil(8))
+                .max(1);
+            let rows = cells.div_ceil(blocks).div_ceil(8) * 8;
+            let blocks = cells.div_ceil(rows);
             let s = plan.strides[l] as f32;
-            for a in 0..na {
-                let (chunk, rest) = std::mem::take(&mut out_rest).split_at_mut(cells * no);
-                out_rest = rest;
-                let ep = crate::nn::Epilogue {
-                    col_bias: Some(&self.detect.bias[l][a * no..(a + 1) * no]),
-                    act: Act::Sigmoid,
-                    ..Default::default()
+            let heads = &self.detect.heads[l];
+            let bias = &self.detect.bias[l];
+            let anchors = &self.detect.anchors[l];
+            let block = |bi: usize| {
+                let (c0, c1) = (bi * rows, ((bi + 1) * rows).min(cells));
+                let ga = crate::nn::kernels::GatherA {
+                    data: x,
+                    row_offs: &rows_off[c0..c1],
+                    col_offs: tap_off,
                 };
-                {
-                    let _g = crate::nn::profile::span(|| "  head: gemm".to_string());
-                    crate::nn::kernels::sgemm_packed_a_b(
-                        pa,
-                        &self.detect.heads[l][a],
-                        chunk,
-                        no,
-                        &ep,
-                    );
-                }
-                let _d = crate::nn::profile::span(|| "  head: xywh".to_string());
-                let aw = self.detect.anchors[l][a][0] * s;
-                let ah = self.detect.anchors[l][a][1] * s;
-                let decode = |(r0, rows): (usize, &mut [f32])| {
-                    for (c, row) in rows.chunks_exact_mut(no).enumerate() {
-                        let cell = r0 * 256 + c;
+                let eps: Vec<crate::nn::Epilogue> = (0..na)
+                    .map(|a| crate::nn::Epilogue {
+                        col_bias: Some(&bias[a * no..(a + 1) * no]),
+                        act: Act::Sigmoid,
+                        ..Default::default()
+                    })
+                    .collect();
+                // SAFETY: anchor a's rows c0..c1 of level l; blocks and anchors write
+                // disjoint row ranges of the output, which lies inside its slot (checked).
+                let chunk = |a: usize| unsafe {
+                    std::slice::from_raw_parts_mut(
+                        out.ptr().add((base + a * cells + c0) * no),
+                        (c1 - c0) * no,
+                    )
+                };
+                let mut products: Vec<crate::nn::kernels::GatherProduct> = (0..na)
+                    .map(|a| crate::nn::kernels::GatherProduct {
+                        b: &heads[a],
+                        c: chunk(a),
+                        ldc: no,
+                        ep: &eps[a],
+                    })
+                    .collect();
+                crate::nn::kernels::sgemm_gather_a_packed_bs_serial(&ga, &mut products);
+                for (a, p) in products.into_iter().enumerate() {
+                    let aw = anchors[a][0] * s;
+                    let ah = anchors[a][1] * s;
+                    for (i, row) in p.c.chunks_exact_mut(no).enumerate() {
+                        let cell = c0 + i;
                         let (y, xg) = (cell / nx, cell % nx);
                         row[0] = (row[0] * 2.0 + (xg as f32 - 0.5)) * s;
                         row[1] = (row[1] * 2.0 + (y as f32 - 0.5)) * s;
@@ -1052,13 +1063,14 @@ impl YoloModel {
                         row[2] = tw * tw * aw;
                         row[3] = th * th * ah;
                     }
-                };
-                if cells > 1024 && rayon::current_num_threads() > 1 {
-                    chunk.par_chunks_mut(256 * no).enumerate().for_each(decode);
-                } else {
-                    chunk.chunks_mut(256 * no).enumerate().for_each(decode);
                 }
+            };
+            if blocks > 1 && threads > 1 {
+                (0..blocks).into_par_iter().for_each(block);
+            } else {
+                (0..blocks).for_each(block);
             }
+            base += na * cells;
         }
         Ok(&self.slots[oslot][ooff..ooff + olen])
     }
@@ -1066,9 +1078,12 @@ impl YoloModel {
     /// Bytes held by activation slots, im2col scratch and the output (for memory reports).
     pub fn activation_bytes(&self) -> usize {
         4 * (self.slots.iter().map(Vec::len).sum::<usize>() + self.scratch.len())
-            + self.head_a.as_ref().map_or(0, |a| a.bytes())
     }
 }
+
+/// Bytes of one block of the Detect head's transposed map (cells x channels): packed once
+/// per block and multiplied by every anchor's weights while it is in L2.
+const HEAD_BLOCK_BYTES: usize = 256 * 1024;
 
 /// The lowest 64-byte aligned float offset where `need` floats overlap none of the `busy`
 /// ranges `[start, end)`.

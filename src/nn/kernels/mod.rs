@@ -308,6 +308,51 @@ pub fn sgemm_gather_a_packed_b(a: &GatherA, b: &PackedB, c: &mut [f32], ldc: usi
     GBUF.set(buf);
 }
 
+/// One product of [`sgemm_gather_a_packed_bs_serial`]: `C = ep(A * b)`, C at `c` with
+/// leading dimension `ldc`.
+pub struct GatherProduct<'a> {
+    pub b: &'a PackedB,
+    pub c: &'a mut [f32],
+    pub ldc: usize,
+    pub ep: &'a Epilogue<'a>,
+}
+
+/// Several products `C_i = ep_i(A * B_i)` of one gathered `A` ([`GatherA`]) on the calling
+/// thread: A is packed once into a per-thread buffer and stays in cache for every `B_i`
+/// (a YOLOv5 Detect head: one block of cells against its three anchors' weights).
+///
+/// # Panics
+/// If an offset pair reaches past `a.data`, a `B_i` disagrees with A's depth or the others'
+/// family, or a C / epilogue is too short (a programming error).
+pub fn sgemm_gather_a_packed_bs_serial(a: &GatherA, products: &mut [GatherProduct]) {
+    let Some(first) = products.first() else {
+        return;
+    };
+    let family = first.b.family;
+    let m = a.row_offs.len();
+    for p in products.iter() {
+        assert_eq!(
+            (a.col_offs.len(), p.b.family),
+            (p.b.k, family),
+            "sgemm_gather_a_packed_bs: A has {} columns, B {} rows (or mixed families)",
+            a.col_offs.len(),
+            p.b.k
+        );
+    }
+    check_gather(a);
+    thread_local! {
+        static GBUF: std::cell::Cell<ABuf> = std::cell::Cell::new(ABuf::default());
+    }
+    let kern = dispatch::kernels(family).expect("PackedB is only built for supported families");
+    let mut buf = GBUF.take();
+    gemm::pack_gather_a(a, kern.mr, &mut buf, false);
+    let apk = &buf.as_slice()[..m.div_ceil(kern.mr) * kern.mr * a.col_offs.len()];
+    for p in products.iter_mut() {
+        packed_a_b(kern, apk, m, p.b, p.c, p.ldc, p.ep, false);
+    }
+    GBUF.set(buf);
+}
+
 fn check_gather(a: &GatherA) {
     if a.row_offs.is_empty() || a.col_offs.is_empty() {
         return;

@@ -579,7 +579,7 @@ fn transposed_a_packed_b_every_family() {
                             // Pre-packed A (the process's family), A panels written by
                             // their producer (rows past m hold values that must be ignored),
                             // and per-call gathering.
-                            match seed % 3 {
+                            match seed % 4 {
                                 0 if f == family() => {
                                     let pa = PackedA::from_gather(&ga);
                                     sgemm_packed_a_b(&pa, &pb, &mut got, ldc, &ep);
@@ -593,6 +593,27 @@ fn transposed_a_packed_b_every_family() {
                                         }
                                     }
                                     sgemm_panels_packed_b_serial(&apk, m, &pb, &mut got, ldc, &ep);
+                                }
+                                2 => {
+                                    // One packing for two products (a Detect head's anchors):
+                                    // the second must equal the first.
+                                    let mut again = vec![PAD; m * ldc];
+                                    let mut products = [
+                                        GatherProduct {
+                                            b: &pb,
+                                            c: &mut got,
+                                            ldc,
+                                            ep: &ep,
+                                        },
+                                        GatherProduct {
+                                            b: &pb,
+                                            c: &mut again,
+                                            ldc,
+                                            ep: &ep,
+                                        },
+                                    ];
+                                    sgemm_gather_a_packed_bs_serial(&ga, &mut products);
+                                    assert_eq!(got, again, "{f}: second product differs");
                                 }
                                 _ => sgemm_gather_a_packed_b(&ga, &pb, &mut got, ldc, &ep),
                             }

@@ -108,6 +108,11 @@ pub const CASES: &[Case] = &[
     ("yolov5s_c3_1x1_64to64", 64, 64, 1, 1, 0, 160, 160),
     ("yolov5s_c3_1x1_256to64", 256, 64, 1, 1, 0, 80, 80),
     ("yolov5s_c3_1x1_512to128", 512, 128, 1, 1, 0, 40, 40),
+    // YOLOv5s's heaviest 1x1 shapes (C3's cv1 and cv2 fused into one product, cv3, the
+    // bottlenecks' cv1): 5, 4 and 3 calls per 640x640 pass.
+    ("yolov5s_c3_1x1_256to256", 256, 256, 1, 1, 0, 40, 40),
+    ("yolov5s_c3_1x1_512to512", 512, 512, 1, 1, 0, 20, 20),
+    ("yolov5s_c3_1x1_128to128", 128, 128, 1, 1, 0, 80, 80),
     ("yolov5n_detect_1x1_64to255", 64, 255, 1, 1, 0, 80, 80),
     ("yolov5n_sppf_1x1_256to128", 256, 128, 1, 1, 0, 20, 20),
 ];

@@ -245,13 +245,22 @@ fn padded_row(plane: &[f32], h: usize, w: usize, yy: usize, g: &ConvGeom, dst: &
 
 /// Scratch floats per band of a banded direct convolution (see [`forward`]).
 const BAND_FLOATS: usize = 96 * 1024;
+/// Scratch floats per band when the layer's packed weights exceed [`BIG_A_BYTES`]: more
+/// output rows per pass over the weights, and a smaller share of halo rows padded twice.
+/// YOLOv5s's 3x3 s2 layers (`twinchange --threads 2 bench conv --case yolov5s_conv3x3s2
+/// --act silu`, interleaved minima): 128->256 on 80x80 3.79-3.88 -> 3.41-3.45 ms, 128->128
+/// 1.96-1.99 -> 1.76 ms, 256->512 on 40x40 3.72-3.73 -> 3.63-3.66; the small-weight
+/// 32->64 and 64->128 unchanged, so they keep the smaller bands (and their RSS).
+const BAND_FLOATS_BIG_A: usize = 192 * 1024;
+/// See [`BAND_FLOATS_BIG_A`].
+const BIG_A_BYTES: usize = 512 * 1024;
 
 /// One image: `x` `[in_c, h, w]` into `out` `[out_c, oh, ow]`, `a` the packed weights.
 ///
 /// Padded layers run in bands of output rows, one band per task: each task pads its band
 /// of `P` (the rows its taps read, halo included) into its own scratch and multiplies it
 /// while it is still in L2, so `P` is never materialised whole (scratch stays at about
-/// [`BAND_FLOATS`] per thread whatever the image size).
+/// [`BAND_FLOATS`] or [`BAND_FLOATS_BIG_A`] per thread whatever the image size).
 #[allow(clippy::too_many_arguments)]
 pub fn forward(
     g: &ConvGeom,
@@ -281,7 +290,12 @@ pub fn forward(
     let full = PhasePlanes::new(g, oh, ow);
     let halo = (g.kh - 1) / g.sh;
     let threads = rayon::current_num_threads();
-    let want = full.len(g).div_ceil(BAND_FLOATS).max(2 * threads);
+    let band_floats = if a.bytes() > BIG_A_BYTES {
+        BAND_FLOATS_BIG_A
+    } else {
+        BAND_FLOATS
+    };
+    let want = full.len(g).div_ceil(band_floats).max(2 * threads);
     let bands = want.div_ceil(threads).saturating_mul(threads).clamp(1, oh);
     let ohw = oh * ow;
     // Output rows that fill less than 3/4 of their vectors (20 columns in two 16-lane

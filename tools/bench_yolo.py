@@ -9,7 +9,9 @@ Rows (input sizes h x w 640x640 and 640x480):
   from the v6+ yaml (depth 0.33, width 0.50): ours with `bench yolo --config s` (seed 0), torch
   and onnxruntime with the same SplitMix64 stream (tools/goldens_yolo.random_state, seed 0).
 ONNX is exported from the same (fused) torch model per input size; onnxruntime runs with
-intra_op_num_threads = threads, inter_op 1, all graph optimisations.
+intra_op_num_threads = threads, inter_op 1, all graph optimisations. The engines take turns
+per case over ROUNDS rounds; each figure is the median of that engine's round medians, and the
+note lists the per-round ours/onnxruntime ratios.
 """
 import os
 import sys
@@ -18,6 +20,8 @@ import tempfile
 HERE = os.path.dirname(os.path.abspath(__file__))
 DATA = os.path.join(HERE, "..", "..", "shared", "data")
 SIZES = [(640, 640), (640, 480)]
+# Rounds of (ours, torch, onnxruntime) per case; `--quick`: one.
+ROUNDS = 3
 
 
 def _torch_models():
@@ -42,31 +46,26 @@ def run(ctx, threads):
     import export_yolov5
 
     tmp = tempfile.mkdtemp(prefix="twinchange-bench-yolo-")
-    sz_args = []
-    for h, w in SIZES:
-        sz_args += ["--imgsz", f"{h}x{w}"]
-    ours = {}
+    src = {}
     pt = os.path.join(DATA, "weights", "yolov5n.pt")
     if os.path.exists(pt):
         st = os.path.join(tmp, "yolov5n.safetensors")
         ck = export_yolov5.load_checkpoint(pt)
         tensors, meta = export_yolov5.extract(ck, "yolov5n.pt")
         export_yolov5.save_safetensors(st, tensors, meta)
-        ours.update(ctx.ours(["yolo", "--weights", st, *sz_args], threads))
-    ours.update(ctx.ours(["yolo", "--config", "s", *sz_args], threads))
+        src["yolov5n"] = ["--weights", st]
+    src["yolov5s"] = ["--config", "s"]
     # The memory target (yolov5s at 640): our default policy and --low-memory (one packed
     # weight copy, no Winograd), each in its own process so peak RSS is its own.
     lowmem = ctx.ours(["yolo", "--config", "s", "--imgsz", "640x640", "--low-memory"], threads)
     fast = ctx.ours(["yolo", "--config", "s", "--imgsz", "640x640"], threads)
 
     models = _torch_models()
-    rows = []
+    cases = []
     for name, model in models.items():
         for h, w in SIZES:
             case = f"{name}_{h}x{w}"
             x = torch.rand(1, 3, h, w)
-            with torch.no_grad():
-                t_torch = ctx.median_ms(lambda: model(x))
             onnx_path = os.path.join(tmp, f"{case}.onnx")
             with torch.no_grad():
                 torch.onnx.export(model, (x,), onnx_path, opset_version=17, dynamo=False,
@@ -76,18 +75,36 @@ def run(ctx, threads):
             so.inter_op_num_threads = 1
             so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
             sess = ort.InferenceSession(onnx_path, so, providers=["CPUExecutionProvider"])
+            cases.append((name, h, w, case, model, x, sess))
+    # The three engines take turns on each case, ROUNDS times over (this machine's speed
+    # drifts by 20-40% over tens of seconds: one block per engine would compare different
+    # minutes). Each engine's figure is the median of its per-round medians.
+    rounds = 1 if ctx.quick else ROUNDS
+    times = {c[3]: {"ours": [], "torch": [], "onnxruntime": []} for c in cases}
+    min_s = "0.5" if ctx.quick else "1"
+    for _ in range(rounds):
+        for name, h, w, case, model, x, sess in cases:
+            args = ["yolo", *src[name], "--imgsz", f"{h}x{w}", "--min-seconds", min_s]
+            r = ctx.ours(args, threads).get(case)
+            times[case]["ours"].append(r["median_ms"] if r else float("nan"))
+            with torch.no_grad():
+                times[case]["torch"].append(ctx.median_ms(lambda: model(x)))
             xn = x.numpy()
-            t_ort = ctx.median_ms(lambda: sess.run(["output0"], {"images": xn}))
-            r = ours.get(case)
-            row = {"case": case, "ours": r["median_ms"] if r else float("nan"), "torch": t_torch,
-                   "onnxruntime": t_ort}
-            if name == "yolov5s":
-                row["note"] = "random weights (no checkpoint)"
-                if (h, w) == (640, 640):
-                    f = fast.get(case, {})
-                    lm = lowmem.get(case, {})
-                    if f.get("peak_rss_mb") and lm.get("peak_rss_mb"):
-                        row["note"] += (f"; peak RSS {f['peak_rss_mb']:.1f} MB, with --low-memory "
-                                        f"{lm['median_ms']:.1f} ms and {lm['peak_rss_mb']:.1f} MB")
-            rows.append(row)
+            times[case]["onnxruntime"].append(
+                ctx.median_ms(lambda: sess.run(["output0"], {"images": xn})))
+    rows = []
+    for name, h, w, case, model, x, sess in cases:
+        t = times[case]
+        row = {"case": case, **{k: float(np.median(v)) for k, v in t.items()}}
+        per = "/".join(f"{a / b:.2f}" for a, b in zip(t["ours"], t["onnxruntime"]))
+        row["note"] = f"ours/onnxruntime per round {per}"
+        if name == "yolov5s":
+            row["note"] += "; random weights (no checkpoint)"
+            if (h, w) == (640, 640):
+                f = fast.get(case, {})
+                lm = lowmem.get(case, {})
+                if f.get("peak_rss_mb") and lm.get("peak_rss_mb"):
+                    row["note"] += (f"; peak RSS {f['peak_rss_mb']:.1f} MB, with --low-memory "
+                                    f"{lm['median_ms']:.1f} ms and {lm['peak_rss_mb']:.1f} MB")
+        rows.append(row)
     return rows

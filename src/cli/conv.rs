@@ -28,6 +28,11 @@ pub struct BenchConvArgs {
     /// Minimum seconds of timed runs per case.
     #[arg(long, default_value_t = 1.0)]
     pub min_seconds: f64,
+    /// Cycle the timed runs through this many input/output pairs (at least 2), so that each
+    /// run starts with its data out of cache, as a layer does inside a network (default: one
+    /// pair, warm from the previous run).
+    #[arg(long)]
+    pub rotate: Option<usize>,
     /// List the cases and exit.
     #[arg(long)]
     pub list: bool,
@@ -121,6 +126,11 @@ pub fn bench_conv(args: BenchConvArgs, threads: usize) -> Result<()> {
     if args.batch == 0 {
         return Err(Error::invalid("--batch must be at least 1"));
     }
+    if args.rotate.is_some_and(|r| r < 2) {
+        return Err(Error::invalid(
+            "--rotate needs at least 2 input/output pairs (without it, one warm pair)",
+        ));
+    }
     let algo = args.algo.as_deref().map(ConvAlgo::parse).transpose()?;
     let act = match args.act.as_str() {
         "relu" => Act::Relu,
@@ -179,6 +189,11 @@ pub fn bench_conv(args: BenchConvArgs, threads: usize) -> Result<()> {
         let n = args.batch;
         let x = Tensor::from_vec(&[n, ci, h, w], rng.fill(n * ci * h * w, -1.0, 1.0))?;
         let mut out = Tensor::new();
+        // Extra (input, output) pairs for --rotate; the first pair is `x` / `out`.
+        let pairs = args.rotate.unwrap_or(1).max(1);
+        let xs: Vec<Tensor> = (1..pairs).map(|_| x.clone()).collect();
+        let mut outs: Vec<Tensor> = (1..pairs).map(|_| Tensor::new()).collect();
+        let mut turn = 0usize;
         let flops = g.flops(h, w) * n as f64;
         let mut err = None;
         let case = if n == 1 {
@@ -189,7 +204,12 @@ pub fn bench_conv(args: BenchConvArgs, threads: usize) -> Result<()> {
         // Inside a hot section, as the models run their layers (see `runtime::hot`).
         let r = twinchange::runtime::hot(|| {
             measure(&case, threads, flops, 2, 5, args.min_seconds, || {
-                if let Err(e) = conv.forward(&x, &mut out, act) {
+                turn = (turn + 1) % pairs;
+                let r = match turn {
+                    0 => conv.forward(&x, &mut out, act),
+                    t => conv.forward(&xs[t - 1], &mut outs[t - 1], act),
+                };
+                if let Err(e) = r {
                     err = Some(e);
                 }
             })

@@ -39,6 +39,10 @@ class Ctx:
         return res
 
     def median_ms(self, fn, warmup=3, iters=None, min_seconds=None):
+        return self.stats_ms(fn, warmup, iters, min_seconds)[0]
+
+    def stats_ms(self, fn, warmup=3, iters=None, min_seconds=None):
+        """(median, minimum) of the timed runs of `fn`, in ms."""
         iters = iters or (5 if self.quick else 20)
         min_seconds = min_seconds if min_seconds is not None else (0.2 if self.quick else 1.0)
         for _ in range(warmup):
@@ -50,7 +54,7 @@ class Ctx:
             ts.append((time.perf_counter() - t) * 1e3)
         ts.sort()
         n = len(ts)
-        return ts[n // 2] if n % 2 else 0.5 * (ts[n // 2 - 1] + ts[n // 2])
+        return (ts[n // 2] if n % 2 else 0.5 * (ts[n // 2 - 1] + ts[n // 2])), ts[0]
 
 
 def set_threads(threads):

@@ -11,7 +11,8 @@ Rows (input sizes h x w 640x640 and 640x480):
 ONNX is exported from the same (fused) torch model per input size; onnxruntime runs with
 intra_op_num_threads = threads, inter_op 1, all graph optimisations. The engines take turns
 per case over ROUNDS rounds; each figure is the median of that engine's round medians, and the
-note lists the per-round ours/onnxruntime ratios.
+note lists the per-round ours/onnxruntime ratios and the ratios of the engines' fastest runs
+(on a shared machine whose noise only ever slows a run down, the steadiest comparison).
 """
 import os
 import sys
@@ -81,23 +82,31 @@ def run(ctx, threads):
     # minutes). Each engine's figure is the median of its per-round medians.
     rounds = 1 if ctx.quick else ROUNDS
     times = {c[3]: {"ours": [], "torch": [], "onnxruntime": []} for c in cases}
+    mins = {c[3]: {"ours": [], "torch": [], "onnxruntime": []} for c in cases}
     min_s = "0.5" if ctx.quick else "1"
     for _ in range(rounds):
         for name, h, w, case, model, x, sess in cases:
             args = ["yolo", *src[name], "--imgsz", f"{h}x{w}", "--min-seconds", min_s]
             r = ctx.ours(args, threads).get(case)
             times[case]["ours"].append(r["median_ms"] if r else float("nan"))
+            mins[case]["ours"].append(r["min_ms"] if r else float("nan"))
             with torch.no_grad():
-                times[case]["torch"].append(ctx.median_ms(lambda: model(x)))
+                med, lo = ctx.stats_ms(lambda: model(x))
+            times[case]["torch"].append(med)
+            mins[case]["torch"].append(lo)
             xn = x.numpy()
-            times[case]["onnxruntime"].append(
-                ctx.median_ms(lambda: sess.run(["output0"], {"images": xn})))
+            med, lo = ctx.stats_ms(lambda: sess.run(["output0"], {"images": xn}))
+            times[case]["onnxruntime"].append(med)
+            mins[case]["onnxruntime"].append(lo)
     rows = []
     for name, h, w, case, model, x, sess in cases:
         t = times[case]
         row = {"case": case, **{k: float(np.median(v)) for k, v in t.items()}}
         per = "/".join(f"{a / b:.2f}" for a, b in zip(t["ours"], t["onnxruntime"]))
-        row["note"] = f"ours/onnxruntime per round {per}"
+        lo = {k: min(v) for k, v in mins[case].items()}
+        row["note"] = (f"ours/onnxruntime per round {per}; of the minima "
+                       f"{lo['ours'] / lo['onnxruntime']:.2f}x onnxruntime, "
+                       f"{lo['ours'] / lo['torch']:.2f}x torch")
         if name == "yolov5s":
             row["note"] += "; random weights (no checkpoint)"
             if (h, w) == (640, 640):

@@ -364,7 +364,11 @@ fn random_garbage_never_panics() {
         for _ in 0..n / 4 {
             let t = tokens[(rng.next_u64() % tokens.len() as u64) as usize];
             text.push_str(t);
-            text.push(if rng.next_u64() % 4 == 0 { '\n' } else { ' ' });
+            text.push(if rng.next_u64().is_multiple_of(4) {
+                '\n'
+            } else {
+                ' '
+            });
         }
         let p = write(&dir, "soup.obj", text.as_bytes());
         if let Ok(m) = load(&p) {

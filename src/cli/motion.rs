@@ -407,11 +407,11 @@ pub fn motion(args: MotionArgs) -> Result<()> {
         Ok(())
     })();
     // Close an open motion at the last frame, even after an input error: its final state is kept.
-    if let (Some(d), Some(frame)) = (det.as_mut(), last.as_ref()) {
-        if let Some(ev) = d.finish() {
-            events += 1;
-            emit(&ev, frame, d, &mut kept)?;
-        }
+    if let (Some(d), Some(frame)) = (det.as_mut(), last.as_ref())
+        && let Some(ev) = d.finish()
+    {
+        events += 1;
+        emit(&ev, frame, d, &mut kept)?;
     }
     let (kept_bytes, kept_frames) = kept;
     if progress && tty && frames >= 50 {

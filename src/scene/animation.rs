@@ -283,13 +283,13 @@ impl Animation {
             let mut keys: Vec<Keyframe> = Vec::with_capacity(o.keyframes.len());
             for (k, kd) in o.keyframes.iter().enumerate() {
                 let kw = format!("{what} keyframe {k}");
-                if let Some(prev) = keys.last() {
-                    if kd.frame <= prev.frame {
-                        return Err(Error::invalid(format!(
-                            "{kw}: frames must increase strictly ({} after {})",
-                            kd.frame, prev.frame
-                        )));
-                    }
+                if let Some(prev) = keys.last()
+                    && kd.frame <= prev.frame
+                {
+                    return Err(Error::invalid(format!(
+                        "{kw}: frames must increase strictly ({} after {})",
+                        kd.frame, prev.frame
+                    )));
                 }
                 let prev = keys.last().copied();
                 let rotation = if kd.quaternion.is_none() && kd.rotation.is_none() {

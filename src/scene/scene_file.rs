@@ -261,12 +261,12 @@ impl SettingsDesc {
                     if !l.energy.is_finite() || l.energy < 0.0 {
                         return Err(Error::invalid(format!("light {i}: energy must be >= 0")));
                     }
-                    if let Some(d) = l.falloff_distance {
-                        if !(d > 0.0 && d.is_finite()) {
-                            return Err(Error::invalid(format!(
-                                "light {i}: falloff_distance must be positive"
-                            )));
-                        }
+                    if let Some(d) = l.falloff_distance
+                        && !(d > 0.0 && d.is_finite())
+                    {
+                        return Err(Error::invalid(format!(
+                            "light {i}: falloff_distance must be positive"
+                        )));
                     }
                     Ok(Light {
                         position: finite3(&format!("light {i} position"), l.position)?,

@@ -92,26 +92,6 @@ pub fn draw_box(img: &mut RgbImage, xyxy: [f32; 4], label: &str, color: [u8; 3])
 const GLYPH_W: usize = 6;
 const GLYPH_H: usize = 11;
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn draws_inside_bounds_even_when_box_leaves_the_image() {
-        let mut img = RgbImage::new(40, 30, vec![0; 40 * 30 * 3]).unwrap();
-        draw_box(
-            &mut img,
-            [-10.0, 5.0, 100.0, 29.0],
-            "person 0.88",
-            class_color(0),
-        );
-        draw_box(&mut img, [5.0, 5.0, 20.0, 20.0], "", class_color(1));
-        assert!(img.data.iter().any(|&v| v != 0));
-        let (w, h) = text_size("ab", 2);
-        assert_eq!((w, h), (24, 22));
-    }
-}
-
 /// 6x11 glyphs for ASCII 32..=126, one u8 per row, bit x = column x.
 const GLYPHS: [[u8; 11]; 95] = [
     [0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0],
@@ -210,3 +190,23 @@ const GLYPHS: [[u8; 11]; 95] = [
     [0, 0, 3, 6, 6, 12, 6, 6, 6, 3, 0],
     [0, 0, 0, 0, 22, 13, 0, 0, 0, 0, 0],
 ];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn draws_inside_bounds_even_when_box_leaves_the_image() {
+        let mut img = RgbImage::new(40, 30, vec![0; 40 * 30 * 3]).unwrap();
+        draw_box(
+            &mut img,
+            [-10.0, 5.0, 100.0, 29.0],
+            "person 0.88",
+            class_color(0),
+        );
+        draw_box(&mut img, [5.0, 5.0, 20.0, 20.0], "", class_color(1));
+        assert!(img.data.iter().any(|&v| v != 0));
+        let (w, h) = text_size("ab", 2);
+        assert_eq!((w, h), (24, 22));
+    }
+}

@@ -534,10 +534,8 @@ pub fn decode(data: &[u8]) -> Result<Option<(usize, usize, Vec<u8>)>, String> {
                 }
             }
             0xDD => restart = be16(seg, 0)?,
-            0xEE => {
-                if seg.len() >= 12 && seg.starts_with(b"Adobe") {
-                    adobe_transform = Some(seg[11]);
-                }
+            0xEE if seg.len() >= 12 && seg.starts_with(b"Adobe") => {
+                adobe_transform = Some(seg[11]);
             }
             0xDA => {
                 if comps.is_empty() {

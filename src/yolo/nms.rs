@@ -66,10 +66,10 @@ pub fn non_max_suppression(pred: &[f32], no: usize, opt: &NmsOptions) -> Vec<Raw
             if !(bs > opt.conf) {
                 return None;
             }
-            if let Some(cl) = &opt.classes {
-                if !cl.contains(&best) {
-                    return None;
-                }
+            if let Some(cl) = &opt.classes
+                && !cl.contains(&best)
+            {
+                return None;
             }
             let (x, y, w, h) = (r[0], r[1], r[2], r[3]);
             Some(RawDet {

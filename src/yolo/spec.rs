@@ -233,13 +233,13 @@ impl ModelSpec {
                 ));
             }
         }
-        if let Some(v) = meta.get("format_version") {
-            if v != "1" {
-                return Err(bad(
-                    label,
-                    format!("metadata format_version {v} is not supported (this build reads 1)"),
-                ));
-            }
+        if let Some(v) = meta.get("format_version")
+            && v != "1"
+        {
+            return Err(bad(
+                label,
+                format!("metadata format_version {v} is not supported (this build reads 1)"),
+            ));
         }
         let yaml_s = meta
             .get("yaml")

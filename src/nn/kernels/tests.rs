@@ -167,7 +167,7 @@ fn check(family: Family, path: Path, m: usize, n: usize, k: usize, e: EpCase, se
                 // Exactly the panels, no slack: nothing past them may be read.
                 let (mr, _) = family.tile();
                 let panels = &pa.data()[..m.div_ceil(mr) * mr * k];
-                if seed % 2 == 0 {
+                if seed.is_multiple_of(2) {
                     sgemm_panels_rows(family, panels, m, k, &rb, &mut got, ldc, &ep);
                 } else {
                     // SAFETY: `got` holds the m x n product at ldc and is borrowed mutably.

@@ -3,9 +3,10 @@
 //! Each 4x4 output tile comes from a 6x6 input tile: `Y = A^T [ (G g G^T) .* (B^T d B) ] A`.
 //! The 36 element-wise products over all channels become 36 independent GEMMs
 //! `M[xi] (out_c x T) = U[xi] (out_c x in_c) * V[xi] (in_c x T)`, T = tiles per image, 4x fewer
-//! multiply-adds than direct convolution. `U` is transformed and packed once (first use); the input
-//! transform writes `V` channel by channel (layout `[c][xi][T]`, so each GEMM reads its B with
-//! leading dimension `36*T`), the output transform fuses bias, activation and residual.
+//! multiply-adds than direct convolution. `U` is made from the packed 3x3 weights per call (see
+//! [`WinogradF43`]); the input transform writes `V` channel by channel into a position-major
+//! layout (`[xi][c][T]`, rows padded to whole cache lines, so each GEMM reads its B as one
+//! contiguous block: [`v_row_len`]), the output transform fuses bias, activation and residual.
 //! Transforms run vectorised across the tiles of one tile row; channels run in parallel.
 //!
 //! Points 0, +-1, +-2 (and infinity): f32 error stays around 1e-6 relative for the layer sizes
@@ -114,12 +115,23 @@ impl WinogradF43 {
     }
 
     /// The 36 products `M[xi] = U[xi] V[xi]` (`M[xi]` is `out_c x t` at `xi * out_c * t`;
-    /// channel `c` of `V[xi]` at `offs[c] + xi * t`), over the threads if `parallel`.
-    fn gemms(&self, uf: UForm, v: &[f32], t: usize, offs: &[usize], m: &mut [f32], parallel: bool) {
+    /// `V[xi]` is `in_c` rows of `t` at `xi * in_c * tp`, row `c` at `offs[c] = c * tp`:
+    /// see [`v_row_len`]), over the threads if `parallel`.
+    #[allow(clippy::too_many_arguments)]
+    fn gemms(
+        &self,
+        uf: UForm,
+        v: &[f32],
+        t: usize,
+        tp: usize,
+        offs: &[usize],
+        m: &mut [f32],
+        parallel: bool,
+    ) {
         let (ic, oc) = (self.in_c, self.out_c);
         let none = Epilogue::default();
         let b_at = |xi: usize| kernels::RowsB {
-            data: &v[xi * t..],
+            data: &v[xi * ic * tp..],
             offs,
             rows: 1,
             cols: t,
@@ -270,32 +282,33 @@ impl WinogradF43 {
         if bands > 1 {
             return self.forward_bands(g, uf, x, h, w, oh, ow, ts, bands, out, ep);
         }
-        with_scratch(ic * 36 * t + 36 * oc * t, |buf| {
-            let (v, m) = buf.split_at_mut(ic * 36 * t);
+        let tp = v_row_len(t);
+        with_scratch(ic * 36 * tp + 36 * oc * t, |buf| {
+            let (v, m) = buf.split_at_mut(ic * 36 * tp);
             // Input transform, one channel per task.
             let span = crate::nn::profile::span(|| "  winograd: input transform".into());
-            let tr_in = |c: usize, vc: &mut [f32]| {
+            let vp = crate::nn::SendPtr(v.as_mut_ptr());
+            let tr_in = |c: usize| {
                 let plane = &x[c * h * w..(c + 1) * h * w];
                 let len = input_scratch_len(th, tw);
+                // SAFETY: channel c's 36 rows of `v` (`V` position-major, see
+                // `v_row_len`), written by this task only.
+                let rows = unsafe { VRows::of_channel(vp, c, ic, t, tp) };
                 with_small_scratch(len, |s| {
-                    input_transform(plane, h, w, g.ph, g.pw, 0, th, tw, ts, vc, s)
+                    input_transform(plane, h, w, g.ph, g.pw, 0, th, tw, ts, rows, s)
                 });
             };
             if rayon::current_num_threads() > 1 && ic > 1 {
-                v.par_chunks_mut(36 * t)
-                    .enumerate()
-                    .for_each(|(c, vc)| tr_in(c, vc));
+                (0..ic).into_par_iter().for_each(tr_in);
             } else {
-                v.chunks_mut(36 * t)
-                    .enumerate()
-                    .for_each(|(c, vc)| tr_in(c, vc));
+                (0..ic).for_each(tr_in);
             }
             drop(span);
             // 36 GEMMs.
             let span = crate::nn::profile::span(|| "  winograd: 36 gemms".into());
-            // B = V[xi] (`[c][T]` at leading dimension 36T) is read in place: no packing.
-            let offs: Vec<usize> = (0..ic).map(|c| c * 36 * t).collect();
-            self.gemms(uf, v, t, &offs, m, true);
+            // B = V[xi] (`[c][T]`, rows `tp` apart) is read in place: no packing.
+            let offs: Vec<usize> = (0..ic).map(|c| c * tp).collect();
+            self.gemms(uf, v, t, tp, &offs, m, true);
             drop(span);
             // Output transform with the fused epilogue, one output channel per task.
             let _span = crate::nn::profile::span(|| "  winograd: output transform".into());
@@ -363,23 +376,28 @@ impl WinogradF43 {
         let ohw = oh * ow;
         assert!(out.len() >= oc * ohw && x.len() >= ic * h * w);
         let dst = crate::nn::SendPtr(out.as_mut_ptr());
-        // B row offsets (channel c of V at c * 36 * tt) for the two band heights, made once.
+        // B row offsets (channel c of V[xi] at c * tp) for the two band heights, made once.
         let short = th / bands;
-        let offs_of = |rows: usize| -> Vec<usize> { (0..ic).map(|c| c * 36 * rows * ts).collect() };
+        let offs_of =
+            |rows: usize| -> Vec<usize> { (0..ic).map(|c| c * v_row_len(rows * ts)).collect() };
         let (offs_short, offs_long) = (offs_of(short), offs_of(short + 1));
         let band = |b: usize| {
             let (ty0, ty1) = (th * b / bands, th * (b + 1) / bands);
             let rows = ty1 - ty0;
             let tt = rows * ts;
-            with_scratch(36 * (ic + oc) * tt, |buf| {
-                let (v, m) = buf.split_at_mut(ic * 36 * tt);
+            let tp = v_row_len(tt);
+            with_scratch(36 * ic * tp + 36 * oc * tt, |buf| {
+                let (v, m) = buf.split_at_mut(ic * 36 * tp);
                 {
                     let _s = crate::nn::profile::span(|| "  winograd: input transform".into());
                     let len = input_scratch_len(rows, tw);
+                    let vp = crate::nn::SendPtr(v.as_mut_ptr());
                     with_small_scratch(len, |s| {
-                        for (c, vc) in v.chunks_exact_mut(36 * tt).enumerate() {
+                        for c in 0..ic {
                             let plane = &x[c * h * w..(c + 1) * h * w];
-                            input_transform(plane, h, w, g.ph, g.pw, ty0, rows, tw, ts, vc, s);
+                            // SAFETY: channel c's rows of this band's `v`, this task's own.
+                            let vr = unsafe { VRows::of_channel(vp, c, ic, tt, tp) };
+                            input_transform(plane, h, w, g.ph, g.pw, ty0, rows, tw, ts, vr, s);
                         }
                     });
                 }
@@ -390,7 +408,7 @@ impl WinogradF43 {
                     } else {
                         &offs_long
                     };
-                    self.gemms(uf, v, tt, offs, m, false);
+                    self.gemms(uf, v, tt, tp, offs, m, false);
                 }
                 let _s = crate::nn::profile::span(|| "  winograd: output transform".into());
                 let m = &*m;
@@ -568,8 +586,64 @@ super::multiversion! {
     /// copying short runs. With `ts == tw` the spare tiles are dropped while copying out.
     fn input_transform => input_transform_body(
         plane: &[f32], h: usize, w: usize, ph: usize, pw: usize, ty0: usize, th: usize, tw: usize,
-        ts: usize, vc: &mut [f32], scratch: &mut [f32],
+        ts: usize, vc: VRows, scratch: &mut [f32],
     )
+}
+
+/// Floats per row of `V` (one channel of one position, `t` tiles): `t` rounded up to whole
+/// 64-byte lines. `V` is position-major (`V[xi][c][..t]` at `(xi * in_c + c) * tp`), so each
+/// GEMM's B operand is one contiguous block whose rows start on a line: the products read it
+/// as a sequential stream. Channel-major (`[c][xi][t]`, rows `36 t` apart) made the B rows of
+/// small maps (20x20: `t` = 30) straddle cache lines in an L1-sized scatter. Measured
+/// (`twinchange --threads 2 bench conv --case bottleneck_3x3 --act silu --rotate 4`, minima of
+/// six interleaved rounds): YOLOv5s 256->256 on 20x20 1.23-1.27 -> 1.00-1.04 ms, 128->128 on
+/// 40x40 0.89-0.93 -> 0.76-0.80, 64->64 on 80x80 1.00-1.05 -> 0.95-0.98; YOLOv5n 128->128 on
+/// 20x20 0.30-0.31 -> 0.27-0.28; ResNet-18 128->128 on 28x28 0.52 -> 0.46.
+fn v_row_len(t: usize) -> usize {
+    t.div_ceil(16) * 16
+}
+
+/// One channel's 36 rows of `V` (position-major, see [`v_row_len`]): row `xi` at
+/// `base + xi * rs`, `t` floats each.
+#[derive(Clone, Copy)]
+struct VRows {
+    base: crate::nn::SendPtr,
+    rs: usize,
+    t: usize,
+}
+
+impl VRows {
+    /// Channel `c` of `in_c` in a buffer of `36 * in_c * tp` floats at `v`.
+    ///
+    /// # Safety
+    /// `v` must hold `36 * in_c * tp` floats, `c < in_c`, `t <= tp`, and nothing else may
+    /// access channel `c`'s rows while the result is in use.
+    unsafe fn of_channel(
+        v: crate::nn::SendPtr,
+        c: usize,
+        in_c: usize,
+        t: usize,
+        tp: usize,
+    ) -> VRows {
+        debug_assert!(c < in_c && t <= tp);
+        // SAFETY: c * tp < in_c * tp <= the buffer (caller).
+        VRows {
+            base: crate::nn::SendPtr(unsafe { v.ptr().add(c * tp) }),
+            rs: in_c * tp,
+            t,
+        }
+    }
+
+    /// Row `xi` (`t` floats).
+    ///
+    /// # Safety
+    /// `xi < 36`, and no other live reference to that row (each row is handed out once).
+    #[allow(clippy::mut_from_ref)]
+    unsafe fn row(&self, xi: usize) -> &mut [f32] {
+        debug_assert!(xi < 36);
+        // SAFETY: inside the buffer and exclusive (`of_channel`'s and this contract).
+        unsafe { std::slice::from_raw_parts_mut(self.base.ptr().add(xi * self.rs), self.t) }
+    }
 }
 
 /// `B^T` applied to 6 input streams, written to 6 output streams, over `n` lanes.
@@ -637,7 +711,7 @@ fn input_transform_body(
     th: usize,
     tw: usize,
     ts: usize,
-    vc: &mut [f32],
+    vc: VRows,
     scratch: &mut [f32],
 ) {
     let q = tw + 1;
@@ -709,13 +783,16 @@ fn input_transform_body(
         let pi = &pp[i * 4 * ps..(i + 1) * 4 * ps];
         let p = |k: usize| &pi[(k & 3) * ps + (k >> 2)..(k & 3) * ps + (k >> 2) + t];
         let d = [p(0), p(1), p(2), p(3), p(4), p(5)];
+        assert_eq!(vc.t, th * ts, "input_transform: V rows of {} floats", vc.t);
         if ts == q {
-            bt_pass(d, six_mut(&mut vc[i * 6 * t..(i + 1) * 6 * t], t), t);
+            // SAFETY: six distinct rows of this channel (`VRows::row`).
+            let o = unsafe { [0, 1, 2, 3, 4, 5].map(|j| vc.row(i * 6 + j)) };
+            bt_pass(d, o, t);
         } else {
             bt_pass(d, six_mut(vt, t), t);
-            let tc = th * ts;
             for j in 0..6 {
-                let dst = &mut vc[(i * 6 + j) * tc..(i * 6 + j + 1) * tc];
+                // SAFETY: as above, one row at a time.
+                let dst = unsafe { vc.row(i * 6 + j) };
                 for ty in 0..th {
                     let src = &vt[j * t + ty * q..j * t + ty * q + tw];
                     super::copy_short(&mut dst[ty * tw..(ty + 1) * tw], src);

@@ -260,7 +260,7 @@ const BIG_A_BYTES: usize = 512 * 1024;
 /// Padded layers run in bands of output rows, one band per task: each task pads its band
 /// of `P` (the rows its taps read, halo included) into its own scratch and multiplies it
 /// while it is still in L2, so `P` is never materialised whole (scratch stays at about
-/// [`BAND_FLOATS`] or [`BAND_FLOATS_BIG_A`] per thread whatever the image size).
+/// `BAND_FLOATS` or `BAND_FLOATS_BIG_A` per thread whatever the image size).
 #[allow(clippy::too_many_arguments)]
 pub fn forward(
     g: &ConvGeom,

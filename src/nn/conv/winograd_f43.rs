@@ -6,7 +6,7 @@
 //! multiply-adds than direct convolution. `U` is made from the packed 3x3 weights per call (see
 //! [`WinogradF43`]); the input transform writes `V` channel by channel into a position-major
 //! layout (`[xi][c][T]`, rows padded to whole cache lines, so each GEMM reads its B as one
-//! contiguous block: [`v_row_len`]), the output transform fuses bias, activation and residual.
+//! contiguous block: `v_row_len`), the output transform fuses bias, activation and residual.
 //! Transforms run vectorised across the tiles of one tile row; channels run in parallel.
 //!
 //! Points 0, +-1, +-2 (and infinity): f32 error stays around 1e-6 relative for the layer sizes

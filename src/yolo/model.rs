@@ -997,6 +997,9 @@ impl YoloModel {
             let (c, ny, nx) = plan.shapes[v];
             let (slot, o) = plan.loc[v].expect("Detect inputs are planned");
             let cells = ny * nx;
+            if cells == 0 {
+                continue;
+            }
             // SAFETY: as above (read-only, disjoint from the output).
             let x: &[f32] =
                 unsafe { std::slice::from_raw_parts(self.slot_ptrs[slot].0.add(o), c * cells) };

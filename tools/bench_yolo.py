@@ -56,10 +56,10 @@ def run(ctx, threads):
         export_yolov5.save_safetensors(st, tensors, meta)
         src["yolov5n"] = ["--weights", st]
     src["yolov5s"] = ["--config", "s"]
-    # The memory target (yolov5s at 640): our default policy and --low-memory (one packed
-    # weight copy, no Winograd), each in its own process so peak RSS is its own.
+    # The memory target (yolov5s at 640): --low-memory (one packed weight copy, no Winograd)
+    # in a process of its own; the default policy's peak RSS comes from the timed rounds
+    # below (each case runs in its own process).
     lowmem = ctx.ours(["yolo", "--config", "s", "--imgsz", "640x640", "--low-memory"], threads)
-    fast = ctx.ours(["yolo", "--config", "s", "--imgsz", "640x640"], threads)
 
     models = _torch_models()
     cases = []
@@ -81,39 +81,37 @@ def run(ctx, threads):
     # drifts by 20-40% over tens of seconds: one block per engine would compare different
     # minutes). Each engine's figure is the median of its per-round medians.
     rounds = 1 if ctx.quick else ROUNDS
+    # (median, fastest) per round, per case and engine; our peak RSS per case.
     times = {c[3]: {"ours": [], "torch": [], "onnxruntime": []} for c in cases}
-    mins = {c[3]: {"ours": [], "torch": [], "onnxruntime": []} for c in cases}
+    rss = {}
     min_s = "0.5" if ctx.quick else "1"
     for _ in range(rounds):
         for name, h, w, case, model, x, sess in cases:
             args = ["yolo", *src[name], "--imgsz", f"{h}x{w}", "--min-seconds", min_s]
             r = ctx.ours(args, threads).get(case)
-            times[case]["ours"].append(r["median_ms"] if r else float("nan"))
-            mins[case]["ours"].append(r["min_ms"] if r else float("nan"))
+            times[case]["ours"].append((r["median_ms"], r["min_ms"]) if r else (float("nan"),) * 2)
+            if r and r.get("peak_rss_mb"):
+                rss[case] = max(rss.get(case, 0.0), r["peak_rss_mb"])
             with torch.no_grad():
-                med, lo = ctx.stats_ms(lambda: model(x))
-            times[case]["torch"].append(med)
-            mins[case]["torch"].append(lo)
+                times[case]["torch"].append(ctx.stats_ms(lambda: model(x)))
             xn = x.numpy()
-            med, lo = ctx.stats_ms(lambda: sess.run(["output0"], {"images": xn}))
-            times[case]["onnxruntime"].append(med)
-            mins[case]["onnxruntime"].append(lo)
+            times[case]["onnxruntime"].append(
+                ctx.stats_ms(lambda: sess.run(["output0"], {"images": xn})))
     rows = []
     for name, h, w, case, model, x, sess in cases:
         t = times[case]
-        row = {"case": case, **{k: float(np.median(v)) for k, v in t.items()}}
-        per = "/".join(f"{a / b:.2f}" for a, b in zip(t["ours"], t["onnxruntime"]))
-        lo = {k: min(v) for k, v in mins[case].items()}
+        row = {"case": case, **{k: float(np.median([m for m, _ in v])) for k, v in t.items()}}
+        per = "/".join(f"{a[0] / b[0]:.2f}" for a, b in zip(t["ours"], t["onnxruntime"]))
+        lo = {k: min(f for _, f in v) for k, v in t.items()}
         row["note"] = (f"ours/onnxruntime per round {per}; of the minima "
                        f"{lo['ours'] / lo['onnxruntime']:.2f}x onnxruntime, "
                        f"{lo['ours'] / lo['torch']:.2f}x torch")
         if name == "yolov5s":
             row["note"] += "; random weights (no checkpoint)"
             if (h, w) == (640, 640):
-                f = fast.get(case, {})
                 lm = lowmem.get(case, {})
-                if f.get("peak_rss_mb") and lm.get("peak_rss_mb"):
-                    row["note"] += (f"; peak RSS {f['peak_rss_mb']:.1f} MB, with --low-memory "
+                if rss.get(case) and lm.get("peak_rss_mb"):
+                    row["note"] += (f"; peak RSS {rss[case]:.1f} MB, with --low-memory "
                                     f"{lm['median_ms']:.1f} ms and {lm['peak_rss_mb']:.1f} MB")
         rows.append(row)
     return rows

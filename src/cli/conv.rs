@@ -190,7 +190,7 @@ pub fn bench_conv(args: BenchConvArgs, threads: usize) -> Result<()> {
         let x = Tensor::from_vec(&[n, ci, h, w], rng.fill(n * ci * h * w, -1.0, 1.0))?;
         let mut out = Tensor::new();
         // Extra (input, output) pairs for --rotate; the first pair is `x` / `out`.
-        let pairs = args.rotate.unwrap_or(1).max(1);
+        let pairs = args.rotate.unwrap_or(1);
         let xs: Vec<Tensor> = (1..pairs).map(|_| x.clone()).collect();
         let mut outs: Vec<Tensor> = (1..pairs).map(|_| Tensor::new()).collect();
         let mut turn = 0usize;

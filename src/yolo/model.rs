@@ -1023,6 +1023,13 @@ impl YoloModel {
             let heads = &self.detect.heads[l];
             let bias = &self.detect.bias[l];
             let anchors = &self.detect.anchors[l];
+            let eps: Vec<crate::nn::Epilogue> = (0..na)
+                .map(|a| crate::nn::Epilogue {
+                    col_bias: Some(&bias[a * no..(a + 1) * no]),
+                    act: Act::Sigmoid,
+                    ..Default::default()
+                })
+                .collect();
             let block = |bi: usize| {
                 let (c0, c1) = (bi * rows, ((bi + 1) * rows).min(cells));
                 let ga = crate::nn::kernels::GatherA {
@@ -1030,13 +1037,6 @@ impl YoloModel {
                     row_offs: &rows_off[c0..c1],
                     col_offs: tap_off,
                 };
-                let eps: Vec<crate::nn::Epilogue> = (0..na)
-                    .map(|a| crate::nn::Epilogue {
-                        col_bias: Some(&bias[a * no..(a + 1) * no]),
-                        act: Act::Sigmoid,
-                        ..Default::default()
-                    })
-                    .collect();
                 // SAFETY: anchor a's rows c0..c1 of level l; blocks and anchors write
                 // disjoint row ranges of the output, which lies inside its slot (checked).
                 let chunk = |a: usize| unsafe {

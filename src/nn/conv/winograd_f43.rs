@@ -714,6 +714,7 @@ fn input_transform_body(
     vc: VRows,
     scratch: &mut [f32],
 ) {
+    assert_eq!(vc.t, th * ts, "input_transform: V rows of {} floats", vc.t);
     let q = tw + 1;
     let l = 4 * q; // padded row length (>= 4*tw + 2)
     let t = th * q;
@@ -783,7 +784,6 @@ fn input_transform_body(
         let pi = &pp[i * 4 * ps..(i + 1) * 4 * ps];
         let p = |k: usize| &pi[(k & 3) * ps + (k >> 2)..(k & 3) * ps + (k >> 2) + t];
         let d = [p(0), p(1), p(2), p(3), p(4), p(5)];
-        assert_eq!(vc.t, th * ts, "input_transform: V rows of {} floats", vc.t);
         if ts == q {
             // SAFETY: six distinct rows of this channel (`VRows::row`).
             let o = unsafe { [0, 1, 2, 3, 4, 5].map(|j| vc.row(i * 6 + j)) };

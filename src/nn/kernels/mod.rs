@@ -280,32 +280,9 @@ pub fn sgemm_panels_packed_b_serial(
 /// If an offset pair reaches past `a.data`, `k` disagrees, or C / the epilogue are too
 /// short (a programming error).
 pub fn sgemm_gather_a_packed_b(a: &GatherA, b: &PackedB, c: &mut [f32], ldc: usize, ep: &Epilogue) {
-    let m = a.row_offs.len();
-    assert_eq!(
-        a.col_offs.len(),
-        b.k,
-        "sgemm_gather_a_packed_b: A has {} columns, B {} rows",
-        a.col_offs.len(),
-        b.k
-    );
-    check_gather(a);
-    thread_local! {
-        static GBUF: std::cell::Cell<ABuf> = std::cell::Cell::new(ABuf::default());
-    }
-    let kern = dispatch::kernels(b.family).expect("PackedB is only built for supported families");
-    let mut buf = GBUF.take();
-    gemm::pack_gather_a(a, kern.mr, &mut buf, true);
-    packed_a_b(
-        kern,
-        &buf.as_slice()[..m.div_ceil(kern.mr) * kern.mr * b.k],
-        m,
-        b,
-        c,
-        ldc,
-        ep,
-        true,
-    );
-    GBUF.set(buf);
+    with_gathered(a, b, true, |kern, apk| {
+        packed_a_b(kern, apk, a.row_offs.len(), b, c, ldc, ep, true)
+    });
 }
 
 /// One product of [`sgemm_gather_a_packed_bs_serial`]: `C = ep(A * b)`, C at `c` with
@@ -329,28 +306,48 @@ pub fn sgemm_gather_a_packed_bs_serial(a: &GatherA, products: &mut [GatherProduc
         return;
     };
     let family = first.b.family;
+    assert!(
+        products
+            .iter()
+            .all(|p| p.b.family == family && p.b.k == first.b.k),
+        "sgemm_gather_a_packed_bs: B operands of different depths or families"
+    );
     let m = a.row_offs.len();
-    for p in products.iter() {
-        assert_eq!(
-            (a.col_offs.len(), p.b.family),
-            (p.b.k, family),
-            "sgemm_gather_a_packed_bs: A has {} columns, B {} rows (or mixed families)",
-            a.col_offs.len(),
-            p.b.k
-        );
-    }
+    with_gathered(a, first.b, false, |kern, apk| {
+        for p in products.iter_mut() {
+            packed_a_b(kern, apk, m, p.b, p.c, p.ldc, p.ep, false);
+        }
+    });
+}
+
+/// Pack the gathered `a` for `b`'s family and depth into this thread's buffer (over the
+/// threads if `parallel` and large) and run `f` with the family's kernels and the panels.
+fn with_gathered<R>(
+    a: &GatherA,
+    b: &PackedB,
+    parallel: bool,
+    f: impl FnOnce(&dispatch::Kernels, &[f32]) -> R,
+) -> R {
+    assert_eq!(
+        a.col_offs.len(),
+        b.k,
+        "sgemm_gather_a: A has {} columns, B {} rows",
+        a.col_offs.len(),
+        b.k
+    );
     check_gather(a);
     thread_local! {
         static GBUF: std::cell::Cell<ABuf> = std::cell::Cell::new(ABuf::default());
     }
-    let kern = dispatch::kernels(family).expect("PackedB is only built for supported families");
+    let kern = dispatch::kernels(b.family).expect("PackedB is only built for supported families");
     let mut buf = GBUF.take();
-    gemm::pack_gather_a(a, kern.mr, &mut buf, false);
-    let apk = &buf.as_slice()[..m.div_ceil(kern.mr) * kern.mr * a.col_offs.len()];
-    for p in products.iter_mut() {
-        packed_a_b(kern, apk, m, p.b, p.c, p.ldc, p.ep, false);
-    }
+    gemm::pack_gather_a(a, kern.mr, &mut buf, parallel);
+    let r = f(
+        kern,
+        &buf.as_slice()[..a.row_offs.len().div_ceil(kern.mr) * kern.mr * b.k],
+    );
     GBUF.set(buf);
+    r
 }
 
 fn check_gather(a: &GatherA) {

@@ -304,10 +304,18 @@ pub fn forward(
     // are wasted, the joined rows waste only the `wq - ow` columns between rows (YOLOv5s's
     // 3x3 s2 128->256 on 80x80, 40 columns: 4.01 -> 3.84 ms; 128->128 2.06 -> 1.99 ms,
     // interleaved minima, 2 threads). For a 1x1 layer the staging pass costs more than
-    // the lanes save below 3/4.
+    // the lanes save below 3/4. Rows longer than two vectors join below 95% (YOLOv5s at
+    // 640x480, 3x3 s2 32->64 to 120 columns and 64->128 to 60, `twinchange --threads 2
+    // bench conv --case yolov5s_480_conv --act silu --rotate 4`, minima of three
+    // interleaved rounds: 3.68-3.80 -> 3.51-3.57 ms, 3.24-3.29 -> 3.03-3.14 ms); rows of
+    // two vectors do not (128->256 to 30 columns: 2.87-2.90 -> 3.00-3.04 ms).
     let lanes = a.family().lanes();
     let spatial = g.kh * g.kw > 1;
-    let fill_max = if spatial { 0.9 } else { 0.75 };
+    let fill_max = match (spatial, ow > 2 * lanes) {
+        (false, _) => 0.75,
+        (true, false) => 0.9,
+        (true, true) => 0.95,
+    };
     let fill = (ow as f64) < fill_max * (ow.div_ceil(lanes) * lanes) as f64;
     // So are rows of at most one vector for kernels larger than 1x1: one-vector tiles
     // load a B vector per 8 multiply-adds (ResNet-18's 3x3 s2 128->256 to 14x14: 0.42 ->

@@ -122,10 +122,20 @@ pub fn max_pool_planes(
     }
     // A few planes per task: one small plane is too little work for a task of its own.
     let per = planes.div_ceil(4 * threads).max(1);
+    // "Same" stride-1 pools (YOLOv5's SPPF) on small planes go over each plane as one
+    // flat array: rows as short as 15 or 20 floats leave most of a row pass to scalar
+    // remainders (SPPF at 640x480, 20x15 planes: 0.50 ms for its three pools against
+    // 0.25 on 20x20 at 640x640).
+    let flat = stride == 1 && k % 2 == 1 && pad == k / 2;
+    let scratch = if flat { h * w } else { scratch };
     let run = |(d, s): (&mut [f32], &[f32])| {
         crate::nn::layers::with_small_scratch(scratch, |tmp| {
             for (op, ip) in d.chunks_exact_mut(oh * ow).zip(s.chunks_exact(h * w)) {
-                max_pool_plane(ip, &g, tmp, op, 0);
+                if flat {
+                    max_pool_plane_same(ip, h, w, k, tmp, op);
+                } else {
+                    max_pool_plane(ip, &g, tmp, op, 0);
+                }
             }
         })
     };
@@ -191,6 +201,81 @@ fn max_of(dst: &mut [f32], srcs: &[&[f32]]) {
                     *d = nan_max(*d, v);
                 }
             }
+        }
+    }
+}
+
+super::conv::multiversion! {
+    /// One plane of a stride-1 pool with odd `k` and padding `k / 2` (output `h x w`),
+    /// separably over the plane as one flat array: the column pass for all interior rows
+    /// at once (`k` copies of the plane shifted by whole rows), then the row pass over the
+    /// whole plane (shifted by single floats) with the `k / 2` columns at each row end
+    /// redone afterwards, where the flat pass read across a row boundary. `tmp`: `h * w`.
+    fn max_pool_plane_same => max_pool_plane_same_body(
+        ip: &[f32], h: usize, w: usize, k: usize, tmp: &mut [f32], op: &mut [f32],
+    )
+}
+
+#[inline(always)]
+fn max_pool_plane_same_body(
+    ip: &[f32],
+    h: usize,
+    w: usize,
+    k: usize,
+    tmp: &mut [f32],
+    op: &mut [f32],
+) {
+    let r = k / 2;
+    let n = h * w;
+    let (ip, vb, op) = (&ip[..n], &mut tmp[..n], &mut op[..n]);
+    // Column pass: rows r .. h - r see all k rows of their window.
+    let max_rows = |dst: &mut [f32], first: usize, rows: usize, len: usize| {
+        let mut srcs: [&[f32]; 5] = [&[]; 5];
+        let taps = rows.min(5);
+        for (d, sl) in srcs.iter_mut().enumerate().take(taps) {
+            *sl = &ip[(first + d) * w..(first + d) * w + len];
+        }
+        max_of(dst, &srcs[..taps]);
+        for d in taps..rows {
+            let src = &ip[(first + d) * w..(first + d) * w + len];
+            for (o, &v) in dst.iter_mut().zip(src) {
+                *o = nan_max(*o, v);
+            }
+        }
+    };
+    if h > 2 * r {
+        max_rows(&mut vb[r * w..(h - r) * w], 0, k, (h - 2 * r) * w);
+    }
+    for y in (0..h).filter(|&y| y < r || y + r >= h) {
+        let y0 = y.saturating_sub(r);
+        let y1 = (y + r + 1).min(h);
+        max_rows(&mut vb[y * w..(y + 1) * w], y0, y1 - y0, w);
+    }
+    // Row pass, flat: right for every column at least r from both row ends.
+    if n > 2 * r {
+        let len = n - 2 * r;
+        let mut srcs: [&[f32]; 5] = [&[]; 5];
+        let taps = k.min(5);
+        for (d, sl) in srcs.iter_mut().enumerate().take(taps) {
+            *sl = &vb[d..d + len];
+        }
+        max_of(&mut op[r..n - r], &srcs[..taps]);
+        for d in taps..k {
+            for (o, &v) in op[r..n - r].iter_mut().zip(&vb[d..d + len]) {
+                *o = nan_max(*o, v);
+            }
+        }
+    }
+    // The row ends, where the flat pass crossed into the neighbouring rows.
+    for y in 0..h {
+        let row = &vb[y * w..(y + 1) * w];
+        for x in (0..w).filter(|&x| x < r || x + r >= w) {
+            let (x0, x1) = (x.saturating_sub(r), (x + r + 1).min(w));
+            let mut m = row[x0];
+            for &v in &row[x0 + 1..x1] {
+                m = nan_max(m, v);
+            }
+            op[y * w + x] = m;
         }
     }
 }
@@ -583,8 +668,8 @@ mod pool_tests {
     #[test]
     fn max_pool_matches_naive_on_every_geometry() {
         let mut seed = 1u64;
-        for &(h, w) in &[(1, 1), (2, 3), (5, 4), (7, 9), (13, 6), (20, 33)] {
-            for k in 1..=5 {
+        for &(h, w) in &[(1, 1), (2, 3), (5, 4), (7, 9), (13, 6), (20, 33), (20, 15)] {
+            for k in 1..=7 {
                 for s in 1..=3 {
                     for p in 0..=k / 2 {
                         if h + 2 * p < k || w + 2 * p < k {

@@ -1,7 +1,9 @@
 //! The YOLOv5 graph's rewrites against their definitions, without torch: a C3 block (run
 //! with cv1 and cv2 as one GEMM into a shared buffer, cv3 reading it in place with permuted
 //! input channels) gives the same head output as the same weights laid out as separate
-//! Conv, Bottleneck and Concat layers.
+//! Conv, Bottleneck and Concat layers; a pointwise conv over a concat with an upsampled
+//! part, run as the low-resolution product upsampled and added in the store, gives the
+//! same output as the network written out.
 
 use serde_json::{Value, json};
 use twinchange::nn::{Tensor, Weights};
@@ -114,4 +116,67 @@ fn fused_c3_matches_its_definition() {
             "n={n} shortcut={shortcut}: max |fused - definition| {err} (scale {scale})"
         );
     }
+}
+
+fn test_input(h: usize, w: usize) -> Tensor {
+    let mut s = 0x2545_f491_u32;
+    let v: Vec<f32> = (0..3 * h * w)
+        .map(|_| {
+            s ^= s << 13;
+            s ^= s >> 17;
+            s ^= s << 5;
+            (s >> 8) as f32 / (1u32 << 24) as f32
+        })
+        .collect();
+    Tensor::from_vec(&[1, 3, h, w], v).unwrap()
+}
+
+fn max_rel_err(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    let scale = b.iter().fold(0f32, |m, v| m.max(v.abs())).max(1.0);
+    a.iter().zip(b).fold(0f32, |m, (x, y)| m.max((x - y).abs())) / scale
+}
+
+#[test]
+fn folded_upsamples_match_the_network_as_written() {
+    use twinchange::yolo::random::named_yaml;
+    let x = test_input(128, 96);
+    // YOLOv5's head: layers 13 and 17 read cat(up(..), skip) with their first GEMM.
+    for (name, seed) in [("yolov5n", 3), ("yolov5s", 4)] {
+        let wts = random_weights(&named_yaml(name, 5).unwrap(), seed).unwrap();
+        let mut folded = YoloModel::from_weights(&wts).unwrap();
+        let mut plain = YoloModel::from_weights_unfolded(&wts).unwrap();
+        assert_eq!(folded.folded_upsamples(), 2, "{name}");
+        assert_eq!(plain.folded_upsamples(), 0, "{name}");
+        assert_eq!(
+            folded.flops(128, 96),
+            plain.flops(128, 96),
+            "{name}: FLOPs are the network's either way"
+        );
+        let (a, b) = (
+            folded.forward(&x).unwrap().to_vec(),
+            plain.forward(&x).unwrap(),
+        );
+        let err = max_rel_err(&a, b);
+        assert!(err <= 1e-5, "{name}: max |folded - plain| / scale {err}");
+    }
+    // An upsampled value that a second concat also reads is left as it is (and the
+    // output is still right).
+    let y = yaml(
+        vec![
+            json!([-1, 1, "Conv", [16, 1, 1]]),
+            json!([-1, 1, "nn.Upsample", [null, 2, "nearest"]]),
+            json!([[-1, 1], 1, "Concat", [1]]),
+            json!([-1, 1, "Conv", [16, 1, 1]]),
+            json!([[4, -1], 1, "Concat", [1]]),
+            json!([-1, 1, "Conv", [16, 3, 2]]),
+        ],
+        8,
+    );
+    let wts = random_weights(&y, 11).unwrap();
+    let mut m = YoloModel::from_weights(&wts).unwrap();
+    assert_eq!(m.folded_upsamples(), 0);
+    let a = m.forward(&x).unwrap().to_vec();
+    let mut plain = YoloModel::from_weights_unfolded(&wts).unwrap();
+    assert!(max_rel_err(&a, plain.forward(&x).unwrap()) == 0.0);
 }

@@ -98,6 +98,50 @@ impl PConv {
     ) -> Result<()> {
         self.conv.forward_image(src, h, w, res, dst, act, true)
     }
+
+    /// As [`PConv::forward`] with the residual added before the activation:
+    /// `dst = act(conv(src) + bias + res)`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward_res_before_act(
+        &self,
+        src: &[f32],
+        h: usize,
+        w: usize,
+        dst: &mut [f32],
+        res: &[f32],
+        act: Act,
+    ) -> Result<()> {
+        self.conv
+            .forward_image(src, h, w, Some(res), dst, act, false)
+    }
+
+    /// Whether this is a 1x1 stride-1 unpadded conv (a per-pixel matrix product).
+    pub fn is_pointwise(&self) -> bool {
+        (self.kh, self.kw, self.sh, self.sw, self.ph, self.pw) == (1, 1, 1, 1, 0, 0)
+    }
+
+    /// Split a pointwise conv by input channels: the conv on channels `lo` (bias zero) and
+    /// the conv on the others (with the bias), `conv(x) = lo(x[lo]) + rest(x[rest])`.
+    pub fn split_inputs(&self, lo: std::ops::Range<usize>) -> Result<(PConv, PConv)> {
+        let w = self.conv.weight();
+        let (c1, c2) = (self.c1, self.c2);
+        let mut wl = Vec::with_capacity(c2 * lo.len());
+        let mut wr = Vec::with_capacity(c2 * (c1 - lo.len()));
+        for row in w.chunks_exact(c1) {
+            wl.extend_from_slice(&row[lo.clone()]);
+            wr.extend_from_slice(&row[..lo.start]);
+            wr.extend_from_slice(&row[lo.end..]);
+        }
+        let bias = self
+            .conv
+            .bias()
+            .map_or_else(|| vec![0.0; c2], <[f32]>::to_vec);
+        let one = (1, 1);
+        Ok((
+            PConv::new(wl, vec![0.0; c2], lo.len(), c2, one, one, (0, 0))?,
+            PConv::new(wr, bias, c1 - lo.len(), c2, one, one, (0, 0))?,
+        ))
+    }
 }
 
 /// Max pool `k x k`, stride 1, padding `k / 2` (-inf padding, as torch), per channel:

@@ -26,6 +26,9 @@ enum Op {
         dst: Vid,
         res: Option<Vid>,
         act: Act,
+        /// The residual is added after the activation (YOLOv5's Bottleneck), else before
+        /// it (an upsampled partial product, see [`YoloModel::fold_upsamples`]).
+        res_after_act: bool,
     },
     Pool {
         src: Vid,
@@ -134,6 +137,9 @@ pub struct YoloModel {
     scratch: Vec<f32>,
     /// Its gather tables (cells, channel offsets), reused between passes.
     head_offs: (Vec<usize>, Vec<usize>),
+    /// Convs that run the low-resolution part of a product over an upsampled value
+    /// ([`YoloModel::fold_upsamples`]); [`YoloModel::flops`] counts them at full size.
+    folded: Vec<usize>,
 }
 
 /// Base pointer and length of one activation slot, valid during one forward pass.
@@ -287,6 +293,7 @@ impl Builder<'_> {
             dst,
             res,
             act,
+            res_after_act: true,
         });
         dst
     }
@@ -379,6 +386,23 @@ impl Builder<'_> {
 impl YoloModel {
     /// Build from converted weights (`tools/export_weights.py yolov5`).
     pub fn from_weights(w: &Weights) -> Result<YoloModel> {
+        Self::build(w, true)
+    }
+
+    /// As [`YoloModel::from_weights`] without [`YoloModel::fold_upsamples`]: every conv
+    /// over a concat with an upsampled part runs at full size, as the network is written
+    /// (for tests of the rewrite).
+    #[doc(hidden)]
+    pub fn from_weights_unfolded(w: &Weights) -> Result<YoloModel> {
+        Self::build(w, false)
+    }
+
+    /// How many products over an upsampled value run at the low resolution.
+    pub fn folded_upsamples(&self) -> usize {
+        self.folded.len()
+    }
+
+    fn build(w: &Weights, fold: bool) -> Result<YoloModel> {
         let spec = ModelSpec::from_metadata(w.label(), w.metadata())?;
         let eps = match w.metadata().get("bn_eps") {
             Some(s) => s
@@ -576,9 +600,123 @@ impl YoloModel {
             slot_ptrs: Vec::new(),
             scratch: Vec::new(),
             head_offs: (Vec::new(), Vec::new()),
+            folded: Vec::new(),
         };
+        if fold {
+            m.fold_upsamples()?;
+        }
         m.place_concats();
         Ok(m)
+    }
+
+    /// `conv1x1(cat(up(a), s..))` -> `act(conv_s(s..) + up(conv_a(a)))`: a pointwise conv
+    /// commutes with nearest upsampling, so the part of the product that reads the
+    /// upsampled value runs at its low resolution (4x fewer multiply-adds for those input
+    /// channels) and is upsampled afterwards, added before the activation in the store of
+    /// the product over the other parts. In YOLOv5's head that is the first GEMM of each
+    /// top-down C3 (layers 13 and 17 of yolov5s: 158 M of its 8.2 G multiply-adds). Same
+    /// sums in another order (float rounding only). Applied where the upsampled value and
+    /// the concat have no other reader; the concat keeps its other parts.
+    fn fold_upsamples(&mut self) -> Result<()> {
+        let mut t = 0;
+        while t < self.ops.len() {
+            let Op::Conv {
+                conv,
+                src: x,
+                res: None,
+                ..
+            } = self.ops[t]
+            else {
+                t += 1;
+                continue;
+            };
+            let Def::Concat(parts) = self.values[x].def.clone() else {
+                t += 1;
+                continue;
+            };
+            let reads = |v: Vid, ops: &[Op], values: &[Value], detect: &[Vid]| {
+                ops.iter()
+                    .flat_map(|o| o.reads())
+                    .filter(|&r| r == v)
+                    .count()
+                    + values
+                        .iter()
+                        .filter(|val| matches!(&val.def, Def::Concat(p) if p.contains(&v)))
+                        .count()
+                    + values
+                        .iter()
+                        .filter(|val| matches!(val.def, Def::View(o) if o == v))
+                        .count()
+                    + detect.iter().filter(|&&d| d == v).count()
+            };
+            // The one upsampled part, produced by an Up op, read by nothing but this concat.
+            let up = parts.iter().enumerate().find_map(|(i, &p)| {
+                let at = self
+                    .ops
+                    .iter()
+                    .position(|o| matches!(o, Op::Up { dst, .. } if *dst == p))?;
+                (reads(p, &self.ops, &self.values, &self.detect.inputs) == 1).then_some((i, p, at))
+            });
+            let Some((pi, u, at)) = up else {
+                t += 1;
+                continue;
+            };
+            if parts.len() < 2
+                || !self.convs[conv].is_pointwise()
+                || reads(x, &self.ops, &self.values, &self.detect.inputs) != 1
+                || at > t
+            {
+                t += 1;
+                continue;
+            }
+            let Op::Up { src: a, .. } = self.ops[at] else {
+                unreachable!("found as an Up op above")
+            };
+            let c0: usize = parts[..pi].iter().map(|&p| self.values[p].c).sum();
+            let cu = self.values[u].c;
+            let (lo, rest) = self.convs[conv].split_inputs(c0..c0 + cu)?;
+            let c2 = lo.c2;
+            self.convs.push(lo);
+            let conv_lo = self.convs.len() - 1;
+            self.folded.push(conv_lo);
+            self.convs[conv] = rest;
+            // a -> t_lo (no bias, no activation), then up(t_lo) into `u`, now c2 channels.
+            self.values.push(Value {
+                c: c2,
+                def: Def::Op,
+                alias: None,
+            });
+            let t_lo = self.values.len() - 1;
+            self.values[u].c = c2;
+            self.ops[at] = Op::Up { src: t_lo, dst: u };
+            self.ops.insert(
+                at,
+                Op::Conv {
+                    conv: conv_lo,
+                    src: a,
+                    dst: t_lo,
+                    res: None,
+                    act: Act::None,
+                    res_after_act: true,
+                },
+            );
+            // The conv moved one place down with the insert.
+            t += 1;
+            // The concat keeps its other parts; the conv adds up(t_lo) before its activation.
+            let mut rest_parts = parts;
+            rest_parts.remove(pi);
+            self.values[x].c -= cu;
+            self.values[x].def = Def::Concat(rest_parts);
+            if let Op::Conv {
+                res, res_after_act, ..
+            } = &mut self.ops[t]
+            {
+                *res = Some(u);
+                *res_after_act = false;
+            }
+            t += 1;
+        }
+        Ok(())
     }
 
     /// Let each concat input be written in place into its channel slice of the concat buffer
@@ -684,7 +822,8 @@ impl YoloModel {
             .collect())
     }
 
-    /// FLOPs of one forward pass at `h x w` (2 per multiply-add).
+    /// FLOPs of one forward pass at `h x w` (2 per multiply-add), as the network defines
+    /// them (a part folded below an upsample counts at the upsampled size).
     pub fn flops(&self, h: usize, w: usize) -> f64 {
         let Ok(shapes) = self.infer_shapes(h, w) else {
             return 0.0;
@@ -703,7 +842,13 @@ impl YoloModel {
             .iter()
             .map(|op| match op {
                 Op::Conv { conv, src, .. } => {
-                    self.convs[*conv].flops(shapes[*src].1, shapes[*src].2)
+                    let f = self.convs[*conv].flops(shapes[*src].1, shapes[*src].2);
+                    // The network's count: the folded part at the upsampled size.
+                    if self.folded.contains(conv) {
+                        4.0 * f
+                    } else {
+                        f
+                    }
                 }
                 _ => 0.0,
             })
@@ -1160,15 +1305,20 @@ unsafe fn run_op(
             src,
             res,
             act,
+            res_after_act,
             ..
         } => {
             let (_, h, w) = plan.shapes[*src];
             let x = src_slice(*src)?;
-            let r = match res {
-                Some(r) => Some(src_slice(*r)?),
-                None => None,
-            };
-            convs[*conv].forward(x, h, w, dslice, r, *act)?;
+            match (res, res_after_act) {
+                (Some(r), false) => {
+                    convs[*conv].forward_res_before_act(x, h, w, dslice, src_slice(*r)?, *act)?
+                }
+                (Some(r), true) => {
+                    convs[*conv].forward(x, h, w, dslice, Some(src_slice(*r)?), *act)?
+                }
+                (None, _) => convs[*conv].forward(x, h, w, dslice, None, *act)?,
+            }
         }
         Op::Pool { src, k, .. } => {
             let (c, h, w) = plan.shapes[*src];

@@ -137,10 +137,12 @@ fn max_rel_err(a: &[f32], b: &[f32]) -> f32 {
     a.iter().zip(b).fold(0f32, |m, (x, y)| m.max((x - y).abs())) / scale
 }
 
+/// The rewrites (upsampled parts folded to low resolution, the stem chained into the next
+/// conv) against the network as written: at 128x96 the stem chains; at 32x32 the next
+/// conv's 8x8 output picks another algorithm, so the chain runs its fallback.
 #[test]
 fn folded_upsamples_match_the_network_as_written() {
     use twinchange::yolo::random::named_yaml;
-    let x = test_input(128, 96);
     // YOLOv5's head: layers 13 and 17 read cat(up(..), skip) with their first GEMM.
     for (name, seed) in [("yolov5n", 3), ("yolov5s", 4)] {
         let wts = random_weights(&named_yaml(name, 5).unwrap(), seed).unwrap();
@@ -148,18 +150,22 @@ fn folded_upsamples_match_the_network_as_written() {
         let mut plain = YoloModel::from_weights_unfolded(&wts).unwrap();
         assert_eq!(folded.folded_upsamples(), 2, "{name}");
         assert_eq!(plain.folded_upsamples(), 0, "{name}");
-        assert_eq!(
-            folded.flops(128, 96),
-            plain.flops(128, 96),
-            "{name}: FLOPs are the network's either way"
-        );
-        let (a, b) = (
-            folded.forward(&x).unwrap().to_vec(),
-            plain.forward(&x).unwrap(),
-        );
-        let err = max_rel_err(&a, b);
-        assert!(err <= 1e-5, "{name}: max |folded - plain| / scale {err}");
+        for (h, w) in [(128, 96), (32, 32)] {
+            let x = test_input(h, w);
+            assert_eq!(
+                folded.flops(h, w),
+                plain.flops(h, w),
+                "{name}: FLOPs are the network's either way"
+            );
+            let a = folded.forward(&x).unwrap().to_vec();
+            let err = max_rel_err(&a, plain.forward(&x).unwrap());
+            assert!(
+                err <= 1e-5,
+                "{name} {h}x{w}: max |rewritten - plain| / scale {err}"
+            );
+        }
     }
+    let x = test_input(128, 96);
     // An upsampled value that a second concat also reads is left as it is (and the
     // output is still right).
     let y = yaml(

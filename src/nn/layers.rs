@@ -619,6 +619,86 @@ impl Conv2d {
         Ok(())
     }
 
+    /// The algorithm this layer runs for an `oh x ow` output.
+    fn algo_for(&self, oh: usize, ow: usize) -> ConvAlgo {
+        if self.auto {
+            ConvAlgo::pick(self.algo, oh, ow)
+        } else {
+            self.algo
+        }
+    }
+
+    /// `out = act(self(act_prev(prev(x) + prev's bias)) + bias)` for one image `x`
+    /// `[prev in_c, h, w]`, with `prev`'s output never materialised: its rows are computed
+    /// band by band into this layer's direct convolution (`direct_nchw::forward_chained`).
+    /// Only where both layers run the direct algorithm on a padded geometry at these sizes;
+    /// otherwise nothing is computed and the result is `Ok(false)` (run them one by one).
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward_chained(
+        &self,
+        prev: &Conv2d,
+        x: &[f32],
+        h: usize,
+        w: usize,
+        act_prev: Act,
+        out: &mut [f32],
+        act: Act,
+    ) -> Result<bool> {
+        let (pg, g) = (&prev.geom, &self.geom);
+        if pg.out_c != g.in_c {
+            return Err(Error::shape("chained conv channels", pg.out_c, g.in_c));
+        }
+        let (mh, mw) = pg.out_hw(h, w)?;
+        let (oh, ow) = g.out_hw(mh, mw)?;
+        if x.len() != pg.in_c * h * w {
+            return Err(Error::shape("Conv2d input image", [pg.in_c, h, w], x.len()));
+        }
+        if out.len() != g.out_c * oh * ow {
+            return Err(Error::shape(
+                "Conv2d output image",
+                [g.out_c, oh, ow],
+                out.len(),
+            ));
+        }
+        let direct = |c: &Conv2d, g: &ConvGeom, oh: usize, ow: usize| {
+            c.algo_for(oh, ow) == ConvAlgo::Direct && conv::direct_nchw::chains(g)
+        };
+        if !direct(prev, pg, mh, mw)
+            || !direct(self, g, oh, ow)
+            || prev.packed.family() != self.packed.family()
+        {
+            return Ok(false);
+        }
+        let _span = crate::nn::profile::span(|| {
+            format!(
+                "{} + {}",
+                prev.span_label(h, w, "direct"),
+                self.span_label(mh, mw, "direct (chained)")
+            )
+        });
+        let src = conv::direct_nchw::DirectRows::new(
+            pg,
+            &prev.packed,
+            x,
+            h,
+            w,
+            mh,
+            mw,
+            Epilogue {
+                bias: prev.bias.as_deref(),
+                act: act_prev,
+                ..Default::default()
+            },
+        );
+        let ep = Epilogue {
+            bias: self.bias.as_deref(),
+            act,
+            ..Default::default()
+        };
+        conv::direct_nchw::forward_chained(g, &self.packed, &src, oh, ow, out, &ep);
+        Ok(true)
+    }
+
     #[allow(clippy::too_many_arguments)]
     fn image(
         &self,
@@ -641,11 +721,7 @@ impl Conv2d {
             residual: rb.map(|r| (r, ohw)),
             residual_after_act,
         };
-        let algo = if self.auto {
-            ConvAlgo::pick(self.algo, oh, ow)
-        } else {
-            self.algo
-        };
+        let algo = self.algo_for(oh, ow);
         let _span = crate::nn::profile::span(|| self.span_label(h, w, algo.name()));
         match algo {
             ConvAlgo::Direct1x1 => conv::direct_1x1::forward(&self.packed, xb, ohw, ob, &ep),
@@ -983,6 +1059,77 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// Two direct convs chained (the first's rows made band by band inside the second's
+    /// tasks, shared rows kept) == the two run one after the other, exactly (the same
+    /// products and epilogues), on 1 to 3 threads: YOLOv5's stem and first 3x3 s2 conv,
+    /// odd sizes, several tasks per thread, narrow and wide rows, 3x3 s1 after 5x5 s2.
+    #[test]
+    fn chained_direct_convs_equal_the_two_run_in_turn() {
+        let mut r = SplitMix64::new(23);
+        let conv = |r: &mut SplitMix64, ci: usize, co: usize, k: usize, s: usize, p: usize| {
+            Conv2d::new(
+                r.fill(co * ci * k * k, -1.0, 1.0),
+                Some(r.fill(co, -1.0, 1.0)),
+                ci,
+                co,
+                (k, k),
+                (s, s),
+                (p, p),
+            )
+            .unwrap()
+        };
+        for &((ci, cm, k1, s1, p1), (co, k2, s2, p2), h, w) in &[
+            ((3, 16, 6, 2, 2), (32, 3, 2, 1), 128, 96),
+            ((3, 8, 6, 2, 2), (16, 3, 2, 1), 70, 30),
+            ((5, 12, 5, 2, 2), (7, 3, 1, 1), 41, 53),
+            ((4, 6, 3, 1, 1), (9, 3, 2, 1), 9, 200),
+            ((3, 4, 3, 2, 1), (5, 3, 2, 1), 3, 3),
+        ] {
+            let a = conv(&mut r, ci, cm, k1, s1, p1);
+            let b = conv(&mut r, cm, co, k2, s2, p2);
+            let x = r.fill(ci * h * w, -1.0, 1.0);
+            let (mh, mw) = a.geom().out_hw(h, w).unwrap();
+            let (oh, ow) = b.geom().out_hw(mh, mw).unwrap();
+            let mut mid = vec![0.0; cm * mh * mw];
+            a.forward_image(&x, h, w, None, &mut mid, Act::Silu, true)
+                .unwrap();
+            let mut want = vec![0.0; co * oh * ow];
+            b.forward_image(&mid, mh, mw, None, &mut want, Act::Relu, true)
+                .unwrap();
+            for threads in [1, 2, 3] {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .unwrap();
+                let mut got = vec![f32::NAN; co * oh * ow];
+                let ran = pool.install(|| {
+                    b.forward_chained(&a, &x, h, w, Act::Silu, &mut got, Act::Relu)
+                        .unwrap()
+                });
+                // Maps of at most 64 pixels run `im2col_t`, which does not chain.
+                let small = mh * mw <= 64 || oh * ow <= 64;
+                assert_eq!(ran, !small, "{ci}->{cm}->{co} on {h}x{w}: chained");
+                if small {
+                    assert!(got.iter().all(|v| v.is_nan()), "nothing computed");
+                    continue;
+                }
+                assert!(
+                    got == want,
+                    "{ci}->{cm}->{co} on {h}x{w}, {threads} threads: chained differs"
+                );
+            }
+        }
+        // A layer that reads its input in place (1x1 s1) does not chain.
+        let a = conv(&mut r, 3, 4, 3, 1, 1);
+        let b = conv(&mut r, 4, 5, 1, 1, 0);
+        let x = r.fill(3 * 8 * 8, -1.0, 1.0);
+        let mut out = vec![0.0; 5 * 8 * 8];
+        assert!(
+            !b.forward_chained(&a, &x, 8, 8, Act::None, &mut out, Act::None)
+                .unwrap()
+        );
     }
 
     /// forward_image into a channel range of a bigger (concat) buffer == forward (exact).

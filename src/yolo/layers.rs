@@ -115,6 +115,31 @@ impl PConv {
             .forward_image(src, h, w, Some(res), dst, act, false)
     }
 
+    /// `dst = act(self(act_prev(prev(src) + bias)) + bias)` with `prev`'s output never
+    /// materialised ([`crate::nn::Conv2d::forward_chained`]); `Ok(false)` (nothing computed)
+    /// where the two do not both run the direct algorithm at these sizes.
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward_chained(
+        &self,
+        prev: &PConv,
+        src: &[f32],
+        h: usize,
+        w: usize,
+        act_prev: Act,
+        dst: &mut [f32],
+        act: Act,
+    ) -> Result<bool> {
+        self.conv
+            .forward_chained(&prev.conv, src, h, w, act_prev, dst, act)
+    }
+
+    /// Whether this conv can take part in a chain ([`PConv::forward_chained`]): a padded
+    /// geometry whose load-time algorithm is the direct convolution.
+    pub fn chains(&self) -> bool {
+        self.conv.algo() == crate::nn::ConvAlgo::Direct
+            && crate::nn::conv::direct_nchw::chains(self.conv.geom())
+    }
+
     /// Whether this is a 1x1 stride-1 unpadded conv (a per-pixel matrix product).
     pub fn is_pointwise(&self) -> bool {
         (self.kh, self.kw, self.sh, self.sw, self.ph, self.pw) == (1, 1, 1, 1, 0, 0)

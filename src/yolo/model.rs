@@ -30,6 +30,18 @@ enum Op {
         /// it (an upsampled partial product, see [`YoloModel::fold_upsamples`]).
         res_after_act: bool,
     },
+    /// Conv `first` on `src` into `mid`, then conv `second` on `mid` into `dst`, with
+    /// `mid` never materialised: `second`'s direct convolution makes `first`'s output rows
+    /// band by band in each task's L2 ([`YoloModel::chain_convs`]).
+    Chain {
+        first: usize,
+        second: usize,
+        src: Vid,
+        mid: Vid,
+        dst: Vid,
+        act_first: Act,
+        act: Act,
+    },
     Pool {
         src: Vid,
         dst: Vid,
@@ -49,13 +61,17 @@ impl Op {
     fn reads(&self) -> impl Iterator<Item = Vid> {
         let (src, res) = match self {
             Op::Conv { src, res, .. } => (*src, *res),
-            Op::Pool { src, .. } | Op::Up { src, .. } | Op::Copy { src, .. } => (*src, None),
+            Op::Chain { src, .. }
+            | Op::Pool { src, .. }
+            | Op::Up { src, .. }
+            | Op::Copy { src, .. } => (*src, None),
         };
         std::iter::once(src).chain(res)
     }
     fn src(&self) -> Vid {
         match self {
             Op::Conv { src, .. }
+            | Op::Chain { src, .. }
             | Op::Pool { src, .. }
             | Op::Up { src, .. }
             | Op::Copy { src, .. } => *src,
@@ -64,6 +80,7 @@ impl Op {
     fn writes(&self) -> Vid {
         match self {
             Op::Conv { dst, .. }
+            | Op::Chain { dst, .. }
             | Op::Pool { dst, .. }
             | Op::Up { dst, .. }
             | Op::Copy { dst, .. } => *dst,
@@ -604,6 +621,7 @@ impl YoloModel {
         };
         if fold {
             m.fold_upsamples()?;
+            m.chain_convs();
         }
         m.place_concats();
         Ok(m)
@@ -634,37 +652,19 @@ impl YoloModel {
                 t += 1;
                 continue;
             };
-            let reads = |v: Vid, ops: &[Op], values: &[Value], detect: &[Vid]| {
-                ops.iter()
-                    .flat_map(|o| o.reads())
-                    .filter(|&r| r == v)
-                    .count()
-                    + values
-                        .iter()
-                        .filter(|val| matches!(&val.def, Def::Concat(p) if p.contains(&v)))
-                        .count()
-                    + values
-                        .iter()
-                        .filter(|val| matches!(val.def, Def::View(o) if o == v))
-                        .count()
-                    + detect.iter().filter(|&&d| d == v).count()
-            };
             // The one upsampled part, produced by an Up op, read by nothing but this concat.
             let up = parts.iter().enumerate().find_map(|(i, &p)| {
                 let at = self
                     .ops
                     .iter()
                     .position(|o| matches!(o, Op::Up { dst, .. } if *dst == p))?;
-                (reads(p, &self.ops, &self.values, &self.detect.inputs) == 1).then_some((i, p, at))
+                (self.readers(p) == 1).then_some((i, p, at))
             });
             let Some((pi, u, at)) = up else {
                 t += 1;
                 continue;
             };
-            if parts.len() < 2
-                || !self.convs[conv].is_pointwise()
-                || reads(x, &self.ops, &self.values, &self.detect.inputs) != 1
-                || at > t
+            if parts.len() < 2 || !self.convs[conv].is_pointwise() || self.readers(x) != 1 || at > t
             {
                 t += 1;
                 continue;
@@ -717,6 +717,80 @@ impl YoloModel {
             t += 1;
         }
         Ok(())
+    }
+
+    /// How many times `v` is read: as an op's input or residual, as a concat part, as the
+    /// source of a view, as a Detect input.
+    fn readers(&self, v: Vid) -> usize {
+        self.ops
+            .iter()
+            .flat_map(|o| o.reads())
+            .filter(|&r| r == v)
+            .count()
+            + self
+                .values
+                .iter()
+                .filter(|val| match &val.def {
+                    Def::Concat(p) => p.contains(&v),
+                    Def::View(o) => *o == v,
+                    _ => false,
+                })
+                .count()
+            + self.detect.inputs.iter().filter(|&&d| d == v).count()
+    }
+
+    /// A conv whose only reader is the next op, a conv with a padded direct geometry
+    /// (YOLOv5's 6x6 s2 stem and its first 3x3 s2 conv), runs as [`Op::Chain`]: the stem's
+    /// 13 MB output at 640 is never written to memory and read back, and needs no arena
+    /// space. At run time the pair falls back to one after the other where the sizes make
+    /// either layer pick another algorithm.
+    fn chain_convs(&mut self) {
+        let mut t = 0;
+        while t + 1 < self.ops.len() {
+            let (
+                &Op::Conv {
+                    conv: first,
+                    src,
+                    dst: mid,
+                    res: None,
+                    act: act_first,
+                    ..
+                },
+                &Op::Conv {
+                    conv: second,
+                    src: s2,
+                    dst,
+                    res: None,
+                    act,
+                    ..
+                },
+            ) = (&self.ops[t], &self.ops[t + 1])
+            else {
+                t += 1;
+                continue;
+            };
+            let ok = s2 == mid
+                && matches!(self.values[mid].def, Def::Op)
+                && self.values[mid].alias.is_none()
+                && self.readers(mid) == 1
+                && self.convs[first].chains()
+                && self.convs[second].chains();
+            if !ok {
+                t += 1;
+                continue;
+            }
+            self.ops[t] = Op::Chain {
+                first,
+                second,
+                src,
+                mid,
+                dst,
+                act_first,
+                act,
+            };
+            self.ops.remove(t + 1);
+            t += 1;
+        }
     }
 
     /// Let each concat input be written in place into its channel slice of the concat buffer
@@ -850,6 +924,16 @@ impl YoloModel {
                         f
                     }
                 }
+                Op::Chain {
+                    first,
+                    second,
+                    src,
+                    mid,
+                    ..
+                } => {
+                    self.convs[*first].flops(shapes[*src].1, shapes[*src].2)
+                        + self.convs[*second].flops(shapes[*mid].1, shapes[*mid].2)
+                }
                 _ => 0.0,
             })
             .sum::<f64>()
@@ -920,6 +1004,19 @@ impl YoloModel {
                         }
                     }
                     (cv.c2, oh, ow)
+                }
+                Op::Chain {
+                    first, second, mid, ..
+                } => {
+                    let (c1, c2) = (&self.convs[*first], &self.convs[*second]);
+                    if c1.c1 != src_c || c2.c1 != c1.c2 {
+                        return Err(Error::shape("conv input channels", c1.c1, src_c));
+                    }
+                    let (mh, mw) = c1.out_hw(sh, sw)?;
+                    shapes[*mid] = (c1.c2, mh, mw);
+                    known[*mid] = true;
+                    let (oh, ow) = c2.out_hw(mh, mw)?;
+                    (c2.c2, oh, ow)
                 }
                 Op::Pool { .. } | Op::Copy { .. } => (src_c, sh, sw),
                 Op::Up { .. } => (src_c, 2 * sh, 2 * sw),
@@ -1260,7 +1357,7 @@ unsafe fn run_op(
     slots: &[SlotPtr],
     input: &[f32],
     convs: &[PConv],
-    _scratch: &mut Vec<f32>,
+    scratch: &mut Vec<f32>,
 ) -> Result<()> {
     let region = |v: Vid| -> (Option<usize>, usize, usize) {
         let (c, h, w) = plan.shapes[v];
@@ -1318,6 +1415,26 @@ unsafe fn run_op(
                     convs[*conv].forward(x, h, w, dslice, Some(src_slice(*r)?), *act)?
                 }
                 (None, _) => convs[*conv].forward(x, h, w, dslice, None, *act)?,
+            }
+        }
+        Op::Chain {
+            first,
+            second,
+            src,
+            mid,
+            act_first,
+            act,
+            ..
+        } => {
+            let (_, h, w) = plan.shapes[*src];
+            let x = src_slice(*src)?;
+            let (c1, c2) = (&convs[*first], &convs[*second]);
+            if !c2.forward_chained(c1, x, h, w, *act_first, dslice, *act)? {
+                // Not both direct at these sizes: one after the other, `mid` in scratch.
+                let (mc, mh, mw) = plan.shapes[*mid];
+                scratch.resize(mc * mh * mw, 0.0);
+                c1.forward(x, h, w, scratch, None, *act_first)?;
+                c2.forward(scratch, mh, mw, dslice, None, *act)?;
             }
         }
         Op::Pool { src, k, .. } => {

@@ -73,6 +73,7 @@ pub fn offsets(g: &ConvGeom, pp: PhasePlanes, out: &mut Vec<usize>) {
 #[allow(clippy::too_many_arguments)]
 fn pad_row_body(
     plane: &[f32],
+    row0: usize,
     h: usize,
     w: usize,
     yy: usize,
@@ -87,7 +88,8 @@ fn pad_row_body(
         dst.fill(0.0);
         return;
     }
-    let src = &plane[iy as usize * w..(iy as usize + 1) * w];
+    let r = iy as usize - row0;
+    let src = &plane[r * w..(r + 1) * w];
     // Padded column qx*sw + px is input column qx*sw + off, inside for qx in [lo, hi).
     let off = px as isize - pw as isize;
     let lo = if off >= 0 {
@@ -141,11 +143,35 @@ fn pad_row_body(
     }
 }
 
+/// Rows `row0 .. row0 + rows` of a `[c, h, w]` image, channel `c`'s first row at
+/// `data[c * ch_stride]`: the whole image (`row0` 0, `rows` `h`, `ch_stride` `h * w`), or a
+/// window of rows produced on demand (a chained convolution, [`forward_chained`]).
+#[derive(Clone, Copy, Debug)]
+pub struct InputRows<'a> {
+    pub data: &'a [f32],
+    pub row0: usize,
+    pub rows: usize,
+    pub ch_stride: usize,
+}
+
+impl<'a> InputRows<'a> {
+    /// The whole `[c, h, w]` image `x`.
+    pub fn whole(x: &'a [f32], h: usize, w: usize) -> Self {
+        InputRows {
+            data: x,
+            row0: 0,
+            rows: h,
+            ch_stride: h * w,
+        }
+    }
+}
+
 /// Fill the band of phase rows `q0 .. q0 + pp.hq` of `P` (all planes) into `out`
-/// (`pp.len(g)` floats, laid out as `P` with `pp.hq` rows per plane), on this thread.
+/// (`pp.len(g)` floats, laid out as `P` with `pp.hq` rows per plane), on this thread, from
+/// the rows of `x` (which must hold every image row those phase rows read).
 pub fn pad_band(
     g: &ConvGeom,
-    x: &[f32],
+    x: InputRows,
     h: usize,
     w: usize,
     q0: usize,
@@ -156,24 +182,16 @@ pub fn pad_band(
     let (npy, npx) = phases(g);
     let per_c = npy * npx * pp.hq * pp.wq;
     for (c, oc) in out.chunks_exact_mut(per_c).enumerate() {
-        pad_channel_band(
-            &x[c * h * w..(c + 1) * h * w],
-            h,
-            w,
-            q0,
-            pp.hq,
-            pp.wq,
-            g,
-            oc,
-        );
+        let plane = &x.data[c * x.ch_stride..c * x.ch_stride + x.rows * w];
+        pad_channel_band(plane, x.row0, h, w, q0, pp.hq, pp.wq, g, oc);
     }
 }
 
 super::multiversion! {
     /// Phase rows `q0 .. q0 + hq` of one channel's planes ([`phases`]) into `oc`.
     fn pad_channel_band => pad_channel_band_body(
-        plane: &[f32], h: usize, w: usize, q0: usize, hq: usize, wq: usize, g: &ConvGeom,
-        oc: &mut [f32],
+        plane: &[f32], row0: usize, h: usize, w: usize, q0: usize, hq: usize, wq: usize,
+        g: &ConvGeom, oc: &mut [f32],
     )
 }
 
@@ -181,6 +199,7 @@ super::multiversion! {
 #[allow(clippy::too_many_arguments)]
 fn pad_channel_band_body(
     plane: &[f32],
+    row0: usize,
     h: usize,
     w: usize,
     q0: usize,
@@ -204,7 +223,7 @@ fn pad_channel_band_body(
                 .zip(p1.chunks_exact_mut(wq))
                 .enumerate()
             {
-                padded_row(plane, h, w, (q0 + r) * g.sh + py, g, prow);
+                padded_row(plane, row0, h, w, (q0 + r) * g.sh + py, g, prow);
                 for ((a, b), pair) in d0.iter_mut().zip(d1.iter_mut()).zip(prow.chunks_exact(2)) {
                     *a = pair[0];
                     *b = pair[1];
@@ -217,7 +236,7 @@ fn pad_channel_band_body(
         for px in 0..npx {
             let o = (py * npx + px) * pq;
             for (r, row) in oc[o..o + pq].chunks_exact_mut(wq).enumerate() {
-                pad_row_body(plane, h, w, (q0 + r) * g.sh + py, px, g, row);
+                pad_row_body(plane, row0, h, w, (q0 + r) * g.sh + py, px, g, row);
             }
         }
     }
@@ -226,16 +245,25 @@ fn pad_channel_band_body(
 /// Longest padded row (floats) split into two column phases in one pass.
 const PAIR_ROW_MAX: usize = 1024;
 
-/// Padded row `yy` (input row `yy - ph`, zero outside) of one channel: `dst[j]` = input
-/// column `j - pw`, zero outside the image.
+/// Padded row `yy` (input row `yy - ph`, zero outside) of one channel whose rows from
+/// `row0` on are `plane`: `dst[j]` = input column `j - pw`, zero outside the image.
 #[inline(always)]
-fn padded_row(plane: &[f32], h: usize, w: usize, yy: usize, g: &ConvGeom, dst: &mut [f32]) {
+fn padded_row(
+    plane: &[f32],
+    row0: usize,
+    h: usize,
+    w: usize,
+    yy: usize,
+    g: &ConvGeom,
+    dst: &mut [f32],
+) {
     let iy = yy as isize - g.ph as isize;
     if iy < 0 || iy as usize >= h {
         dst.fill(0.0);
         return;
     }
-    let src = &plane[iy as usize * w..(iy as usize + 1) * w];
+    let r = iy as usize - row0;
+    let src = &plane[r * w..(r + 1) * w];
     let pw = g.pw.min(dst.len());
     let n = w.min(dst.len() - pw);
     dst[..pw].fill(0.0);
@@ -273,9 +301,9 @@ pub fn forward(
     out: &mut [f32],
     ep: &Epilogue,
 ) {
-    let mut offs = Vec::with_capacity(g.k());
     if in_place(g) {
         let pp = PhasePlanes { hq: h, wq: w };
+        let mut offs = Vec::with_capacity(g.k());
         offsets(g, pp, &mut offs);
         let b = RowsB {
             data: x,
@@ -287,75 +315,367 @@ pub fn forward(
         kernels::sgemm_packed_rows(a, &b, out, oh * ow, ep);
         return;
     }
-    let full = PhasePlanes::new(g, oh, ow);
-    let halo = (g.kh - 1) / g.sh;
-    let threads = rayon::current_num_threads();
-    let band_floats = if a.bytes() > BIG_A_BYTES {
-        BAND_FLOATS_BIG_A
-    } else {
-        BAND_FLOATS
-    };
-    let want = full.len(g).div_ceil(band_floats).max(2 * threads);
-    let bands = want.div_ceil(threads).saturating_mul(threads).clamp(1, oh);
+    let bands = Bands::new(g, a, h, w, oh, ow);
     let ohw = oh * ow;
-    // Output rows that fill less than 3/4 of their vectors (20 columns in two 16-lane
-    // vectors), or for kernels larger than 1x1 less than 9/10 (40 columns in three), are
-    // multiplied as padded rows joined end to end (see below): the lanes of those tiles
-    // are wasted, the joined rows waste only the `wq - ow` columns between rows (YOLOv5s's
-    // 3x3 s2 128->256 on 80x80, 40 columns: 4.01 -> 3.84 ms; 128->128 2.06 -> 1.99 ms,
-    // interleaved minima, 2 threads). For a 1x1 layer the staging pass costs more than
-    // the lanes save below 3/4. Rows longer than two vectors join below 95% (YOLOv5s at
-    // 640x480, 3x3 s2 32->64 to 120 columns and 64->128 to 60, `twinchange --threads 2
-    // bench conv --case yolov5s_480_conv --act silu --rotate 4`, minima of three
-    // interleaved rounds: 3.68-3.80 -> 3.51-3.57 ms, 3.24-3.29 -> 3.03-3.14 ms); rows of
-    // two vectors do not (128->256 to 30 columns: 2.87-2.90 -> 3.00-3.04 ms).
-    let lanes = a.family().lanes();
-    let spatial = g.kh * g.kw > 1;
-    let fill_max = match (spatial, ow > 2 * lanes) {
-        (false, _) => 0.75,
-        (true, false) => 0.9,
-        (true, true) => 0.95,
-    };
-    let fill = (ow as f64) < fill_max * (ow.div_ceil(lanes) * lanes) as f64;
-    // So are rows of at most one vector for kernels larger than 1x1: one-vector tiles
-    // load a B vector per 8 multiply-adds (ResNet-18's 3x3 s2 128->256 to 14x14: 0.42 ->
-    // 0.36 ms, 2 threads).
-    let wide = oh > 1 && (fill || (ow <= lanes && spatial));
+    assert!(out.len() >= g.out_c * ohw, "direct conv: output too small");
     let dst = SendPtr(out.as_mut_ptr());
-    // Phase rows padded to a whole number of vectors, so that every tap whose column shift
-    // is even starts its B loads on a vector boundary instead of splitting cache lines
-    // (YOLOv5s's 3x3 s2 32->64 on 320x320: 4.34 -> 3.91 ms, 64->128 on 160x160: 3.84 ->
-    // 3.52 ms; interleaved minima, 2 threads). Joined rows keep the tight stride (the
-    // columns between rows are computed).
-    let wq_al = if wide {
-        full.wq
-    } else {
-        full.wq.div_ceil(lanes) * lanes
-    };
-    let plane_of = |rows: usize| PhasePlanes {
-        hq: rows + halo,
-        wq: wq_al,
-    };
-    let per_row = g.in_c * phases(g).0 * phases(g).1 * wq_al;
-    // Bands have `oh / bands` or one more rows: the two tap-offset tables, made once.
-    let short = oh / bands;
-    offsets(g, plane_of(short), &mut offs);
-    let mut offs_long = Vec::with_capacity(g.k());
-    offsets(g, plane_of(short + 1), &mut offs_long);
     let band = |bi: usize| {
-        let (y0, y1) = (oh * bi / bands, oh * (bi + 1) / bands);
+        let (y0, y1) = bands.range(bi);
+        // SAFETY: band `bi` writes rows y0..y1 of every channel of `out` (`[out_c, oh*ow]`,
+        // checked above), disjoint from every other band.
+        unsafe { bands.run(InputRows::whole(x, h, w), y0, y1, dst.ptr(), ohw, 0, ep) };
+    };
+    if bands.n > 1 && rayon::current_num_threads() > 1 {
+        (0..bands.n).into_par_iter().for_each(band);
+    } else {
+        (0..bands.n).for_each(band);
+    }
+}
+
+/// Whether [`forward_chained`] can take a layer's input from a [`RowSource`] (a padded
+/// layer: 1x1 stride-1 unpadded ones read their input in place).
+pub fn chains(g: &ConvGeom) -> bool {
+    !in_place(g)
+}
+
+/// The input of a chained convolution, produced a window of rows at a time.
+pub trait RowSource: Sync {
+    /// Channels, rows and columns of the whole input.
+    fn dims(&self) -> (usize, usize, usize);
+    /// Rows `r0 .. r1` of every channel into `out`, channel `c` at `out[c * ch_stride ..]`
+    /// (`(r1 - r0) * w` floats each), on this thread.
+    fn rows(&self, r0: usize, r1: usize, out: &mut [f32], ch_stride: usize);
+}
+
+/// A direct convolution as a [`RowSource`]: its output rows computed on demand.
+pub struct DirectRows<'a> {
+    bands: Bands<'a>,
+    x: &'a [f32],
+    ep: Epilogue<'a>,
+}
+
+impl<'a> DirectRows<'a> {
+    /// The padded conv `g` with weights `a` and epilogue `ep` (no residual) on the image
+    /// `x` `[in_c, h, w]`, whose output is `oh x ow`.
+    ///
+    /// # Panics
+    /// If `g` reads its input in place (see [`chains`]), `ep` has a residual, or `x` is
+    /// short (programming errors).
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        g: &'a ConvGeom,
+        a: &'a PackedA,
+        x: &'a [f32],
+        h: usize,
+        w: usize,
+        oh: usize,
+        ow: usize,
+        ep: Epilogue<'a>,
+    ) -> Self {
+        assert!(
+            chains(g),
+            "DirectRows: a 1x1 stride-1 layer reads its input in place"
+        );
+        assert!(ep.residual.is_none(), "DirectRows: no residual");
+        assert!(x.len() >= g.in_c * h * w, "DirectRows: input too small");
+        DirectRows {
+            bands: Bands::new(g, a, h, w, oh, ow),
+            x,
+            ep,
+        }
+    }
+}
+
+impl RowSource for DirectRows<'_> {
+    fn dims(&self) -> (usize, usize, usize) {
+        (self.bands.g.out_c, self.bands.oh, self.bands.ow)
+    }
+    fn rows(&self, r0: usize, r1: usize, out: &mut [f32], ch_stride: usize) {
+        let b = &self.bands;
+        assert!(
+            r0 <= r1 && r1 <= b.oh,
+            "DirectRows: rows {r0}..{r1} of {}",
+            b.oh
+        );
+        assert!(
+            r1 == r0
+                || (ch_stride >= (r1 - r0) * b.ow
+                    && out.len() >= (b.g.out_c - 1) * ch_stride + (r1 - r0) * b.ow),
+            "DirectRows: output too small"
+        );
+        // In steps of this layer's own band height, so its padded band stays L2-sized.
+        let step = b.oh.div_ceil(b.n).max(1);
+        let x = InputRows::whole(self.x, b.h, b.w);
+        let mut y = r0;
+        while y < r1 {
+            let y1 = (y + step).min(r1);
+            // SAFETY: rows y..y1 of every channel lie inside `out` (checked above; row r0
+            // is at offset 0), which this call borrows mutably.
+            unsafe { b.run(x, y, y1, out.as_mut_ptr(), ch_stride, r0, &self.ep) };
+            y = y1;
+        }
+    }
+}
+
+/// [`forward`] for a layer whose input comes from `src` (the previous layer's output, never
+/// materialised whole): each task takes a run of consecutive bands, produces the input rows
+/// they read into a window of its own (the rows two neighbouring bands share are kept, not
+/// produced twice) and pads and multiplies them while they are in its L2. The output of a
+/// stem-like layer (YOLOv5's 6x6 s2 conv, 13 MB at 640) then never goes to memory and back.
+///
+/// # Panics
+/// If `g` is a 1x1 stride-1 unpadded layer (see [`chains`]), the shapes disagree, or `out`
+/// is too small.
+#[allow(clippy::too_many_arguments)]
+pub fn forward_chained(
+    g: &ConvGeom,
+    a: &PackedA,
+    src: &dyn RowSource,
+    oh: usize,
+    ow: usize,
+    out: &mut [f32],
+    ep: &Epilogue,
+) {
+    assert!(
+        chains(g),
+        "forward_chained: a 1x1 stride-1 layer reads its input in place"
+    );
+    let (c, h, w) = src.dims();
+    assert_eq!(c, g.in_c, "forward_chained: input channels");
+    let bands = Bands::new(g, a, h, w, oh, ow);
+    let ohw = oh * ow;
+    assert!(
+        out.len() >= g.out_c * ohw,
+        "forward_chained: output too small"
+    );
+    let cap = (0..bands.n)
+        .map(|bi| {
+            let (y0, y1) = bands.range(bi);
+            let (lo, hi) = bands.input_rows(y0, y1);
+            hi - lo
+        })
+        .max()
+        .unwrap_or(0)
+        .max(1);
+    let tasks = rayon::current_num_threads().min(bands.n).max(1);
+    let dst = SendPtr(out.as_mut_ptr());
+    let task = |t: usize| {
+        let (b0, b1) = (bands.n * t / tasks, bands.n * (t + 1) / tasks);
+        let cs = cap * w;
+        with_scratch(c * cs, |win| {
+            // The window holds input rows wlo..whi.
+            let (mut wlo, mut whi) = (0usize, 0usize);
+            for bi in b0..b1 {
+                let (y0, y1) = bands.range(bi);
+                let (lo, hi) = bands.input_rows(y0, y1);
+                if lo < whi && lo >= wlo {
+                    // Keep the rows this band shares with the last one.
+                    let (s0, n) = ((lo - wlo) * w, (whi - lo) * w);
+                    if s0 > 0 {
+                        for ch in 0..c {
+                            win.copy_within(ch * cs + s0..ch * cs + s0 + n, ch * cs);
+                        }
+                    }
+                    wlo = lo;
+                } else {
+                    (wlo, whi) = (lo, lo);
+                }
+                if hi > whi {
+                    src.rows(whi, hi, &mut win[(whi - wlo) * w..], cs);
+                    whi = hi;
+                }
+                let x = InputRows {
+                    data: win,
+                    row0: wlo,
+                    rows: whi - wlo,
+                    ch_stride: cs,
+                };
+                // SAFETY: band `bi` writes rows y0..y1 of every channel of `out` (checked
+                // above), disjoint from every other band.
+                unsafe { bands.run(x, y0, y1, dst.ptr(), ohw, 0, ep) };
+            }
+        })
+    };
+    if tasks > 1 {
+        (0..tasks).into_par_iter().for_each(task);
+    } else {
+        task(0);
+    }
+}
+
+/// How a padded layer splits into bands of output rows, and what each band needs.
+struct Bands<'a> {
+    g: &'a ConvGeom,
+    a: &'a PackedA,
+    h: usize,
+    w: usize,
+    oh: usize,
+    ow: usize,
+    /// Number of bands; a band has `oh / n` rows (`short`) or one more.
+    n: usize,
+    short: usize,
+    halo: usize,
+    /// Rows narrower than their vectors are multiplied joined end to end (see `new`).
+    wide: bool,
+    wq_al: usize,
+    per_row: usize,
+    /// Tap offsets for a band of `short` rows and of `short + 1`.
+    offs: Vec<usize>,
+    offs_long: Vec<usize>,
+}
+
+impl<'a> Bands<'a> {
+    fn new(g: &'a ConvGeom, a: &'a PackedA, h: usize, w: usize, oh: usize, ow: usize) -> Self {
+        let full = PhasePlanes::new(g, oh, ow);
+        let halo = (g.kh - 1) / g.sh;
+        let threads = rayon::current_num_threads();
+        let band_floats = if a.bytes() > BIG_A_BYTES {
+            BAND_FLOATS_BIG_A
+        } else {
+            BAND_FLOATS
+        };
+        let want = full.len(g).div_ceil(band_floats).max(2 * threads);
+        let n = want
+            .div_ceil(threads)
+            .saturating_mul(threads)
+            .clamp(1, oh.max(1));
+        // Output rows that fill less than 3/4 of their vectors (20 columns in two 16-lane
+        // vectors), or for kernels larger than 1x1 less than 9/10 (40 columns in three), are
+        // multiplied as padded rows joined end to end (see below): the lanes of those tiles
+        // are wasted, the joined rows waste only the `wq - ow` columns between rows (YOLOv5s's
+        // 3x3 s2 128->256 on 80x80, 40 columns: 4.01 -> 3.84 ms; 128->128 2.06 -> 1.99 ms,
+        // interleaved minima, 2 threads). For a 1x1 layer the staging pass costs more than
+        // the lanes save below 3/4. Rows longer than two vectors join below 95% (YOLOv5s at
+        // 640x480, 3x3 s2 32->64 to 120 columns and 64->128 to 60, `twinchange --threads 2
+        // bench conv --case yolov5s_480_conv --act silu --rotate 4`, minima of three
+        // interleaved rounds: 3.68-3.80 -> 3.51-3.57 ms, 3.24-3.29 -> 3.03-3.14 ms); rows of
+        // two vectors do not (128->256 to 30 columns: 2.87-2.90 -> 3.00-3.04 ms).
+        let lanes = a.family().lanes();
+        let spatial = g.kh * g.kw > 1;
+        let fill_max = match (spatial, ow > 2 * lanes) {
+            (false, _) => 0.75,
+            (true, false) => 0.9,
+            (true, true) => 0.95,
+        };
+        let fill = (ow as f64) < fill_max * (ow.div_ceil(lanes) * lanes) as f64;
+        // So are rows of at most one vector for kernels larger than 1x1: one-vector tiles
+        // load a B vector per 8 multiply-adds (ResNet-18's 3x3 s2 128->256 to 14x14: 0.42 ->
+        // 0.36 ms, 2 threads).
+        let wide = oh > 1 && (fill || (ow <= lanes && spatial));
+        // Phase rows padded to a whole number of vectors, so that every tap whose column shift
+        // is even starts its B loads on a vector boundary instead of splitting cache lines
+        // (YOLOv5s's 3x3 s2 32->64 on 320x320: 4.34 -> 3.91 ms, 64->128 on 160x160: 3.84 ->
+        // 3.52 ms; interleaved minima, 2 threads). Joined rows keep the tight stride (the
+        // columns between rows are computed).
+        let wq_al = if wide {
+            full.wq
+        } else {
+            full.wq.div_ceil(lanes) * lanes
+        };
+        let per_row = g.in_c * phases(g).0 * phases(g).1 * wq_al;
+        let short = oh / n;
+        // Bands have `short` or `short + 1` rows: the two tap-offset tables, made once.
+        let table = |rows: usize| {
+            let mut o = Vec::with_capacity(g.k());
+            offsets(
+                g,
+                PhasePlanes {
+                    hq: rows + halo,
+                    wq: wq_al,
+                },
+                &mut o,
+            );
+            o
+        };
+        Bands {
+            g,
+            a,
+            h,
+            w,
+            oh,
+            ow,
+            n,
+            short,
+            halo,
+            wide,
+            wq_al,
+            per_row,
+            offs: table(short),
+            offs_long: table(short + 1),
+        }
+    }
+
+    fn plane_of(&self, rows: usize) -> PhasePlanes {
+        PhasePlanes {
+            hq: rows + self.halo,
+            wq: self.wq_al,
+        }
+    }
+
+    /// Output rows of band `bi`.
+    fn range(&self, bi: usize) -> (usize, usize) {
+        (self.oh * bi / self.n, self.oh * (bi + 1) / self.n)
+    }
+
+    /// The image rows (clipped to the image) that padding the band of output rows
+    /// `y0 .. y1` reads: every phase plane's `y1 - y0 + halo` rows (one more than the taps
+    /// use in some planes).
+    fn input_rows(&self, y0: usize, y1: usize) -> (usize, usize) {
+        let g = self.g;
+        if y0 >= y1 {
+            return (0, 0);
+        }
+        let hq = y1 - y0 + self.halo;
+        let lo = (y0 * g.sh).saturating_sub(g.ph);
+        let hi = ((y0 + hq - 1) * g.sh + phases(g).0)
+            .saturating_sub(g.ph)
+            .min(self.h);
+        (lo.min(hi), hi)
+    }
+
+    /// Output rows `y0 .. y1` (at most one band's worth) from the image rows in `x`, on
+    /// this thread: channel `o`'s row `y` goes to `dst[o * ldc + (y - dst_row0) * ow]`.
+    ///
+    /// # Safety
+    /// Those rows of `dst` must be valid for writes and not accessed by anyone else
+    /// meanwhile; with a residual in `ep`, `dst` must be the whole output (`dst_row0` 0,
+    /// `ldc` `oh * ow`).
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn run(
+        &self,
+        x: InputRows,
+        y0: usize,
+        y1: usize,
+        dst: *mut f32,
+        ldc: usize,
+        dst_row0: usize,
+        ep: &Epilogue,
+    ) {
         if y0 == y1 {
             return;
         }
-        let pp = plane_of(y1 - y0);
-        let offs: &[usize] = if y1 - y0 == short { &offs } else { &offs_long };
-        with_scratch(per_row * pp.hq, |buf| {
+        let (g, a, ow) = (self.g, self.a, self.ow);
+        debug_assert!(ep.residual.is_none() || (dst_row0 == 0 && ldc == self.oh * ow));
+        let pp = self.plane_of(y1 - y0);
+        let other;
+        let offs: &[usize] = if y1 - y0 == self.short {
+            &self.offs
+        } else if y1 - y0 == self.short + 1 {
+            &self.offs_long
+        } else {
+            // A chained layer's rows come in runs of any length (`DirectRows`).
+            let mut o = Vec::with_capacity(g.k());
+            offsets(g, pp, &mut o);
+            other = o;
+            &other
+        };
+        with_scratch(self.per_row * pp.hq, |buf| {
             {
                 let _s = crate::nn::profile::span(|| "  direct: pad + phase split".into());
-                pad_band(g, x, h, w, y0, pp, buf);
+                pad_band(g, x, self.h, self.w, y0, pp, buf);
             }
             let _s = crate::nn::profile::span(|| "  direct: gemm".into());
-            if wide {
+            if self.wide {
                 // Rows narrower than their vectors: multiply whole padded rows as one long
                 // row (tiles cross output rows; the `wq - ow` columns per row in between are
                 // computed and dropped), into a staging block, then the epilogue while
@@ -383,12 +703,16 @@ pub fn forward(
                     for o in 0..g.out_c {
                         for r in 0..rows {
                             let j0 = (y0 + r) * ow;
-                            // SAFETY: row o, columns j0 .. j0 + ow of `out` belong to this band.
-                            let dst = unsafe {
-                                std::slice::from_raw_parts_mut(dst.ptr().add(o * ohw + j0), ow)
+                            // SAFETY: row y0 + r of channel o belongs to this call (the
+                            // caller's contract).
+                            let d = unsafe {
+                                std::slice::from_raw_parts_mut(
+                                    dst.add(o * ldc + (y0 + r - dst_row0) * ow),
+                                    ow,
+                                )
                             };
                             let src = &stage[o * cols + r * pp.wq..o * cols + r * pp.wq + ow];
-                            kernels::epilogue_row(dst, src, o, j0, ep);
+                            kernels::epilogue_row(d, src, o, j0, ep);
                         }
                     }
                 });
@@ -405,15 +729,11 @@ pub fn forward(
                 residual: ep.residual.map(|(r, ld)| (&r[y0 * ow..], ld)),
                 ..*ep
             };
-            // SAFETY: band `bi` writes columns y0*ow .. y1*ow of every row of `out`
-            // (`[out_c, oh*ow]`), disjoint from every other band.
-            unsafe { kernels::sgemm_packed_rows_serial(a, &b, dst.ptr().add(y0 * ow), ohw, &bep) };
+            // SAFETY: rows y0..y1 of every channel at `dst` (leading dimension `ldc`) are
+            // this call's (the caller's contract).
+            unsafe {
+                kernels::sgemm_packed_rows_serial(a, &b, dst.add((y0 - dst_row0) * ow), ldc, &bep)
+            };
         });
-    };
-    assert!(out.len() >= g.out_c * ohw, "direct conv: output too small");
-    if bands > 1 && threads > 1 {
-        (0..bands).into_par_iter().for_each(band);
-    } else {
-        (0..bands).for_each(band);
     }
 }

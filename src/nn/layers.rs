@@ -631,8 +631,9 @@ impl Conv2d {
     /// `out = act(self(act_prev(prev(x) + prev's bias)) + bias)` for one image `x`
     /// `[prev in_c, h, w]`, with `prev`'s output never materialised: its rows are computed
     /// band by band into this layer's direct convolution (`direct_nchw::forward_chained`).
-    /// Only where both layers run the direct algorithm on a padded geometry at these sizes;
-    /// otherwise nothing is computed and the result is `Ok(false)` (run them one by one).
+    /// Only where this layer runs the direct algorithm on a padded geometry at these sizes
+    /// and `prev` the direct one too, or the 1x1 GEMM; otherwise nothing is computed and the
+    /// result is `Ok(false)` (run them one by one).
     #[allow(clippy::too_many_arguments)]
     pub fn forward_chained(
         &self,
@@ -660,11 +661,15 @@ impl Conv2d {
                 out.len(),
             ));
         }
-        let direct = |c: &Conv2d, g: &ConvGeom, oh: usize, ow: usize| {
-            c.algo_for(oh, ow) == ConvAlgo::Direct && conv::direct_nchw::chains(g)
+        let prev_algo = prev.algo_for(mh, mw);
+        let prev_ok = match prev_algo {
+            ConvAlgo::Direct => conv::direct_nchw::chains(pg),
+            ConvAlgo::Direct1x1 => true,
+            _ => false,
         };
-        if !direct(prev, pg, mh, mw)
-            || !direct(self, g, oh, ow)
+        if !prev_ok
+            || self.algo_for(oh, ow) != ConvAlgo::Direct
+            || !conv::direct_nchw::chains(g)
             || prev.packed.family() != self.packed.family()
         {
             return Ok(false);
@@ -672,30 +677,28 @@ impl Conv2d {
         let _span = crate::nn::profile::span(|| {
             format!(
                 "{} + {}",
-                prev.span_label(h, w, "direct"),
+                prev.span_label(h, w, prev_algo.name()),
                 self.span_label(mh, mw, "direct (chained)")
             )
         });
-        let src = conv::direct_nchw::DirectRows::new(
-            pg,
-            &prev.packed,
-            x,
-            h,
-            w,
-            mh,
-            mw,
-            Epilogue {
-                bias: prev.bias.as_deref(),
-                act: act_prev,
-                ..Default::default()
-            },
-        );
+        let prev_ep = Epilogue {
+            bias: prev.bias.as_deref(),
+            act: act_prev,
+            ..Default::default()
+        };
         let ep = Epilogue {
             bias: self.bias.as_deref(),
             act,
             ..Default::default()
         };
-        conv::direct_nchw::forward_chained(g, &self.packed, &src, oh, ow, out, &ep);
+        if prev_algo == ConvAlgo::Direct1x1 {
+            let src = conv::direct_nchw::PointwiseRows::new(&prev.packed, x, h, w, prev_ep);
+            conv::direct_nchw::forward_chained(g, &self.packed, &src, oh, ow, out, &ep);
+        } else {
+            let src =
+                conv::direct_nchw::DirectRows::new(pg, &prev.packed, x, h, w, mh, mw, prev_ep);
+            conv::direct_nchw::forward_chained(g, &self.packed, &src, oh, ow, out, &ep);
+        }
         Ok(true)
     }
 
@@ -1118,6 +1121,34 @@ mod tests {
                 assert!(
                     got == want,
                     "{ci}->{cm}->{co} on {h}x{w}, {threads} threads: chained differs"
+                );
+            }
+        }
+        // A 1x1 first layer (YOLOv5's C3 cv3 before a 3x3 s2 conv) chains too.
+        for (h, w) in [(40, 24), (33, 71)] {
+            let a = conv(&mut r, 6, 10, 1, 1, 0);
+            let b = conv(&mut r, 10, 12, 3, 2, 1);
+            let x = r.fill(6 * h * w, -1.0, 1.0);
+            let (oh, ow) = b.geom().out_hw(h, w).unwrap();
+            let mut mid = vec![0.0; 10 * h * w];
+            a.forward_image(&x, h, w, None, &mut mid, Act::Silu, true)
+                .unwrap();
+            let mut want = vec![0.0; 12 * oh * ow];
+            b.forward_image(&mid, h, w, None, &mut want, Act::Silu, true)
+                .unwrap();
+            for threads in [1, 2] {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .unwrap();
+                let mut got = vec![f32::NAN; 12 * oh * ow];
+                let ran = pool.install(|| {
+                    b.forward_chained(&a, &x, h, w, Act::Silu, &mut got, Act::Silu)
+                        .unwrap()
+                });
+                assert!(
+                    ran && got == want,
+                    "1x1 then 3x3 s2 on {h}x{w}, {threads} threads"
                 );
             }
         }

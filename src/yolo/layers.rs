@@ -133,11 +133,16 @@ impl PConv {
             .forward_chained(&prev.conv, src, h, w, act_prev, dst, act)
     }
 
-    /// Whether this conv can take part in a chain ([`PConv::forward_chained`]): a padded
-    /// geometry whose load-time algorithm is the direct convolution.
+    /// Whether this conv can be the second of a chain ([`PConv::forward_chained`]): a
+    /// padded geometry whose load-time algorithm is the direct convolution.
     pub fn chains(&self) -> bool {
         self.conv.algo() == crate::nn::ConvAlgo::Direct
             && crate::nn::conv::direct_nchw::chains(self.conv.geom())
+    }
+
+    /// Whether this conv can be the first of a chain: as [`PConv::chains`], or a 1x1 GEMM.
+    pub fn chains_first(&self) -> bool {
+        self.chains() || self.conv.algo() == crate::nn::ConvAlgo::Direct1x1
     }
 
     /// Whether this is a 1x1 stride-1 unpadded conv (a per-pixel matrix product).

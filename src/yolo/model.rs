@@ -740,9 +740,9 @@ impl YoloModel {
     }
 
     /// A conv whose only reader is the next op, a conv with a padded direct geometry
-    /// (YOLOv5's 6x6 s2 stem and its first 3x3 s2 conv), runs as [`Op::Chain`]: the stem's
-    /// 13 MB output at 640 is never written to memory and read back, and needs no arena
-    /// space. At run time the pair falls back to one after the other where the sizes make
+    /// (YOLOv5's 6x6 s2 stem and its first 3x3 s2 conv; the first C3's cv3 and the 3x3 s2
+    /// conv after it), runs as [`Op::Chain`]: the stem's 13 MB output at 640 is never
+    /// written to memory and read back, and needs no arena space. At run time the pair falls back to one after the other where the sizes make
     /// either layer pick another algorithm.
     fn chain_convs(&mut self) {
         let mut t = 0;
@@ -773,7 +773,7 @@ impl YoloModel {
                 && matches!(self.values[mid].def, Def::Op)
                 && self.values[mid].alias.is_none()
                 && self.readers(mid) == 1
-                && self.convs[first].chains()
+                && self.convs[first].chains_first()
                 && self.convs[second].chains();
             if !ok {
                 t += 1;

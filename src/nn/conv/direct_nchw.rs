@@ -417,6 +417,58 @@ impl RowSource for DirectRows<'_> {
     }
 }
 
+/// A 1x1 stride-1 unpadded conv as a [`RowSource`]: its output rows (pixel runs of the
+/// plane) computed on demand by the packed GEMM on this thread.
+pub struct PointwiseRows<'a> {
+    a: &'a PackedA,
+    x: &'a [f32],
+    h: usize,
+    w: usize,
+    ep: Epilogue<'a>,
+}
+
+impl<'a> PointwiseRows<'a> {
+    /// Weights `a` (`[out_c, in_c]`), image `x` `[in_c, h, w]`, epilogue `ep` (no residual).
+    ///
+    /// # Panics
+    /// If `ep` has a residual or `x` is short (programming errors).
+    pub fn new(a: &'a PackedA, x: &'a [f32], h: usize, w: usize, ep: Epilogue<'a>) -> Self {
+        assert!(ep.residual.is_none(), "PointwiseRows: no residual");
+        assert!(x.len() >= a.k() * h * w, "PointwiseRows: input too small");
+        PointwiseRows { a, x, h, w, ep }
+    }
+}
+
+impl RowSource for PointwiseRows<'_> {
+    fn dims(&self) -> (usize, usize, usize) {
+        (self.a.m(), self.h, self.w)
+    }
+    fn rows(&self, r0: usize, r1: usize, out: &mut [f32], ch_stride: usize) {
+        let (m, hw) = (self.a.m(), self.h * self.w);
+        assert!(
+            r0 <= r1 && r1 <= self.h,
+            "PointwiseRows: rows {r0}..{r1} of {}",
+            self.h
+        );
+        let n = (r1 - r0) * self.w;
+        if n == 0 {
+            return;
+        }
+        assert!(
+            ch_stride >= n && out.len() >= (m - 1) * ch_stride + n,
+            "PointwiseRows: output too small"
+        );
+        // Columns r0*w .. r1*w of B = X[in_c, h*w]; no residual, so the epilogue's column
+        // index may start at the run.
+        let b = &self.x[r0 * self.w..(self.a.k() - 1) * hw + r1 * self.w];
+        // SAFETY: `out` holds the m x n product at leading dimension `ch_stride` (checked)
+        // and is borrowed mutably.
+        unsafe {
+            kernels::sgemm_packed_serial(self.a, n, b, hw, out.as_mut_ptr(), ch_stride, &self.ep)
+        };
+    }
+}
+
 /// [`forward`] for a layer whose input comes from `src` (the previous layer's output, never
 /// materialised whole): each task takes a run of consecutive bands, produces the input rows
 /// they read into a window of its own (the rows two neighbouring bands share are kept, not

@@ -91,6 +91,32 @@ pub(crate) fn run_packed(
     }
 }
 
+/// [`run_packed`] on this thread: the whole product as one block.
+///
+/// # Safety
+/// As [`run_block`], for all of C.
+pub(crate) unsafe fn run_packed_serial(
+    kern: &Kernels,
+    a: &PackedA,
+    n: usize,
+    b: BIn,
+    c: *mut f32,
+    ldc: usize,
+    ep: &Epilogue,
+) {
+    let (m, k) = (a.m(), a.k());
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 || n <= GEMV_MAX_N {
+        // Rare shapes (no depth, a handful of columns): the general entry, which may split
+        // a large enough GEMV over the pool (disjoint rows of C either way).
+        return run_packed(kern, a, n, b, c, ldc, ep);
+    }
+    // SAFETY: forwarded from the caller.
+    unsafe { run_block(kern, a, &b, SendPtr(c), ldc, ep, 0, m, 0, n) }
+}
+
 /// The five loops over `C[i0..i1, j0..j1]` (`i0` a multiple of MR).
 ///
 /// # Safety

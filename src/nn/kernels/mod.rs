@@ -686,6 +686,38 @@ pub fn sgemm_packed(
     packed(a, n, BIn::Mat { b, ldb }, c, ldc, ep)
 }
 
+/// [`sgemm_packed`] on this thread only: for products that are one task's share of a
+/// parallel region already (a chained convolution's rows).
+///
+/// # Safety
+/// `c` must be valid for writes of the `m x n` product at leading dimension `ldc`, and no
+/// one else may access those elements meanwhile.
+///
+/// # Panics
+/// As [`sgemm_packed`].
+pub unsafe fn sgemm_packed_serial(
+    a: &PackedA,
+    n: usize,
+    b: &[f32],
+    ldb: usize,
+    c: *mut f32,
+    ldc: usize,
+    ep: &Epilogue,
+) {
+    check_mat("B", a.k, n, b.len(), ldb);
+    assert!(
+        a.m <= 1 || ldc >= n,
+        "sgemm: C leading dimension {ldc} < {n} columns"
+    );
+    check_ep(a.m, n, ep);
+    if a.m == 0 || n == 0 {
+        return;
+    }
+    let kern = dispatch::kernels(a.family).expect("PackedA's family runs here");
+    // SAFETY: forwarded from the caller; B was checked above.
+    unsafe { gemm::run_packed_serial(kern, a, n, BIn::Mat { b, ldb }, c, ldc, ep) }
+}
+
 /// `C = epilogue(A * B)` for a pre-packed `A` and an implicit `B` (`b.rows() == a.k()`,
 /// `n = b.cols()`); B's rows are produced while packing, never materialised whole.
 ///

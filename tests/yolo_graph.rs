@@ -44,18 +44,7 @@ fn head_output(w: &Weights, x: &Tensor) -> Vec<f32> {
 #[test]
 fn fused_c3_matches_its_definition() {
     let (h, w) = (96, 128);
-    let x = {
-        let mut s = 0x9e37_79b9_u32;
-        let v: Vec<f32> = (0..3 * h * w)
-            .map(|_| {
-                s ^= s << 13;
-                s ^= s >> 17;
-                s ^= s << 5;
-                (s >> 8) as f32 / (1u32 << 24) as f32
-            })
-            .collect();
-        Tensor::from_vec(&[1, 3, h, w], v).unwrap()
-    };
+    let x = test_input(h, w, 0x9e37_79b9);
     for (n, shortcut) in [(1, true), (2, true), (1, false), (3, false)] {
         // A: the C3 module (c1 16, c2 32, hidden 16: yaml widths are rounded up to multiples of 8).
         let ya = yaml(vec![json!([-1, n, "C3", [32, shortcut]])], 3);
@@ -118,8 +107,9 @@ fn fused_c3_matches_its_definition() {
     }
 }
 
-fn test_input(h: usize, w: usize) -> Tensor {
-    let mut s = 0x2545_f491_u32;
+/// A `[1, 3, h, w]` image of xorshift values in [0, 1).
+fn test_input(h: usize, w: usize, seed: u32) -> Tensor {
+    let mut s = seed;
     let v: Vec<f32> = (0..3 * h * w)
         .map(|_| {
             s ^= s << 13;
@@ -151,7 +141,7 @@ fn folded_upsamples_match_the_network_as_written() {
         assert_eq!(folded.folded_upsamples(), 2, "{name}");
         assert_eq!(plain.folded_upsamples(), 0, "{name}");
         for (h, w) in [(128, 96), (32, 32)] {
-            let x = test_input(h, w);
+            let x = test_input(h, w, 0x2545_f491);
             assert_eq!(
                 folded.flops(h, w),
                 plain.flops(h, w),
@@ -165,7 +155,7 @@ fn folded_upsamples_match_the_network_as_written() {
             );
         }
     }
-    let x = test_input(128, 96);
+    let x = test_input(128, 96, 0x2545_f491);
     // An upsampled value that a second concat also reads is left as it is (and the
     // output is still right).
     let y = yaml(

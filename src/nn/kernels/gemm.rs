@@ -34,7 +34,9 @@ thread_local! {
 }
 
 /// `C = ep(A * B)` for packed `A` (`a.m x a.k`) and `B` (`a.k x n`), `C` at `c` with
-/// leading dimension `ldc`. The caller has checked every size.
+/// leading dimension `ldc`, over the pool when `parallel` and the product is large enough,
+/// else on this thread. The caller has checked every size.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn run_packed(
     kern: &Kernels,
     a: &PackedA,
@@ -43,6 +45,7 @@ pub(crate) fn run_packed(
     c: *mut f32,
     ldc: usize,
     ep: &Epilogue,
+    parallel: bool,
 ) {
     let (m, k) = (a.m(), a.k());
     if m == 0 || n == 0 {
@@ -59,9 +62,13 @@ pub(crate) fn run_packed(
         return;
     }
     if n <= GEMV_MAX_N {
-        return gemv_packed(kern, a, n, b, c, ldc, ep);
+        return gemv_packed(kern, a, n, b, c, ldc, ep, parallel);
     }
-    let threads = rayon::current_num_threads();
+    let threads = if parallel {
+        rayon::current_num_threads()
+    } else {
+        1
+    };
     let flops = 2 * m * n * k;
     let (mr, nr) = (kern.mr, kern.nr);
     let (mp, np) = (m.div_ceil(mr), n.div_ceil(nr));
@@ -89,32 +96,6 @@ pub(crate) fn run_packed(
     } else {
         (0..tasks).into_par_iter().for_each(task);
     }
-}
-
-/// [`run_packed`] on this thread: the whole product as one block.
-///
-/// # Safety
-/// As [`run_block`], for all of C.
-pub(crate) unsafe fn run_packed_serial(
-    kern: &Kernels,
-    a: &PackedA,
-    n: usize,
-    b: BIn,
-    c: *mut f32,
-    ldc: usize,
-    ep: &Epilogue,
-) {
-    let (m, k) = (a.m(), a.k());
-    if m == 0 || n == 0 {
-        return;
-    }
-    if k == 0 || n <= GEMV_MAX_N {
-        // Rare shapes (no depth, a handful of columns): the general entry, which may split
-        // a large enough GEMV over the pool (disjoint rows of C either way).
-        return run_packed(kern, a, n, b, c, ldc, ep);
-    }
-    // SAFETY: forwarded from the caller.
-    unsafe { run_block(kern, a, &b, SendPtr(c), ldc, ep, 0, m, 0, n) }
 }
 
 /// The five loops over `C[i0..i1, j0..j1]` (`i0` a multiple of MR).
@@ -215,6 +196,7 @@ unsafe fn run_block(
 }
 
 /// Small `n`: stream each packed A panel once against the compact `k x n` B.
+#[allow(clippy::too_many_arguments)]
 fn gemv_packed(
     kern: &Kernels,
     a: &PackedA,
@@ -223,6 +205,7 @@ fn gemv_packed(
     c: SendPtr,
     ldc: usize,
     ep: &Epilogue,
+    parallel: bool,
 ) {
     let (m, k, mr) = (a.m(), a.k(), kern.mr);
     let mut bt = BT.take();
@@ -251,7 +234,7 @@ fn gemv_packed(
         }
     };
     let threads = rayon::current_num_threads();
-    if threads > 1 && 2 * m * n * k >= PARALLEL_MIN_FLOPS / 4 && panels > 1 {
+    if parallel && threads > 1 && 2 * m * n * k >= PARALLEL_MIN_FLOPS / 4 && panels > 1 {
         let chunk = panels.div_ceil(threads);
         (0..threads).into_par_iter().for_each(|t| {
             for q in t * chunk..((t + 1) * chunk).min(panels) {

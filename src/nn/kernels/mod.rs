@@ -664,7 +664,7 @@ fn sgemm_kern(
             static APACK: std::cell::Cell<ABuf> = std::cell::Cell::new(ABuf::default());
         }
         let pa = PackedA::pack_into(kern.family, m, k, a, lda, APACK.take());
-        gemm::run_packed(kern, &pa, n, bin, c.as_mut_ptr(), ldc, ep);
+        gemm::run_packed(kern, &pa, n, bin, c.as_mut_ptr(), ldc, ep, true);
         APACK.set(pa.data);
     }
 }
@@ -714,8 +714,7 @@ pub unsafe fn sgemm_packed_serial(
         return;
     }
     let kern = dispatch::kernels(a.family).expect("PackedA's family runs here");
-    // SAFETY: forwarded from the caller; B was checked above.
-    unsafe { gemm::run_packed_serial(kern, a, n, BIn::Mat { b, ldb }, c, ldc, ep) }
+    gemm::run_packed(kern, a, n, BIn::Mat { b, ldb }, c, ldc, ep, false);
 }
 
 /// `C = epilogue(A * B)` for a pre-packed `A` and an implicit `B` (`b.rows() == a.k()`,
@@ -738,7 +737,7 @@ fn packed(a: &PackedA, n: usize, b: BIn, c: &mut [f32], ldc: usize, ep: &Epilogu
     check_mat("C", a.m, n, c.len(), ldc);
     check_ep(a.m, n, ep);
     let kern = dispatch::kernels(a.family).expect("PackedA is only built for supported families");
-    gemm::run_packed(kern, a, n, b, c.as_mut_ptr(), ldc, ep);
+    gemm::run_packed(kern, a, n, b, c.as_mut_ptr(), ldc, ep, true);
 }
 
 /// `C = epilogue(A * B)` for a pre-packed `A` and a B read in place ([`RowsB`],

@@ -137,7 +137,7 @@ fn folded_upsamples_match_the_network_as_written() {
     for (name, seed) in [("yolov5n", 3), ("yolov5s", 4)] {
         let wts = random_weights(&named_yaml(name, 5).unwrap(), seed).unwrap();
         let mut folded = YoloModel::from_weights(&wts).unwrap();
-        let mut plain = YoloModel::from_weights_unfolded(&wts).unwrap();
+        let mut plain = YoloModel::from_weights_as_written(&wts).unwrap();
         assert_eq!(folded.folded_upsamples(), 2, "{name}");
         assert_eq!(plain.folded_upsamples(), 0, "{name}");
         for (h, w) in [(128, 96), (32, 32)] {
@@ -173,6 +173,6 @@ fn folded_upsamples_match_the_network_as_written() {
     let mut m = YoloModel::from_weights(&wts).unwrap();
     assert_eq!(m.folded_upsamples(), 0);
     let a = m.forward(&x).unwrap().to_vec();
-    let mut plain = YoloModel::from_weights_unfolded(&wts).unwrap();
+    let mut plain = YoloModel::from_weights_as_written(&wts).unwrap();
     assert!(max_rel_err(&a, plain.forward(&x).unwrap()) == 0.0);
 }

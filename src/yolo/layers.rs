@@ -96,23 +96,24 @@ impl PConv {
         res: Option<&[f32]>,
         act: Act,
     ) -> Result<()> {
-        self.conv.forward_image(src, h, w, res, dst, act, true)
+        self.forward_with(src, h, w, dst, res, act, true)
     }
 
-    /// As [`PConv::forward`] with the residual added before the activation:
-    /// `dst = act(conv(src) + bias + res)`.
+    /// As [`PConv::forward`], the residual added after the activation (`res_after_act`)
+    /// or before it: `dst = act(conv(src) + bias + res)`.
     #[allow(clippy::too_many_arguments)]
-    pub fn forward_res_before_act(
+    pub fn forward_with(
         &self,
         src: &[f32],
         h: usize,
         w: usize,
         dst: &mut [f32],
-        res: &[f32],
+        res: Option<&[f32]>,
         act: Act,
+        res_after_act: bool,
     ) -> Result<()> {
         self.conv
-            .forward_image(src, h, w, Some(res), dst, act, false)
+            .forward_image(src, h, w, res, dst, act, res_after_act)
     }
 
     /// `dst = act(self(act_prev(prev(src) + bias)) + bias)` with `prev`'s output never

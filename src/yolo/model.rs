@@ -406,11 +406,11 @@ impl YoloModel {
         Self::build(w, true)
     }
 
-    /// As [`YoloModel::from_weights`] without [`YoloModel::fold_upsamples`]: every conv
-    /// over a concat with an upsampled part runs at full size, as the network is written
-    /// (for tests of the rewrite).
+    /// As [`YoloModel::from_weights`] without the graph rewrites (upsampled parts folded to
+    /// low resolution, convs chained): every op runs as the network is written (for tests
+    /// of the rewrites).
     #[doc(hidden)]
-    pub fn from_weights_unfolded(w: &Weights) -> Result<YoloModel> {
+    pub fn from_weights_as_written(w: &Weights) -> Result<YoloModel> {
         Self::build(w, false)
     }
 
@@ -419,7 +419,7 @@ impl YoloModel {
         self.folded.len()
     }
 
-    fn build(w: &Weights, fold: bool) -> Result<YoloModel> {
+    fn build(w: &Weights, rewrite: bool) -> Result<YoloModel> {
         let spec = ModelSpec::from_metadata(w.label(), w.metadata())?;
         let eps = match w.metadata().get("bn_eps") {
             Some(s) => s
@@ -619,7 +619,7 @@ impl YoloModel {
             head_offs: (Vec::new(), Vec::new()),
             folded: Vec::new(),
         };
-        if fold {
+        if rewrite {
             m.fold_upsamples()?;
             m.chain_convs();
         }
@@ -742,8 +742,9 @@ impl YoloModel {
     /// A conv whose only reader is the next op, a conv with a padded direct geometry
     /// (YOLOv5's 6x6 s2 stem and its first 3x3 s2 conv; the first C3's cv3 and the 3x3 s2
     /// conv after it), runs as [`Op::Chain`]: the stem's 13 MB output at 640 is never
-    /// written to memory and read back, and needs no arena space. At run time the pair falls back to one after the other where the sizes make
-    /// either layer pick another algorithm.
+    /// written to memory and read back, and needs no arena space. At run time the pair
+    /// falls back to one after the other where the sizes make either layer pick another
+    /// algorithm.
     fn chain_convs(&mut self) {
         let mut t = 0;
         while t + 1 < self.ops.len() {
@@ -1009,8 +1010,11 @@ impl YoloModel {
                     first, second, mid, ..
                 } => {
                     let (c1, c2) = (&self.convs[*first], &self.convs[*second]);
-                    if c1.c1 != src_c || c2.c1 != c1.c2 {
+                    if c1.c1 != src_c {
                         return Err(Error::shape("conv input channels", c1.c1, src_c));
+                    }
+                    if c2.c1 != c1.c2 {
+                        return Err(Error::shape("chained conv channels", c2.c1, c1.c2));
                     }
                     let (mh, mw) = c1.out_hw(sh, sw)?;
                     shapes[*mid] = (c1.c2, mh, mw);
@@ -1407,15 +1411,8 @@ unsafe fn run_op(
         } => {
             let (_, h, w) = plan.shapes[*src];
             let x = src_slice(*src)?;
-            match (res, res_after_act) {
-                (Some(r), false) => {
-                    convs[*conv].forward_res_before_act(x, h, w, dslice, src_slice(*r)?, *act)?
-                }
-                (Some(r), true) => {
-                    convs[*conv].forward(x, h, w, dslice, Some(src_slice(*r)?), *act)?
-                }
-                (None, _) => convs[*conv].forward(x, h, w, dslice, None, *act)?,
-            }
+            let r = res.map(src_slice).transpose()?;
+            convs[*conv].forward_with(x, h, w, dslice, r, *act, *res_after_act)?;
         }
         Op::Chain {
             first,

@@ -706,21 +706,48 @@ impl<'a> Bands<'a> {
         if y0 == y1 {
             return;
         }
-        let (g, a, ow) = (self.g, self.a, self.ow);
-        debug_assert!(ep.residual.is_none() || (dst_row0 == 0 && ldc == self.oh * ow));
+        let (g, ow) = (self.g, self.ow);
+        assert!(
+            ep.residual.is_none() || (dst_row0 == 0 && ldc == self.oh * ow),
+            "direct conv: a residual needs the whole output"
+        );
         let pp = self.plane_of(y1 - y0);
-        let other;
-        let offs: &[usize] = if y1 - y0 == self.short {
-            &self.offs
+        // SAFETY (the three calls): forwarded from the caller.
+        if y1 - y0 == self.short {
+            unsafe { self.run_with(&self.offs, x, y0, y1, pp, dst, ldc, dst_row0, ep) };
         } else if y1 - y0 == self.short + 1 {
-            &self.offs_long
+            unsafe { self.run_with(&self.offs_long, x, y0, y1, pp, dst, ldc, dst_row0, ep) };
         } else {
-            // A chained layer's rows come in runs of any length (`DirectRows`).
-            let mut o = Vec::with_capacity(g.k());
-            offsets(g, pp, &mut o);
-            other = o;
-            &other
-        };
+            // A chained layer's rows come in runs of any length (`DirectRows`): their tap
+            // offsets in a per-thread table, reused from call to call.
+            thread_local! {
+                static OFFS: std::cell::Cell<Vec<usize>> = const { std::cell::Cell::new(Vec::new()) };
+            }
+            let mut offs = OFFS.take();
+            offsets(g, pp, &mut offs);
+            unsafe { self.run_with(&offs, x, y0, y1, pp, dst, ldc, dst_row0, ep) };
+            OFFS.set(offs);
+        }
+    }
+
+    /// [`Bands::run`] with the band's tap offsets.
+    ///
+    /// # Safety
+    /// As [`Bands::run`].
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn run_with(
+        &self,
+        offs: &[usize],
+        x: InputRows,
+        y0: usize,
+        y1: usize,
+        pp: PhasePlanes,
+        dst: *mut f32,
+        ldc: usize,
+        dst_row0: usize,
+        ep: &Epilogue,
+    ) {
+        let (g, a, ow) = (self.g, self.a, self.ow);
         with_scratch(self.per_row * pp.hq, |buf| {
             {
                 let _s = crate::nn::profile::span(|| "  direct: pad + phase split".into());

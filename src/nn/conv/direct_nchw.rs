@@ -613,7 +613,17 @@ impl<'a> Bands<'a> {
         // So are rows of at most one vector for kernels larger than 1x1: one-vector tiles
         // load a B vector per 8 multiply-adds (ResNet-18's 3x3 s2 128->256 to 14x14: 0.42 ->
         // 0.36 ms, 2 threads).
-        let wide = oh > 1 && (fill || (ow <= lanes && spatial));
+        // And rows whose vectors split into tiles with a one-vector tile among them, for
+        // kernels larger than 1x1 on families whose tile is wider than a vector (AVX2's 16
+        // columns: 40 columns are five vectors, tiles 1 + 2 + 2): the one-vector tile runs
+        // its FMA chains at about half speed, which costs more than the joined rows' dropped
+        // columns (YOLOv5s's 3x3 s2 128->256 and 256->512 to 40 and 20 columns). Long rows
+        // keep their tiles (one short tile among many).
+        let (_, nr) = a.family().tile();
+        let vecs = ow.div_ceil(lanes);
+        let tpr = ow.div_ceil(nr.max(lanes));
+        let single = spatial && nr > lanes && vecs < 2 * tpr && vecs <= 9;
+        let wide = oh > 1 && (fill || (ow <= lanes && spatial) || single);
         // Phase rows padded to a whole number of vectors, so that every tap whose column shift
         // is even starts its B loads on a vector boundary instead of splitting cache lines
         // (YOLOv5s's 3x3 s2 32->64 on 320x320: 4.34 -> 3.91 ms, 64->128 on 160x160: 3.84 ->

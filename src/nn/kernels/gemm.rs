@@ -398,7 +398,7 @@ pub(crate) fn run_rows(
         // The task's panels of `tile` (it may share the first and last tile).
         let panels =
             |tile: usize| u0.max(tile * mp) - tile * mp..u1.min((tile + 1) * mp) - tile * mp;
-        if mcp >= mp {
+        if a_bytes <= ROWS_A_BLOCK_BYTES {
             for tile in t0..=t1 {
                 let mut pc = 0;
                 while pc < k {

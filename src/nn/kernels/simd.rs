@@ -56,6 +56,11 @@ pub(crate) trait Simd: Copy {
     /// YOLOv5s's 64->128 on 160x160 3.64 -> 3.53 ms; AVX2: 1.53 -> 1.44 ms, 5.75 -> 5.48 ms).
     /// NEON keeps them (not measured on a Cortex-A72 yet).
     const PREFETCH_NEXT_TILE: bool = true;
+    /// Rank-1 steps per trip of the microkernels' K loops (the rest of `kc` runs one step
+    /// per trip). Where the core retires the loop's pointer steps, compare and branch
+    /// in the same slots as the loads and FMAs, a longer body leaves more of them to the
+    /// FMAs; the sums are the same (the steps keep their order).
+    const K_UNROLL: usize = 1;
     /// Hint that the cache line at `p` will be read soon (no-op where unsupported).
     #[inline(always)]
     unsafe fn prefetch(p: *const f32) {
@@ -146,21 +151,64 @@ pub(crate) unsafe fn micro<S: Simd, const MR: usize, const NV: usize>(
         let mut acc = [[S::zero(); NV]; MR];
         let mut a = a;
         let mut b = b;
-        for _ in 0..kc {
-            // B panels stream from memory when they are weights read once (a Winograd
-            // position's `U^T`, a small map's `W^T`): prefetch the row 64 steps ahead
-            // (12 KB of a 48-wide panel), further than the hardware prefetcher runs.
-            // ResNet-18, 2 threads: 7.84 -> 7.37 ms (16 rows ahead: 7.69; 128: 7.38; the
-            // 1024^3 SGEMM, B in cache, unchanged). `wrapping_add`: the address may lie past
-            // the panel, and a prefetch never faults.
-            for v in 0..NV {
-                S::prefetch(b.wrapping_add(PREFETCH_ROWS * bs + v * S::W));
+        let mut left = kc;
+        while left >= S::K_UNROLL && S::K_UNROLL > 1 {
+            for _ in 0..S::K_UNROLL {
+                packed_step::<S, MR, NV>(&mut acc, &mut a, &mut b, bs);
             }
-            rank1::<S, MR, NV>(&mut acc, a, load_b::<S, NV>(b));
-            a = a.add(MR);
-            b = b.add(bs);
+            left -= S::K_UNROLL;
+        }
+        for _ in 0..left {
+            packed_step::<S, MR, NV>(&mut acc, &mut a, &mut b, bs);
         }
         store_tile::<S, MR, NV>(&acc, c, ldc, rows, cols, tail);
+    }
+}
+
+/// One rank-1 step of [`micro`], then both panels move on a row. B panels stream from
+/// memory when they are weights read once (a Winograd position's `U^T`, a small map's
+/// `W^T`): prefetch the row 64 steps ahead (12 KB of a 48-wide panel), further than the
+/// hardware prefetcher runs. ResNet-18, 2 threads: 7.84 -> 7.37 ms (16 rows ahead: 7.69;
+/// 128: 7.38; the 1024^3 SGEMM, B in cache, unchanged). `wrapping_add`: the address may lie
+/// past the panel, and a prefetch never faults. (A function, not a closure: a closure does
+/// not inherit the caller's target features, so its intrinsics would not inline.)
+#[inline(always)]
+unsafe fn packed_step<S: Simd, const MR: usize, const NV: usize>(
+    acc: &mut [[S::V; NV]; MR],
+    a: &mut *const f32,
+    b: &mut *const f32,
+    bs: usize,
+) {
+    unsafe {
+        for v in 0..NV {
+            S::prefetch(b.wrapping_add(PREFETCH_ROWS * bs + v * S::W));
+        }
+        rank1::<S, MR, NV>(acc, *a, load_b::<S, NV>(*b));
+        *a = a.add(MR);
+        *b = b.add(bs);
+    }
+}
+
+/// One rank-1 step of [`micro_rows`] (row `p` of B at `b + offs[p]`), then A moves on.
+#[inline(always)]
+unsafe fn rows_step<S: Simd, const MR: usize, const NV: usize>(
+    acc: &mut [[S::V; NV]; MR],
+    a: &mut *const f32,
+    b: *const f32,
+    offs: *const usize,
+    p: usize,
+) {
+    unsafe {
+        let bp = b.add(*offs.add(p));
+        // The next tile of the same output row reads the rows' next columns.
+        if S::PREFETCH_NEXT_TILE {
+            for v in 0..NV {
+                S::prefetch(bp.add((NV + v) * S::W));
+            }
+        }
+        S::prefetch(a.wrapping_add(PREFETCH_A_STEPS * MR));
+        rank1::<S, MR, NV>(acc, *a, load_b::<S, NV>(bp));
+        *a = a.add(MR);
     }
 }
 
@@ -199,17 +247,16 @@ pub(crate) unsafe fn micro_rows<S: Simd, const MR: usize, const NV: usize>(
         let mut acc = [[S::zero(); NV]; MR];
         let mut a = a;
         if cols >= NV * S::W {
-            for p in 0..kc {
-                let bp = b.add(*offs.add(p));
-                // The next tile of the same output row reads the rows' next columns.
-                if S::PREFETCH_NEXT_TILE {
-                    for v in 0..NV {
-                        S::prefetch(bp.add((NV + v) * S::W));
-                    }
+            let mut p = 0;
+            while p + S::K_UNROLL <= kc && S::K_UNROLL > 1 {
+                for u in 0..S::K_UNROLL {
+                    rows_step::<S, MR, NV>(&mut acc, &mut a, b, offs, p + u);
                 }
-                S::prefetch(a.wrapping_add(PREFETCH_A_STEPS * MR));
-                rank1::<S, MR, NV>(&mut acc, a, load_b::<S, NV>(bp));
-                a = a.add(MR);
+                p += S::K_UNROLL;
+            }
+            while p < kc {
+                rows_step::<S, MR, NV>(&mut acc, &mut a, b, offs, p);
+                p += 1;
             }
         } else {
             let last = cols - (NV - 1) * S::W;

@@ -61,6 +61,8 @@ pub(crate) trait Simd: Copy {
     /// in the same slots as the loads and FMAs, a longer body leaves more of them to the
     /// FMAs; the sums are the same (the steps keep their order).
     const K_UNROLL: usize = 1;
+    /// Whether the packed microkernel ([`micro`]) prefetches the B row 64 steps ahead.
+    const PREFETCH_B_ROWS: bool = true;
     /// Hint that the cache line at `p` will be read soon (no-op where unsupported).
     #[inline(always)]
     unsafe fn prefetch(p: *const f32) {
@@ -180,8 +182,10 @@ unsafe fn packed_step<S: Simd, const MR: usize, const NV: usize>(
     bs: usize,
 ) {
     unsafe {
-        for v in 0..NV {
-            S::prefetch(b.wrapping_add(PREFETCH_ROWS * bs + v * S::W));
+        if S::PREFETCH_B_ROWS {
+            for v in 0..NV {
+                S::prefetch(b.wrapping_add(PREFETCH_ROWS * bs + v * S::W));
+            }
         }
         rank1::<S, MR, NV>(acc, *a, load_b::<S, NV>(*b));
         *a = a.add(MR);

@@ -63,6 +63,9 @@ pub(crate) trait Simd: Copy {
     const K_UNROLL: usize = 1;
     /// Whether the packed microkernel ([`micro`]) prefetches the B row 64 steps ahead.
     const PREFETCH_B_ROWS: bool = true;
+    /// Whether the offset-row microkernel ([`micro_rows`]) prefetches packed A 128 steps
+    /// ahead.
+    const PREFETCH_A_ROWS: bool = true;
     /// Hint that the cache line at `p` will be read soon (no-op where unsupported).
     #[inline(always)]
     unsafe fn prefetch(p: *const f32) {
@@ -210,7 +213,9 @@ unsafe fn rows_step<S: Simd, const MR: usize, const NV: usize>(
                 S::prefetch(bp.add((NV + v) * S::W));
             }
         }
-        S::prefetch(a.wrapping_add(PREFETCH_A_STEPS * MR));
+        if S::PREFETCH_A_ROWS {
+            S::prefetch(a.wrapping_add(PREFETCH_A_STEPS * MR));
+        }
         rank1::<S, MR, NV>(acc, *a, load_b::<S, NV>(bp));
         *a = a.add(MR);
     }

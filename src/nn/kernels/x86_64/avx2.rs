@@ -28,6 +28,7 @@ impl Simd for Avx2 {
     const PREFETCH_NEXT_TILE: bool = false;
     const K_UNROLL: usize = 4;
     const PREFETCH_B_ROWS: bool = false;
+    const PREFETCH_A_ROWS: bool = false;
     #[inline(always)]
     unsafe fn zero() -> __m256 {
         unsafe { _mm256_setzero_ps() }

@@ -30,6 +30,11 @@ pub(crate) trait Simd: Copy {
     unsafe fn store_part(p: *mut f32, v: Self::V, n: usize);
     /// `a * b + c`.
     unsafe fn fma(a: Self::V, b: Self::V, c: Self::V) -> Self::V;
+    /// `a * b - c`, rounded once.
+    #[inline(always)]
+    unsafe fn fmsub(a: Self::V, b: Self::V, c: Self::V) -> Self::V {
+        unsafe { Self::fma(a, b, Self::sub(Self::zero(), c)) }
+    }
     unsafe fn add(a: Self::V, b: Self::V) -> Self::V;
     unsafe fn sub(a: Self::V, b: Self::V) -> Self::V;
     unsafe fn mul(a: Self::V, b: Self::V) -> Self::V;
@@ -468,6 +473,45 @@ pub(crate) unsafe fn act_vec<S: Simd>(act: Act, x: S::V) -> S::V {
     }
 }
 
+/// `c[0] x^(N-1) + ... + c[N-1]` by Horner's rule, one FMA per coefficient after the first.
+#[inline(always)]
+unsafe fn horner<S: Simd, const N: usize>(x: S::V, c: [f32; N]) -> S::V {
+    unsafe {
+        let mut p = S::splat(c[0]);
+        for &ci in &c[1..] {
+            p = S::fma(p, x, S::splat(ci));
+        }
+        p
+    }
+}
+
+/// The two parts of `e^-x = 2^n * 2^f` that the families' fast `exp_neg`s scale together:
+/// `n = round(-x log2 e)` and `2^f` for `f = -x log2 e - n` in `[-1/2, 1/2]` (the product taken
+/// exactly by the FMA, log2 e in two parts: log2 e - f32(log2 e) = 1.926e-8), a degree-5
+/// near-minimax polynomial (relative error 7.5e-8 in exact arithmetic, 2.4e-7 in f32). `x`
+/// must be clamped so that `f` stays in range (|x| <= 128).
+#[inline(always)]
+pub(crate) unsafe fn exp_neg_parts<S: Simd>(x: S::V) -> (S::V, S::V) {
+    unsafe {
+        let nl = S::splat(-std::f32::consts::LOG2_E);
+        let n = S::round(S::mul(x, nl));
+        let f = S::fmsub(x, nl, n);
+        let f = S::fma(x, S::splat(-1.925_963e-8), f);
+        let p = horner::<S, 6>(
+            f,
+            [
+                1.327_673_3e-3,
+                9.675_544e-3,
+                5.550_712_3e-2,
+                2.402_212e-1,
+                6.931_469_4e-1,
+                1.000_000_1,
+            ],
+        );
+        (n, p)
+    }
+}
+
 /// `e^x` (Cephes-style: `x = n ln2 + r`, degree-6 polynomial in `r`, times `2^n`);
 /// relative error ~2 ulp on `[-87, 88]`, arguments outside are clamped.
 #[inline(always)]
@@ -477,12 +521,17 @@ pub(crate) unsafe fn exp_vec<S: Simd>(x: S::V) -> S::V {
         let n = S::round(S::mul(x, S::splat(std::f32::consts::LOG2_E)));
         let r = S::fma(n, S::splat(-0.693_359_4), x);
         let r = S::fma(n, S::splat(2.121_944_4e-4), r);
-        let mut p = S::splat(1.987_569_1e-4);
-        p = S::fma(p, r, S::splat(1.398_199_9e-3));
-        p = S::fma(p, r, S::splat(8.333_452e-3));
-        p = S::fma(p, r, S::splat(4.166_579_6e-2));
-        p = S::fma(p, r, S::splat(1.666_666_5e-1));
-        p = S::fma(p, r, S::splat(0.5));
+        let p = horner::<S, 6>(
+            r,
+            [
+                1.987_569_1e-4,
+                1.398_199_9e-3,
+                8.333_452e-3,
+                4.166_579_6e-2,
+                1.666_666_5e-1,
+                0.5,
+            ],
+        );
         let r2 = S::mul(r, r);
         let y = S::fma(p, r2, S::add(r, S::splat(1.0)));
         S::mul(y, S::pow2i(n))

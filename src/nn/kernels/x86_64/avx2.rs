@@ -1,7 +1,7 @@
 //! AVX2 + FMA family: 8 lanes, `6 x 16` register tile (12 accumulators, 2 B vectors,
 //! 1 broadcast of 16 ymm registers).
 
-use crate::nn::kernels::simd::{Simd, family_entries};
+use crate::nn::kernels::simd::{Simd, exp_neg_parts, family_entries};
 use std::arch::x86_64::*;
 
 pub(crate) const MR: usize = 6;
@@ -58,6 +58,10 @@ impl Simd for Avx2 {
         unsafe { _mm256_fmadd_ps(a, b, c) }
     }
     #[inline(always)]
+    unsafe fn fmsub(a: __m256, b: __m256, c: __m256) -> __m256 {
+        unsafe { _mm256_fmsub_ps(a, b, c) }
+    }
+    #[inline(always)]
     unsafe fn add(a: __m256, b: __m256) -> __m256 {
         unsafe { _mm256_add_ps(a, b) }
     }
@@ -92,29 +96,20 @@ impl Simd for Avx2 {
             _mm256_castsi256_ps(_mm256_slli_epi32::<23>(e))
         }
     }
-    /// `e^-x = 2^n * 2^f` as AVX-512's (`n = round(-x log2 e)`, `f` in `[-1/2, 1/2]` by
-    /// one FMA with log2 e in two parts, the same degree-5 polynomial for `2^f`), with `2^n`
-    /// added into the exponent field (no `vscalefps` here): `x` clamped to `[-88, 87]` keeps
+    /// `e^-x = 2^n * 2^f` as AVX-512's ([`exp_neg_parts`]), with `2^n` added into the
+    /// exponent field (no `vscalefps` here): `x` clamped to `[-88, 87]` keeps
     /// `n` in `[-126, 127]`, where the sum is still a finite float (at `n = -126` possibly a
     /// subnormal's bits, off by a few 1e-39), and e^-x has saturated for SiLU, the sigmoid
-    /// and tanh beyond (SiLU of -1e30 is -6e-9, as with [`exp_vec`]'s clamp at e^88). 14 vector operations instead of [`exp_vec`]'s 19
-    /// and the negation.
+    /// and tanh beyond (SiLU of -1e30 is -6e-9, as with [`exp_vec`]'s clamp at
+    /// e^88). 14 vector operations instead of [`exp_vec`]'s 19 and the negation.
     #[inline(always)]
     unsafe fn exp_neg(x: __m256) -> __m256 {
         unsafe {
-            let x = _mm256_min_ps(_mm256_max_ps(x, _mm256_set1_ps(-88.0)), _mm256_set1_ps(87.0));
-            let nl = _mm256_set1_ps(-std::f32::consts::LOG2_E);
-            let n = _mm256_round_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(
-                _mm256_mul_ps(x, nl),
+            let x = _mm256_min_ps(
+                _mm256_max_ps(x, _mm256_set1_ps(-88.0)),
+                _mm256_set1_ps(87.0),
             );
-            let f = _mm256_fmsub_ps(x, nl, n);
-            let f = _mm256_fmadd_ps(x, _mm256_set1_ps(-1.925_963e-8), f);
-            let mut p = _mm256_set1_ps(1.327_673_3e-3);
-            p = _mm256_fmadd_ps(p, f, _mm256_set1_ps(9.675_544e-3));
-            p = _mm256_fmadd_ps(p, f, _mm256_set1_ps(5.550_712_3e-2));
-            p = _mm256_fmadd_ps(p, f, _mm256_set1_ps(2.402_212e-1));
-            p = _mm256_fmadd_ps(p, f, _mm256_set1_ps(6.931_469_4e-1));
-            p = _mm256_fmadd_ps(p, f, _mm256_set1_ps(1.000_000_1));
+            let (n, p) = exp_neg_parts::<Self>(x);
             let e = _mm256_slli_epi32::<23>(_mm256_cvtps_epi32(n));
             _mm256_castsi256_ps(_mm256_add_epi32(_mm256_castps_si256(p), e))
         }

@@ -2,7 +2,7 @@
 //! accumulators, 3 B vectors per step and A broadcast straight from memory into the FMA,
 //! which keeps both FMA ports busy with few loads (chosen by measurement, see README).
 
-use crate::nn::kernels::simd::{Simd, family_entries};
+use crate::nn::kernels::simd::{Simd, exp_neg_parts, family_entries};
 use std::arch::x86_64::*;
 
 pub(crate) const MR: usize = 8;
@@ -50,6 +50,10 @@ impl Simd for Avx512 {
         unsafe { _mm512_fmadd_ps(a, b, c) }
     }
     #[inline(always)]
+    unsafe fn fmsub(a: __m512, b: __m512, c: __m512) -> __m512 {
+        unsafe { _mm512_fmsub_ps(a, b, c) }
+    }
+    #[inline(always)]
     unsafe fn add(a: __m512, b: __m512) -> __m512 {
         unsafe { _mm512_add_ps(a, b) }
     }
@@ -88,11 +92,8 @@ impl Simd for Avx512 {
     unsafe fn prefetch(p: *const f32) {
         unsafe { _mm_prefetch::<_MM_HINT_T0>(p as *const i8) }
     }
-    /// `e^-x = 2^n * 2^f` with `n = round(-x log2 e)`, `f` in `[-1/2, 1/2]` (the product
-    /// taken exactly by the FMA, log2 e in two parts), `2^f` a degree-5 near-minimax
-    /// polynomial (relative error 7.5e-8 in exact arithmetic, 2.4e-7 in f32), then one
-    /// `vscalefps`: it saturates to 0 and infinity by itself, so there is no exponent-field
-    /// arithmetic. 13 vector operations instead of [`exp_vec`]'s 19 (plus the negation).
+    /// `e^-x = 2^n * 2^f` ([`exp_neg_parts`]), then one `vscalefps`: it saturates to 0 and
+    /// infinity by itself, so there is no exponent-field arithmetic. 13 vector operations instead of [`exp_vec`]'s 19 (plus the negation).
     /// Interleaved minima on the Intel VM, 2 threads: `twinchange --threads 2 bench conv
     /// --case c3_1x1 --act silu`: 32->16 on 160x160 0.190 -> 0.177 ms, 64->32 0.612 -> 0.581
     /// ms; `bench yolo --config s`: 71.6 -> 69.2 ms.
@@ -105,19 +106,7 @@ impl Simd for Avx512 {
                 _mm512_max_ps(x, _mm512_set1_ps(-128.0)),
                 _mm512_set1_ps(128.0),
             );
-            let nl = _mm512_set1_ps(-std::f32::consts::LOG2_E);
-            let n = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(
-                _mm512_mul_ps(x, nl),
-            );
-            // -x log2e - n, then the low part of log2 e (log2 e - f32(log2 e) = 1.926e-8).
-            let f = _mm512_fmsub_ps(x, nl, n);
-            let f = _mm512_fmadd_ps(x, _mm512_set1_ps(-1.925_963e-8), f);
-            let mut p = _mm512_set1_ps(1.327_673_3e-3);
-            p = _mm512_fmadd_ps(p, f, _mm512_set1_ps(9.675_544e-3));
-            p = _mm512_fmadd_ps(p, f, _mm512_set1_ps(5.550_712_3e-2));
-            p = _mm512_fmadd_ps(p, f, _mm512_set1_ps(2.402_212e-1));
-            p = _mm512_fmadd_ps(p, f, _mm512_set1_ps(6.931_469_4e-1));
-            p = _mm512_fmadd_ps(p, f, _mm512_set1_ps(1.000_000_1));
+            let (n, p) = exp_neg_parts::<Self>(x);
             _mm512_scalef_ps(p, n)
         }
     }

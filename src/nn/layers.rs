@@ -993,6 +993,10 @@ mod tests {
             (3, 4, 3, 3, 1, 10, 50),
             (8, 17, 3, 1, 1, 3, 100),
             (2, 5, 5, 2, 3, 9, 61),
+            // Rows that fill an odd number of vectors exactly (40 and 24 columns): on
+            // families with two-vector tiles they are joined, not tiled 1 + 2 + 2.
+            (6, 7, 3, 2, 1, 6, 80),
+            (5, 6, 3, 1, 1, 4, 24),
             // Kernels smaller than the stride (phases no tap reads are not copied).
             (3, 4, 2, 3, 1, 11, 10),
             (4, 5, 1, 2, 1, 8, 9),

@@ -15,7 +15,7 @@
  * Only the multiply-adds: no epilogue, no transposed store, no layout pass. Session 11 on the
  * AMD EPYC Zen 3 VM, best of three passes: 16->32 69.8 vs 91.9, 32->64 81.5 vs 90.9,
  * 64->128 76.2 vs 86.5, 128->256 on 20x20 88.0 vs 88.9. The kernel built from it (branch
- * exp/pixel-major-conv) lost that margin to its transposed store and layout pass. */
+ * exp/pixel-major-conv) did not keep that margin in the real layers (README, DEVELOPERS.md). */
 #include <immintrin.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -69,6 +69,7 @@ int main(int argc, char **argv) {
   float *c = aligned_alloc(64, 4L * 96 * 1024);
   double flop = 2.0 * M * K * W * H; double t0, t1;
   int KC = argc > 5 ? atoi(argv[5]) : K; KC = KC / 4 * 4;
+  if (KC < 4) { fprintf(stderr, "KC >= 4\n"); return 2; }
   for (int pass = 0; pass < 3; pass++) {
     t0 = now();
     for (int rep = 0; rep < 5; rep++) for (int y = 0; y < H; y++) for (int k0 = 0; k0 < K; k0 += KC) { int kc = K - k0 < KC ? K - k0 : KC; kc = kc/4*4; for (int x = 0; x + 16 <= W; x += 16)

@@ -94,9 +94,10 @@ impl Simd for Avx512 {
     }
     /// `e^-x = 2^n * 2^f` ([`exp_neg_parts`]), then one `vscalefps`: it saturates to 0 and
     /// infinity by itself, so there is no exponent-field arithmetic. 13 vector operations
-    /// instead of [`exp_vec`]'s 19 (plus the negation). Interleaved minima on the Intel VM, 2 threads: `twinchange --threads 2 bench conv
-    /// --case c3_1x1 --act silu`: 32->16 on 160x160 0.190 -> 0.177 ms, 64->32 0.612 -> 0.581
-    /// ms; `bench yolo --config s`: 71.6 -> 69.2 ms.
+    /// instead of [`exp_vec`]'s 19 (plus the negation). Interleaved minima on the Intel VM,
+    /// 2 threads: `twinchange --threads 2 bench conv --case c3_1x1 --act silu`: 32->16 on
+    /// 160x160 0.190 -> 0.177 ms, 64->32 0.612 -> 0.581 ms; `bench yolo --config s`: 71.6 ->
+    /// 69.2 ms.
     #[inline(always)]
     unsafe fn exp_neg(x: __m512) -> __m512 {
         unsafe {

@@ -10,6 +10,12 @@
 //! ```
 //! The epilogue is applied by the microkernel's store in the last `pc` block; earlier
 //! blocks store (first) or accumulate into C.
+//!
+//! Loops 1 and 2 swap when the packed B block is at most [`IR_OUTER_B_BYTES`] (short-K
+//! products such as YOLOv5's 1x1 convs): each A micro-panel then sweeps the whole block
+//! from L2, so C is written as `MR` row streams at a time instead of a column of tiles
+//! across all `MC` rows (64-256 streams, more than the prefetchers follow; the stores then
+//! stall the next microkernel call).
 
 use super::dispatch::Kernels;
 use super::pack::{ABuf, BIn, gather_b, pack_b, panel_width};
@@ -145,10 +151,8 @@ unsafe fn run_block(
                 let mut ic = i0;
                 while ic < i1 {
                     let mc = mc_max.min(i1 - ic);
-                    // loop 2: jr
-                    let mut jr = 0;
-                    let mut q = 0;
-                    while jr < nc {
+                    // One microkernel call: B panel `q` (columns `jr ..`), A panel at row `i`.
+                    let tile = |jr: usize, q: usize, ir: usize| {
                         let wp = panel_width(nc - jr, nr, w);
                         let cols = (nc - jr).min(wp);
                         let (bp, bs) = match direct {
@@ -157,34 +161,54 @@ unsafe fn run_block(
                             }
                             _ => (bbuf.as_ptr().add((q - full / nr) * nr * kc), wp),
                         };
-                        // loop 1: ir
+                        let i = ic + ir;
+                        let rows = mr.min(m - i);
+                        let ap = apanel.as_ptr().add((i / mr) * k * mr + pc * mr);
+                        let tail = Tail {
+                            load_c: pc > 0,
+                            ep: if last { Some(ep) } else { None },
+                            i0: i,
+                            j0: jc + jr,
+                        };
+                        (kern.micro)(
+                            wp / w,
+                            kc,
+                            ap,
+                            bp,
+                            bs,
+                            c.ptr().add(i * ldc + jc + jr),
+                            ldc,
+                            rows,
+                            cols,
+                            &tail,
+                        );
+                        cols
+                    };
+                    if direct.is_none() && ir_outer(kc * nc * 4) {
+                        // loop 1 outside loop 2: one A micro-panel over the B block.
                         let mut ir = 0;
                         while ir < mc {
-                            let i = ic + ir;
-                            let rows = mr.min(m - i);
-                            let ap = apanel.as_ptr().add((i / mr) * k * mr + pc * mr);
-                            let tail = Tail {
-                                load_c: pc > 0,
-                                ep: if last { Some(ep) } else { None },
-                                i0: i,
-                                j0: jc + jr,
-                            };
-                            (kern.micro)(
-                                wp / w,
-                                kc,
-                                ap,
-                                bp,
-                                bs,
-                                c.ptr().add(i * ldc + jc + jr),
-                                ldc,
-                                rows,
-                                cols,
-                                &tail,
-                            );
+                            let (mut jr, mut q) = (0, 0);
+                            while jr < nc {
+                                jr += tile(jr, q, ir);
+                                q += 1;
+                            }
                             ir += mr;
                         }
-                        jr += cols;
-                        q += 1;
+                    } else {
+                        // loop 2: jr
+                        let (mut jr, mut q) = (0, 0);
+                        while jr < nc {
+                            // loop 1: ir
+                            let mut cols = 0;
+                            let mut ir = 0;
+                            while ir < mc {
+                                cols = tile(jr, q, ir);
+                                ir += mr;
+                            }
+                            jr += cols;
+                            q += 1;
+                        }
                     }
                     ic += mc;
                 }
@@ -194,6 +218,23 @@ unsafe fn run_block(
         }
     })
 }
+
+/// Whether [`run_block`] runs loop 1 (A micro-panels) outside loop 2 (B micro-panels) for a
+/// packed B block of `b_bytes`: when the block stays in L2 while every A micro-panel sweeps
+/// it. `TWINCHANGE_IR_OUTER=1` / `=0` forces either order (for tuning runs).
+fn ir_outer(b_bytes: usize) -> bool {
+    static V: std::sync::OnceLock<Option<bool>> = std::sync::OnceLock::new();
+    let o = *V.get_or_init(|| match std::env::var("TWINCHANGE_IR_OUTER").as_deref() {
+        Ok("1") => Some(true),
+        Ok("0") => Some(false),
+        _ => None,
+    });
+    o.unwrap_or(b_bytes <= IR_OUTER_B_BYTES)
+}
+
+/// Packed B blocks up to this size are swept by each A micro-panel in turn ([`ir_outer`]):
+/// half of a 512 KB L2, KC x NC = 64 x 1024 floats.
+const IR_OUTER_B_BYTES: usize = 256 * 1024;
 
 /// Small `n`: stream each packed A panel once against the compact `k x n` B.
 #[allow(clippy::too_many_arguments)]

@@ -487,9 +487,8 @@ unsafe fn horner<S: Simd, const N: usize>(x: S::V, c: [f32; N]) -> S::V {
 
 /// The two parts of `e^-x = 2^n * 2^f` that the families' fast `exp_neg`s scale together:
 /// `n = round(-x log2 e)` and `2^f` for `f = -x log2 e - n` in `[-1/2, 1/2]` (the product taken
-/// exactly by the FMA, log2 e in two parts: log2 e - f32(log2 e) = 1.926e-8), a degree-5
-/// near-minimax polynomial (relative error 7.5e-8 in exact arithmetic, 2.4e-7 in f32). `x`
-/// must be clamped so that `f` stays in range (|x| <= 128).
+/// exactly by the FMA, log2 e in two parts: log2 e - f32(log2 e) = 1.926e-8), by
+/// [`exp2_frac`]. `x` must be clamped so that `f` stays in range (|x| <= 128).
 #[inline(always)]
 pub(crate) unsafe fn exp_neg_parts<S: Simd>(x: S::V) -> (S::V, S::V) {
     unsafe {
@@ -497,7 +496,16 @@ pub(crate) unsafe fn exp_neg_parts<S: Simd>(x: S::V) -> (S::V, S::V) {
         let n = S::round(S::mul(x, nl));
         let f = S::fmsub(x, nl, n);
         let f = S::fma(x, S::splat(-1.925_963e-8), f);
-        let p = horner::<S, 6>(
+        (n, exp2_frac::<S>(f))
+    }
+}
+
+/// `2^f` for `f` in `[-1/2, 1/2]`: a degree-5 near-minimax polynomial (relative error 7.5e-8
+/// in exact arithmetic, 2.4e-7 in f32).
+#[inline(always)]
+pub(crate) unsafe fn exp2_frac<S: Simd>(f: S::V) -> S::V {
+    unsafe {
+        horner::<S, 6>(
             f,
             [
                 1.327_673_3e-3,
@@ -507,8 +515,7 @@ pub(crate) unsafe fn exp_neg_parts<S: Simd>(x: S::V) -> (S::V, S::V) {
                 6.931_469_4e-1,
                 1.000_000_1,
             ],
-        );
-        (n, p)
+        )
     }
 }
 

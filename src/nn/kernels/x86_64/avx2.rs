@@ -1,7 +1,7 @@
 //! AVX2 + FMA family: 8 lanes, `6 x 16` register tile (12 accumulators, 2 B vectors,
 //! 1 broadcast of 16 ymm registers).
 
-use crate::nn::kernels::simd::{Simd, exp_neg_parts, family_entries};
+use crate::nn::kernels::simd::{Simd, exp2_frac, family_entries};
 use std::arch::x86_64::*;
 
 pub(crate) const MR: usize = 6;
@@ -96,12 +96,17 @@ impl Simd for Avx2 {
             _mm256_castsi256_ps(_mm256_slli_epi32::<23>(e))
         }
     }
-    /// `e^-x = 2^n * 2^f` as AVX-512's ([`exp_neg_parts`]), with `2^n` added into the
-    /// exponent field (no `vscalefps` here): `x` clamped to `[-88, 87]` keeps
-    /// `n` in `[-126, 127]`, where the sum is still a finite float (at `n = -126` possibly a
-    /// subnormal's bits, off by a few 1e-39), and e^-x has saturated for SiLU, the sigmoid
-    /// and tanh beyond (SiLU of -1e30 is -6e-9, as with [`exp_vec`]'s clamp at
-    /// e^88). 14 vector operations instead of [`exp_vec`]'s 19 and the negation.
+    /// `e^-x = 2^n * 2^f` with `2^n` added into the exponent field (no `vscalefps` here):
+    /// `x` clamped to `[-88, 87]` keeps `n` in `[-126, 127]`, where the sum is still a finite
+    /// float (at `n = -126` possibly a subnormal's bits, off by a few 1e-39), and e^-x has
+    /// saturated for SiLU, the sigmoid and tanh beyond (SiLU of -1e30 is -6e-9, as with
+    /// `simd::exp_vec`'s clamp at e^88). One FMA gives `n` rounded: `-x log2 e + 1.5 * 2^23`
+    /// rounds to an integer, whose low bits, shifted into the exponent field, are `n << 23`
+    /// (no `vroundps` / `vcvtps2dq`); `f = -x log2 e - n` by a second FMA, without
+    /// `simd::exp_neg_parts`' low part of log2 e (`|x| * 1.9e-8` in `f`: 1.2e-6 relative at
+    /// |x| = 88, under 3e-7 for |x| <= 16, where SiLU and the sigmoid have not saturated)
+    /// and `simd::exp2_frac`. 12 vector operations instead of 15; SiLU over an L1-resident
+    /// array (`tools/avx2_silu_model.c`) 3.12 -> 2.55 ns per vector on the Zen 3 VM.
     #[inline(always)]
     unsafe fn exp_neg(x: __m256) -> __m256 {
         unsafe {
@@ -109,8 +114,13 @@ impl Simd for Avx2 {
                 _mm256_max_ps(x, _mm256_set1_ps(-88.0)),
                 _mm256_set1_ps(87.0),
             );
-            let (n, p) = exp_neg_parts::<Self>(x);
-            let e = _mm256_slli_epi32::<23>(_mm256_cvtps_epi32(n));
+            let nl = _mm256_set1_ps(-std::f32::consts::LOG2_E);
+            let magic = _mm256_set1_ps(12_582_912.0);
+            let nm = _mm256_fmadd_ps(x, nl, magic);
+            let n = _mm256_sub_ps(nm, magic);
+            let f = _mm256_fmsub_ps(x, nl, n);
+            let p = exp2_frac::<Self>(f);
+            let e = _mm256_slli_epi32::<23>(_mm256_castps_si256(nm));
             _mm256_castsi256_ps(_mm256_add_epi32(_mm256_castps_si256(p), e))
         }
     }

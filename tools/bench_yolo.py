@@ -10,9 +10,12 @@ Rows (input sizes h x w 640x640 and 640x480):
   and onnxruntime with the same SplitMix64 stream (tools/goldens_yolo.random_state, seed 0).
 ONNX is exported from the same (fused) torch model per input size; onnxruntime runs with
 intra_op_num_threads = threads, inter_op 1, all graph optimisations. The engines take turns
-per case over ROUNDS rounds; each figure is the median of that engine's round medians, and the
-note lists the per-round ours/onnxruntime ratios and the ratios of the engines' fastest runs
-(on a shared machine whose noise only ever slows a run down, the steadiest comparison).
+per case over ROUNDS rounds, in reversed order on odd rounds (so no engine always runs right
+after another's warm-up or first in a quiet spell); each figure is the median of that engine's
+round medians, and the note lists the per-round ours/onnxruntime ratios, their median (the
+paired comparison: both engines of a round ran within seconds of each other) and the ratios
+of the engines' fastest runs (on a shared machine whose noise only ever slows a run down,
+the steadiest comparison).
 """
 import os
 import sys
@@ -22,7 +25,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 DATA = os.path.join(HERE, "..", "..", "shared", "data")
 SIZES = [(640, 640), (640, 480)]
 # Rounds of (ours, torch, onnxruntime) per case; `--quick`: one.
-ROUNDS = 3
+ROUNDS = 5
 
 
 def _torch_models():
@@ -85,25 +88,39 @@ def run(ctx, threads):
     times = {c[3]: {"ours": [], "torch": [], "onnxruntime": []} for c in cases}
     rss = {}
     min_s = "0.5" if ctx.quick else "1"
-    for _ in range(rounds):
+    for rnd in range(rounds):
         for name, h, w, case, model, x, sess in cases:
-            args = ["yolo", *src[name], "--imgsz", f"{h}x{w}", "--min-seconds", min_s]
-            r = ctx.ours(args, threads).get(case)
-            times[case]["ours"].append((r["median_ms"], r["min_ms"]) if r else (float("nan"),) * 2)
-            if r and r.get("peak_rss_mb"):
-                rss[case] = max(rss.get(case, 0.0), r["peak_rss_mb"])
-            with torch.no_grad():
-                times[case]["torch"].append(ctx.stats_ms(lambda: model(x)))
-            xn = x.numpy()
-            times[case]["onnxruntime"].append(
-                ctx.stats_ms(lambda: sess.run(["output0"], {"images": xn})))
+            def run_ours():
+                args = ["yolo", *src[name], "--imgsz", f"{h}x{w}", "--min-seconds", min_s]
+                r = ctx.ours(args, threads).get(case)
+                times[case]["ours"].append(
+                    (r["median_ms"], r["min_ms"]) if r else (float("nan"),) * 2)
+                if r and r.get("peak_rss_mb"):
+                    rss[case] = max(rss.get(case, 0.0), r["peak_rss_mb"])
+
+            def run_torch():
+                with torch.no_grad():
+                    times[case]["torch"].append(ctx.stats_ms(lambda: model(x)))
+
+            def run_ort():
+                xn = x.numpy()
+                times[case]["onnxruntime"].append(
+                    ctx.stats_ms(lambda: sess.run(["output0"], {"images": xn})))
+
+            order = [run_ours, run_torch, run_ort]
+            for f in order if rnd % 2 == 0 else order[::-1]:
+                f()
     rows = []
     for name, h, w, case, model, x, sess in cases:
         t = times[case]
         row = {"case": case, **{k: float(np.median([m for m, _ in v])) for k, v in t.items()}}
-        per = "/".join(f"{a[0] / b[0]:.2f}" for a, b in zip(t["ours"], t["onnxruntime"]))
+        ratios = [a[0] / b[0] for a, b in zip(t["ours"], t["onnxruntime"])]
+        per = "/".join(f"{q:.2f}" for q in ratios)
         lo = {k: min(f for _, f in v) for k, v in t.items()}
-        row["note"] = (f"ours/onnxruntime per round {per}; of the minima "
+        vs_torch = np.median([a[0] / b[0] for a, b in zip(t["ours"], t["torch"])])
+        row["note"] = (f"ours/onnxruntime per round {per} (median {np.median(ratios):.2f}; "
+                       f"ours/torch {vs_torch:.2f}); "
+                       f"of the minima "
                        f"{lo['ours'] / lo['onnxruntime']:.2f}x onnxruntime, "
                        f"{lo['ours'] / lo['torch']:.2f}x torch")
         if name == "yolov5s":

@@ -31,6 +31,8 @@ pub(crate) trait Simd: Copy {
     /// `a * b + c`.
     unsafe fn fma(a: Self::V, b: Self::V, c: Self::V) -> Self::V;
     /// `a * b - c`, rounded once.
+    // Used by the x86-64 families' exponentials only (unused in an aarch64 build).
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     #[inline(always)]
     unsafe fn fmsub(a: Self::V, b: Self::V, c: Self::V) -> Self::V {
         unsafe { Self::fma(a, b, Self::sub(Self::zero(), c)) }
@@ -488,7 +490,9 @@ unsafe fn horner<S: Simd, const N: usize>(x: S::V, c: [f32; N]) -> S::V {
 /// The two parts of `e^-x = 2^n * 2^f` that the families' fast `exp_neg`s scale together:
 /// `n = round(-x log2 e)` and `2^f` for `f = -x log2 e - n` in `[-1/2, 1/2]` (the product taken
 /// exactly by the FMA, log2 e in two parts: log2 e - f32(log2 e) = 1.926e-8), by
-/// [`exp2_frac`]. `x` must be clamped so that `f` stays in range (|x| <= 128).
+/// [`exp2_frac`]. `x` must be clamped so that `f` stays in range (|x| <= 128). Used by the
+/// x86-64 families (NEON takes [`exp_vec`]).
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 #[inline(always)]
 pub(crate) unsafe fn exp_neg_parts<S: Simd>(x: S::V) -> (S::V, S::V) {
     unsafe {
@@ -502,6 +506,7 @@ pub(crate) unsafe fn exp_neg_parts<S: Simd>(x: S::V) -> (S::V, S::V) {
 
 /// `2^f` for `f` in `[-1/2, 1/2]`: a degree-5 near-minimax polynomial (relative error 7.5e-8
 /// in exact arithmetic, 2.4e-7 in f32).
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 #[inline(always)]
 pub(crate) unsafe fn exp2_frac<S: Simd>(f: S::V) -> S::V {
     unsafe {

@@ -143,6 +143,8 @@ fn continuous_time_eigenvalues_use_dt() {
 }
 
 #[test]
+// Parallel vectors compared element by element: an index reads clearest.
+#[allow(clippy::needless_range_loop)]
 fn rank_zero_and_constant_data() {
     let zeros = Mat::<f64>::zeros(50, 10);
     for method in [Method::Gram, Method::Svd] {
@@ -179,6 +181,8 @@ fn rank_zero_and_constant_data() {
 }
 
 #[test]
+// Parallel vectors compared element by element: an index reads clearest.
+#[allow(clippy::needless_range_loop)]
 fn negative_residual_correction_sums_to_frame() {
     let (d, _) = system(80, 20);
     let f = fit(

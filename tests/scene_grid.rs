@@ -156,8 +156,10 @@ fn crop_and_pad_resize_semantics() {
 #[test]
 fn bad_grid_options_are_errors() {
     let m = procedural::cube(1.0);
-    let mut o = GridOptions::default();
-    o.distance = -1.0;
+    let o = GridOptions {
+        distance: -1.0,
+        ..GridOptions::default()
+    };
     assert!(grid::render_pose_views(&m, &o).is_err());
     let o = GridOptions {
         size: 0,

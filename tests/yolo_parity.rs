@@ -144,6 +144,8 @@ fn input(seed: u64, shape: [usize; 4]) -> Tensor {
 }
 
 #[test]
+// Column k of the head output against the golden's column sum k: an index reads clearest.
+#[allow(clippy::needless_range_loop)]
 fn real_checkpoint_head_matches_torch() {
     let Some(w) = converted_yolov5n() else { return };
     let g = Golden::open();

@@ -781,8 +781,7 @@ fn raster_triangle(t: &Tri, ti: u32, st: &mut Strip) {
         // Span of samples inside all three edges: for edge k, w(x) = r + a*x >= 0.
         let mut lo = 0i64;
         let mut hi = width;
-        for k in 0..3 {
-            let (rk, ak) = (r[k], t.a[k]);
+        for (&rk, &ak) in r.iter().zip(&t.a) {
             if ak == 0 {
                 if rk < 0 {
                     hi = -1;

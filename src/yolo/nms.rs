@@ -63,7 +63,8 @@ pub fn non_max_suppression(pred: &[f32], no: usize, opt: &NmsOptions) -> Vec<Raw
                     best = j + 1;
                 }
             }
-            if !(bs > opt.conf) {
+            // Not above the threshold, or NaN on either side: dropped.
+            if bs.partial_cmp(&opt.conf) != Some(std::cmp::Ordering::Greater) {
                 return None;
             }
             if let Some(cl) = &opt.classes

@@ -144,11 +144,12 @@ const PREFETCH_ROWS: usize = 64;
 /// 3x3 s2 256->512 layer in the network, 2 threads: 3.10 -> 2.69 ms).
 const PREFETCH_A_STEPS: usize = 128;
 
-/// `MR x (NV*W)` register-blocked microkernel: `kc` rank-1 updates from the packed panels,
-/// then the fused store (see [`store_tile`]).
+/// `R x (NV*W)` register-blocked microkernel: `kc` rank-1 updates from the packed panels
+/// (`MR` rows per step, of which the first `R <= MR` are computed: the last panel of an A
+/// whose row count is not a multiple of `MR`), then the fused store (see [`store_tile`]).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-pub(crate) unsafe fn micro<S: Simd, const MR: usize, const NV: usize>(
+pub(crate) unsafe fn micro<S: Simd, const MR: usize, const R: usize, const NV: usize>(
     kc: usize,
     a: *const f32,
     b: *const f32,
@@ -160,20 +161,20 @@ pub(crate) unsafe fn micro<S: Simd, const MR: usize, const NV: usize>(
     tail: &Tail,
 ) {
     unsafe {
-        let mut acc = [[S::zero(); NV]; MR];
+        let mut acc = [[S::zero(); NV]; R];
         let mut a = a;
         let mut b = b;
         let mut left = kc;
         while left >= S::K_UNROLL && S::K_UNROLL > 1 {
             for _ in 0..S::K_UNROLL {
-                packed_step::<S, MR, NV>(&mut acc, &mut a, &mut b, bs);
+                packed_step::<S, MR, R, NV>(&mut acc, &mut a, &mut b, bs);
             }
             left -= S::K_UNROLL;
         }
         for _ in 0..left {
-            packed_step::<S, MR, NV>(&mut acc, &mut a, &mut b, bs);
+            packed_step::<S, MR, R, NV>(&mut acc, &mut a, &mut b, bs);
         }
-        store_tile::<S, MR, NV>(&acc, c, ldc, rows, cols, tail);
+        store_tile::<S, R, NV>(&acc, c, ldc, rows, cols, tail);
     }
 }
 
@@ -185,8 +186,8 @@ pub(crate) unsafe fn micro<S: Simd, const MR: usize, const NV: usize>(
 /// past the panel, and a prefetch never faults. (A function, not a closure: a closure does
 /// not inherit the caller's target features, so its intrinsics would not inline.)
 #[inline(always)]
-unsafe fn packed_step<S: Simd, const MR: usize, const NV: usize>(
-    acc: &mut [[S::V; NV]; MR],
+unsafe fn packed_step<S: Simd, const MR: usize, const R: usize, const NV: usize>(
+    acc: &mut [[S::V; NV]; R],
     a: &mut *const f32,
     b: &mut *const f32,
     bs: usize,
@@ -197,7 +198,7 @@ unsafe fn packed_step<S: Simd, const MR: usize, const NV: usize>(
                 S::prefetch(b.wrapping_add(PREFETCH_ROWS * bs + v * S::W));
             }
         }
-        rank1::<S, MR, NV>(acc, *a, load_b::<S, NV>(*b));
+        rank1::<S, R, NV>(acc, *a, load_b::<S, NV>(*b));
         *a = a.add(MR);
         *b = b.add(bs);
     }
@@ -205,8 +206,8 @@ unsafe fn packed_step<S: Simd, const MR: usize, const NV: usize>(
 
 /// One rank-1 step of [`micro_rows`] (row `p` of B at `b + offs[p]`), then A moves on.
 #[inline(always)]
-unsafe fn rows_step<S: Simd, const MR: usize, const NV: usize>(
-    acc: &mut [[S::V; NV]; MR],
+unsafe fn rows_step<S: Simd, const MR: usize, const R: usize, const NV: usize>(
+    acc: &mut [[S::V; NV]; R],
     a: &mut *const f32,
     b: *const f32,
     offs: *const usize,
@@ -223,7 +224,7 @@ unsafe fn rows_step<S: Simd, const MR: usize, const NV: usize>(
         if S::PREFETCH_A_ROWS {
             S::prefetch(a.wrapping_add(PREFETCH_A_STEPS * MR));
         }
-        rank1::<S, MR, NV>(acc, *a, load_b::<S, NV>(bp));
+        rank1::<S, R, NV>(acc, *a, load_b::<S, NV>(bp));
         *a = a.add(MR);
     }
 }
@@ -245,10 +246,11 @@ pub(crate) type MicroRowsFn = unsafe fn(
     tail: &Tail,
 );
 
-/// `MR x (NV*W)` microkernel over B rows given by offsets (see [`MicroRowsFn`]).
+/// `R x (NV*W)` microkernel over B rows given by offsets (see [`MicroRowsFn`]); `MR` and
+/// `R` as in [`micro`].
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-pub(crate) unsafe fn micro_rows<S: Simd, const MR: usize, const NV: usize>(
+pub(crate) unsafe fn micro_rows<S: Simd, const MR: usize, const R: usize, const NV: usize>(
     kc: usize,
     a: *const f32,
     b: *const f32,
@@ -260,18 +262,18 @@ pub(crate) unsafe fn micro_rows<S: Simd, const MR: usize, const NV: usize>(
     tail: &Tail,
 ) {
     unsafe {
-        let mut acc = [[S::zero(); NV]; MR];
+        let mut acc = [[S::zero(); NV]; R];
         let mut a = a;
         if cols >= NV * S::W {
             let mut p = 0;
             while p + S::K_UNROLL <= kc && S::K_UNROLL > 1 {
                 for u in 0..S::K_UNROLL {
-                    rows_step::<S, MR, NV>(&mut acc, &mut a, b, offs, p + u);
+                    rows_step::<S, MR, R, NV>(&mut acc, &mut a, b, offs, p + u);
                 }
                 p += S::K_UNROLL;
             }
             while p < kc {
-                rows_step::<S, MR, NV>(&mut acc, &mut a, b, offs, p);
+                rows_step::<S, MR, R, NV>(&mut acc, &mut a, b, offs, p);
                 p += 1;
             }
         } else {
@@ -283,11 +285,11 @@ pub(crate) unsafe fn micro_rows<S: Simd, const MR: usize, const NV: usize>(
                     *x = S::load(bp.add(v * S::W));
                 }
                 bv[NV - 1] = S::load_part(bp.add((NV - 1) * S::W), last);
-                rank1::<S, MR, NV>(&mut acc, a, bv);
+                rank1::<S, R, NV>(&mut acc, a, bv);
                 a = a.add(MR);
             }
         }
-        store_tile::<S, MR, NV>(&acc, c, ldc, rows, cols, tail);
+        store_tile::<S, R, NV>(&acc, c, ldc, rows, cols, tail);
     }
 }
 
@@ -701,9 +703,11 @@ macro_rules! family_entries {
         ) {
             use $crate::nn::kernels::simd::micro as m;
             unsafe {
-                crate::nn::kernels::simd::seq_nv!($nvmax, nv, |NV| m::<$s, { $mr }, NV>(
-                    kc, a, b, bs, c, ldc, rows, cols, tail
-                ))
+                crate::nn::kernels::simd::seq_rows!($mr, rows, |R| {
+                    crate::nn::kernels::simd::seq_nv!($nvmax, nv, |NV| m::<$s, { $mr }, R, NV>(
+                        kc, a, b, bs, c, ldc, rows, cols, tail
+                    ))
+                })
             }
         }
 
@@ -727,9 +731,11 @@ macro_rules! family_entries {
         ) {
             use $crate::nn::kernels::simd::micro_rows as m;
             unsafe {
-                crate::nn::kernels::simd::seq_nv!($nvmax, nv, |NV| m::<$s, { $mr }, NV>(
-                    kc, a, b, offs, c, ldc, rows, cols, tail
-                ))
+                crate::nn::kernels::simd::seq_rows!($mr, rows, |R| {
+                    crate::nn::kernels::simd::seq_nv!($nvmax, nv, |NV| m::<$s, { $mr }, R, NV>(
+                        kc, a, b, offs, c, ldc, rows, cols, tail
+                    ))
+                })
             }
         }
 
@@ -776,6 +782,26 @@ macro_rules! family_entries {
 pub(crate) use family_entries;
 
 /// `match nv { 1 => f::<1>, ..., NVMAX => f::<NVMAX> }` for a literal `NVMAX` in 1..=4.
+/// Run `$e` with the const `$r` = the rows a microkernel computes for a tile of `$rows`
+/// valid rows: the family's `MR` above 4, else 4, else 2 (the last A panel of a 16- or
+/// 32-row product on a 6-row family: 4 or 2 rows instead of 6, 11% of those layers'
+/// multiply-adds).
+macro_rules! seq_rows {
+    ($mr:expr, $rows:expr, |$r:ident| $e:expr) => {{
+        if $rows > 4 {
+            const $r: usize = $mr;
+            $e
+        } else if $rows > 2 {
+            const $r: usize = 4;
+            $e
+        } else {
+            const $r: usize = 2;
+            $e
+        }
+    }};
+}
+pub(crate) use seq_rows;
+
 macro_rules! seq_nv {
     (1, $nv:expr, |$c:ident| $e:expr) => {{
         let _ = $nv;

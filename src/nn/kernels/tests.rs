@@ -272,6 +272,24 @@ fn tile_edges_every_family() {
     }
 }
 
+/// Every row count of the last A panel (`1 ..= MR`, after one full panel) through every
+/// path: the microkernels compute `MR`, 4 or 2 rows by that count (`simd::seq_rows`).
+#[test]
+fn every_row_count_every_path() {
+    for f in families() {
+        let (mr, nr) = f.tile();
+        pool(1).install(|| {
+            for m in 1..=2 * mr {
+                for (pi, &path) in PATHS.iter().enumerate() {
+                    let seed = (m * PATHS.len() + pi) as u64;
+                    let e = EPS[seed as usize % EPS.len()];
+                    check(f, path, m, nr + 3, 9, e, 3000 + seed);
+                }
+            }
+        });
+    }
+}
+
 #[test]
 fn every_epilogue_every_path() {
     for f in families() {

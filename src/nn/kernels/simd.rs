@@ -489,11 +489,11 @@ unsafe fn horner<S: Simd, const N: usize>(x: S::V, c: [f32; N]) -> S::V {
     }
 }
 
-/// The two parts of `e^-x = 2^n * 2^f` that the families' fast `exp_neg`s scale together:
+/// The two parts of `e^-x = 2^n * 2^f` that AVX-512's `exp_neg` scales with `vscalefps`:
 /// `n = round(-x log2 e)` and `2^f` for `f = -x log2 e - n` in `[-1/2, 1/2]` (the product taken
 /// exactly by the FMA, log2 e in two parts: log2 e - f32(log2 e) = 1.926e-8), by
-/// [`exp2_frac`]. `x` must be clamped so that `f` stays in range (|x| <= 128). Used by the
-/// x86-64 families (NEON takes [`exp_vec`]).
+/// [`exp2_frac`]. `x` must be clamped so that `f` stays in range (|x| <= 128). (AVX2 rounds
+/// `n` its own way and shares only [`exp2_frac`]; NEON takes [`exp_vec`].)
 #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 #[inline(always)]
 pub(crate) unsafe fn exp_neg_parts<S: Simd>(x: S::V) -> (S::V, S::V) {
@@ -781,7 +781,6 @@ macro_rules! family_entries {
 }
 pub(crate) use family_entries;
 
-/// `match nv { 1 => f::<1>, ..., NVMAX => f::<NVMAX> }` for a literal `NVMAX` in 1..=4.
 /// Run `$e` with the const `$r` = the rows a microkernel computes for a tile of `$rows`
 /// valid rows: the family's `MR` above 4, else 4, else 2 (the last A panel of a 16- or
 /// 32-row product on a 6-row family: 4 or 2 rows instead of 6, 11% of those layers'
@@ -802,6 +801,7 @@ macro_rules! seq_rows {
 }
 pub(crate) use seq_rows;
 
+/// `match nv { 1 => f::<1>, ..., NVMAX => f::<NVMAX> }` for a literal `NVMAX` in 1..=4.
 macro_rules! seq_nv {
     (1, $nv:expr, |$c:ident| $e:expr) => {{
         let _ = $nv;

@@ -188,9 +188,17 @@ impl WinogradF43 {
         let mp = crate::nn::SendPtr(m.as_mut_ptr());
         let none = Epilogue::default();
         // Work units: (block, tile row r) pairs, each the six U of its row for its block
-        // of output channels and their six GEMMs (fine enough to balance two cores).
+        // of output channels and their six GEMMs (fine enough to balance two cores), in
+        // row-major order: consecutive units share the six positions' V (`in_c x t` each),
+        // which stays in L2 from one block to the next, and each thread of a split reads
+        // about its share of V instead of all of it. YOLOv5s 256->256 on 20x20 (five
+        // blocks; `twinchange --threads 2 bench conv --case yolov5s_c3_bottleneck_3x3_256
+        // --act silu --rotate 4`, minima of five interleaved rounds): 1.52 -> 1.36 ms, at
+        // 640x480 1.38 -> 1.25; 128->128 on 40x40 (two blocks) 1.13 -> 1.11; one thread
+        // level. In the network (`bench yolo --config s --profile`, two pairs) the two
+        // 20x20 layers 3.72 / 3.81 -> 3.41 / 3.38 ms per pass.
         let unit = |un: usize| {
-            let (bk, r) = (un / 6, un % 6);
+            let (bk, r) = (un % blocks, un / blocks);
             let (q0, q1) = (bk * per_block, ((bk + 1) * per_block).min(panels));
             let np = q1 - q0;
             let (i0, i1) = (q0 * mr, (q1 * mr).min(oc));

@@ -980,6 +980,9 @@ mod tests {
             (16, 9, 22, 9),
             (3, 4, 17, 30),
             (9, 70, 8, 12),
+            // Streamed `U` in more than one block of output channels (`STREAM_BLOCK_FLOATS`:
+            // 9 panels of 300 inputs on AVX2's 6-row panels, so 70 outputs make two blocks).
+            (300, 70, 8, 9),
         ] {
             let g = ConvGeom {
                 in_c: ic,
@@ -1007,13 +1010,20 @@ mod tests {
             for (v, &rv) in want.iter_mut().zip(&res) {
                 *v = v.max(0.0) + rv;
             }
+            // 1e-4 for up to 9 inputs (81 products per output), growing with the square
+            // root of the products summed (f32 rounding in the transforms adds up as a
+            // random walk): 5.8e-4 for 300 inputs.
+            let tol = 1e-4 * ((ic * 9) as f32 / 81.0).sqrt().max(1.0);
             let check = |out: &[f32], what: &str| {
                 let err = out
                     .iter()
                     .zip(&want)
                     .map(|(a, b)| (a - b).abs())
                     .fold(0.0f32, f32::max);
-                assert!(err <= 1e-4, "{ic}->{oc} {h}x{w} {what}: err {err}");
+                assert!(
+                    err <= tol,
+                    "{ic}->{oc} {h}x{w} {what}: err {err} (tolerance {tol})"
+                );
             };
             let whole = WinogradF43::new(ic, oc, true);
             let streamed = WinogradF43::new(ic, oc, false);

@@ -5,7 +5,8 @@
 
 CASES: comma-separated `twinchange bench conv --list` names, e.g.
 yolov5s_conv3x3s2_128to256,yolov5s_c3_1x1_64to64. Each round times onnxruntime for at least a
-second (intra_op_num_threads = threads, all graph optimisations) and then ours
+second (`bench_compare.Ctx.stats_ms`: 20 runs at least; intra_op_num_threads = threads,
+all graph optimisations) and then ours
 (`--min-seconds 1`), and prints onnxruntime's median and fastest run with its GFLOP/s beside
 ours. Alone, onnxruntime converts the NCHW input to its blocked NCHWc layout and back inside
 the layer, which it does not do between the layers of a network: its per-node times inside a
@@ -13,25 +14,15 @@ network come from tools/ort_profile.py. Session 13 (Zen 3 VM, 2 threads) put its
 at 163-178 GFLOP/s here, ours at 133-161.
 """
 import argparse
-import json
 import os
-import re
-import subprocess
+import sys
 import tempfile
-import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
 
-
-def _shapes(binary):
-    out = subprocess.run([binary, "bench", "conv", "--list"], check=True,
-                         capture_output=True, text=True).stdout
-    shapes = {}
-    for line in out.splitlines():
-        m = re.match(r"(\S+)\s+(\d+)->(\d+) (\d+)x\d+ s(\d+) p(\d+) @ (\d+)x(\d+)", line)
-        if m:
-            shapes[m.group(1)] = tuple(map(int, m.groups()[1:]))
-    return shapes
+import bench_compare  # noqa: E402  (Ctx: runs `bench ... --json`, times Python callables)
+import bench_conv  # noqa: E402  (_cases: the shapes `bench conv --list` names)
 
 
 def main():
@@ -46,7 +37,8 @@ def main():
     import onnxruntime as ort
     import torch
 
-    shapes = _shapes(a.bin)
+    ctx = bench_compare.Ctx(a.bin, quick=False)
+    shapes = {c[0]: c[1:] for c in bench_conv._cases(ctx)}
     tmp = tempfile.mkdtemp(prefix="twinchange-ort-conv-")
 
     class ConvSilu(torch.nn.Module):
@@ -57,9 +49,12 @@ def main():
         def forward(self, x):
             return torch.nn.functional.silu(self.c(x))
 
-    for case in a.cases.split(","):
-        if case not in shapes:
-            raise SystemExit(f"ort_conv: no bench conv case named '{case}'")
+    cases = a.cases.split(",")
+    unknown = [c for c in cases if c not in shapes]
+    if unknown:
+        raise SystemExit(f"ort_conv: no bench conv case named {', '.join(map(repr, unknown))} "
+                         f"(see `twinchange bench conv --list`)")
+    for case in cases:
         ci, co, k, s, pad, h, w = shapes[case]
         x = torch.rand(1, ci, h, w)
         path = os.path.join(tmp, f"{case}.onnx")
@@ -75,20 +70,11 @@ def main():
         oh, ow = (h + 2 * pad - k) // s + 1, (w + 2 * pad - k) // s + 1
         flops = 2 * ci * co * k * k * oh * ow
         for _ in range(a.rounds):
-            for _ in range(3):
-                sess.run(None, {"x": xn})
-            ts, t0 = [], time.perf_counter()
-            while len(ts) < 20 or time.perf_counter() - t0 < 1.0:
-                t = time.perf_counter()
-                sess.run(None, {"x": xn})
-                ts.append((time.perf_counter() - t) * 1e3)
-            ts.sort()
-            out = subprocess.run([a.bin, "--threads", str(a.threads), "bench", "conv", "--case",
-                                  case, "--act", "silu", "--json", "--min-seconds", "1"],
-                                 check=True, capture_output=True, text=True).stdout
-            ours = next(json.loads(l) for l in out.splitlines() if l.startswith("{"))
-            print(f"{case:34s} onnxruntime med {ts[len(ts) // 2]:7.3f} min {ts[0]:7.3f} ms "
-                  f"({flops / ts[0] / 1e6:5.1f} GFLOP/s) | ours med {ours['median_ms']:7.3f} "
+            med, lo = ctx.stats_ms(lambda: sess.run(None, {"x": xn}))
+            ours = ctx.ours(["conv", "--case", case, "--act", "silu", "--min-seconds", "1"],
+                            a.threads)[case]
+            print(f"{case:34s} onnxruntime med {med:7.3f} min {lo:7.3f} ms "
+                  f"({flops / lo / 1e6:5.1f} GFLOP/s) | ours med {ours['median_ms']:7.3f} "
                   f"min {ours['min_ms']:7.3f} ms ({flops / ours['min_ms'] / 1e6:5.1f} GFLOP/s)",
                   flush=True)
 

@@ -176,15 +176,41 @@ pub(crate) fn pack_b(
             let wp = panel_width(nc - j, nr, w);
             let cols = (nc - j).min(wp);
             let panel = &mut dst[q * nr * kc..q * nr * kc + wp * kc];
-            for p in p0..p1 {
-                let row = &mut panel[p * wp..(p + 1) * wp];
-                b.row(pc + p, jc + j, &mut row[..cols]);
-                row[cols..].fill(0.0);
+            match *b {
+                // Whole panels of a plain matrix: fixed-size moves instead of a `memmove`
+                // call per row (AVX2's 16 columns, AVX-512's 48, NEON's 12; 1x1 32->16 on
+                // 160x160, AVX2, 1 thread: 0.75-0.80 -> 0.67-0.68 ms).
+                BIn::Mat { b: bm, ldb } if cols == wp && matches!(wp, 12 | 16 | 48) => {
+                    let src = &bm[(pc + p0) * ldb + jc + j..];
+                    let rows = &mut panel[p0 * wp..p1 * wp];
+                    match wp {
+                        12 => copy_rows::<12>(rows, src, ldb),
+                        16 => copy_rows::<16>(rows, src, ldb),
+                        _ => copy_rows::<48>(rows, src, ldb),
+                    }
+                }
+                _ => {
+                    for p in p0..p1 {
+                        let row = &mut panel[p * wp..(p + 1) * wp];
+                        b.row(pc + p, jc + j, &mut row[..cols]);
+                        row[cols..].fill(0.0);
+                    }
+                }
             }
             j += wp.min(nc - j);
             q += 1;
         }
         p0 = p1;
+    }
+}
+
+/// Rows of `N` floats, `ld` apart in `src`, into the consecutive rows of `dst`, each as
+/// one fixed-size move (a few vector loads and stores, no `memmove` call).
+#[inline(always)]
+fn copy_rows<const N: usize>(dst: &mut [f32], src: &[f32], ld: usize) {
+    for (r, d) in dst.chunks_exact_mut(N).enumerate() {
+        let v: [f32; N] = src[r * ld..r * ld + N].try_into().expect("N floats");
+        d.copy_from_slice(&v);
     }
 }
 

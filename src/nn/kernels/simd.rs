@@ -352,6 +352,39 @@ pub(crate) unsafe fn store_tile<S: Simd, const MR: usize, const NV: usize>(
                         }
                     }
                 }
+                (false, Some(ep)) if ep.col_bias.is_none() && ep.residual.is_none() => {
+                    // The common case (a conv's bias and activation): the activation chosen
+                    // once per tile, so the tile's vectors run as one straight-line block.
+                    match ep.act {
+                        Act::Silu => {
+                            store_tile_act::<S, MR, NV, ACT_SILU>(acc, c, ldc, ep.bias, tail.i0)
+                        }
+                        Act::Relu => {
+                            store_tile_act::<S, MR, NV, ACT_RELU>(acc, c, ldc, ep.bias, tail.i0)
+                        }
+                        Act::None => {
+                            store_tile_act::<S, MR, NV, ACT_NONE>(acc, c, ldc, ep.bias, tail.i0)
+                        }
+                        Act::Sigmoid => {
+                            store_tile_act::<S, MR, NV, ACT_SIGMOID>(acc, c, ldc, ep.bias, tail.i0)
+                        }
+                        _ => {
+                            for (r, accr) in acc.iter().enumerate() {
+                                for (v, &x) in accr.iter().enumerate() {
+                                    let p = c.add(r * ldc + v * S::W);
+                                    let x = epilogue_vec::<S>(
+                                        ep,
+                                        tail.i0 + r,
+                                        tail.j0 + v * S::W,
+                                        S::W,
+                                        x,
+                                    );
+                                    S::store(p, x);
+                                }
+                            }
+                        }
+                    }
+                }
                 (load_c, Some(ep)) => {
                     for (r, accr) in acc.iter().enumerate() {
                         for (v, &x0) in accr.iter().enumerate() {
@@ -397,6 +430,48 @@ pub(crate) unsafe fn store_tile<S: Simd, const MR: usize, const NV: usize>(
                     S::store(p, x)
                 } else {
                     S::store_part(p, x, nl)
+                }
+            }
+        }
+    }
+}
+
+const ACT_NONE: u8 = 0;
+const ACT_RELU: u8 = 1;
+const ACT_SILU: u8 = 2;
+const ACT_SIGMOID: u8 = 3;
+
+/// A full tile stored with a per-row bias (if any) and the activation `A` (one of the
+/// `ACT_*` constants, so no branch is left between the tile's vectors).
+#[inline(always)]
+unsafe fn store_tile_act<S: Simd, const MR: usize, const NV: usize, const A: u8>(
+    acc: &[[S::V; NV]; MR],
+    c: *mut f32,
+    ldc: usize,
+    bias: Option<&[f32]>,
+    i0: usize,
+) {
+    unsafe {
+        let act = match A {
+            ACT_RELU => Act::Relu,
+            ACT_SILU => Act::Silu,
+            ACT_SIGMOID => Act::Sigmoid,
+            _ => Act::None,
+        };
+        match bias {
+            Some(b) => {
+                for (r, accr) in acc.iter().enumerate() {
+                    let br = S::splat(*b.get_unchecked(i0 + r));
+                    for (v, &x) in accr.iter().enumerate() {
+                        S::store(c.add(r * ldc + v * S::W), act_vec::<S>(act, S::add(x, br)));
+                    }
+                }
+            }
+            None => {
+                for (r, accr) in acc.iter().enumerate() {
+                    for (v, &x) in accr.iter().enumerate() {
+                        S::store(c.add(r * ldc + v * S::W), act_vec::<S>(act, x));
+                    }
                 }
             }
         }

@@ -497,6 +497,29 @@ fn vector_activations_match_scalar() {
                     "{f} {act:?}({x}) = {g}, want {w}"
                 );
             }
+            // 24 rows with A = [1; 24] (whole register tiles, whose store takes its own
+            // path per activation), with and without a per-row bias: C[i] = act(B + b[i]).
+            let m = 24;
+            let bias: Vec<f32> = (0..m).map(|i| i as f32 * 0.375 - 4.0).collect();
+            for with_bias in [false, true] {
+                let ep = Epilogue {
+                    act,
+                    bias: with_bias.then_some(&bias[..]),
+                    ..Default::default()
+                };
+                let mut got = vec![0.0; m * n];
+                sgemm_with(f, m, n, 1, &vec![1.0; m], 1, &xs, n, &mut got, n, &ep).unwrap();
+                for (i, row) in got.chunks_exact(n).enumerate() {
+                    let b = if with_bias { bias[i] } else { 0.0 };
+                    for (x, g) in xs.iter().zip(row) {
+                        let w = act.apply(*x + b);
+                        assert!(
+                            (g - w).abs() <= 2e-6 * (1.0 + w.abs()),
+                            "{f} {act:?}({x} + {b}), row {i} = {g}, want {w}"
+                        );
+                    }
+                }
+            }
         }
     }
 }

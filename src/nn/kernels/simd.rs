@@ -436,6 +436,60 @@ pub(crate) unsafe fn store_tile<S: Simd, const MR: usize, const NV: usize>(
     }
 }
 
+/// The whole vectors of [`epilogue_run`]'s row with bias `b` (`-0.0`, which adds exactly
+/// nothing, for none), the activation `A` and the residual `res` (its row, and whether it
+/// is added after the activation); returns how many values it wrote.
+#[inline(always)]
+unsafe fn run_act<S: Simd, const A: u8>(
+    dst: *mut f32,
+    src: *const f32,
+    n: usize,
+    b: f32,
+    res: Option<(*const f32, bool)>,
+) -> usize {
+    unsafe {
+        let act = act_of(A);
+        let bv = S::splat(b);
+        let whole = n / S::W * S::W;
+        let mut e = 0;
+        match res {
+            None => {
+                while e < whole {
+                    let x = S::add(S::load(src.add(e)), bv);
+                    S::store(dst.add(e), act_vec::<S>(act, x));
+                    e += S::W;
+                }
+            }
+            Some((r, true)) => {
+                while e < whole {
+                    let x = act_vec::<S>(act, S::add(S::load(src.add(e)), bv));
+                    S::store(dst.add(e), S::add(x, S::load(r.add(e))));
+                    e += S::W;
+                }
+            }
+            Some((r, false)) => {
+                while e < whole {
+                    let x = S::add(S::add(S::load(src.add(e)), bv), S::load(r.add(e)));
+                    S::store(dst.add(e), act_vec::<S>(act, x));
+                    e += S::W;
+                }
+            }
+        }
+        whole
+    }
+}
+
+/// The activation an `ACT_*` constant names.
+#[inline(always)]
+const fn act_of(a: u8) -> Act {
+    match a {
+        ACT_RELU => Act::Relu,
+        ACT_SILU => Act::Silu,
+        ACT_SIGMOID => Act::Sigmoid,
+        _ => Act::None,
+    }
+}
+
 const ACT_NONE: u8 = 0;
 const ACT_RELU: u8 = 1;
 const ACT_SILU: u8 = 2;
@@ -452,12 +506,7 @@ unsafe fn store_tile_act<S: Simd, const MR: usize, const NV: usize, const A: u8>
     i0: usize,
 ) {
     unsafe {
-        let act = match A {
-            ACT_RELU => Act::Relu,
-            ACT_SILU => Act::Silu,
-            ACT_SIGMOID => Act::Sigmoid,
-            _ => Act::None,
-        };
+        let act = act_of(A);
         match bias {
             Some(b) => {
                 for (r, accr) in acc.iter().enumerate() {
@@ -644,6 +693,21 @@ pub(crate) unsafe fn epilogue_run<S: Simd>(
 ) {
     unsafe {
         let mut e = 0;
+        if ep.col_bias.is_none() {
+            // The common epilogues with the activation chosen once per run (see
+            // `store_tile_act`); the whole vectors here, the rest below.
+            let b = ep.bias.map_or(-0.0, |b| *b.get_unchecked(i));
+            let res = ep
+                .residual
+                .map(|(r, ld)| (r.as_ptr().add(i * ld + j0), ep.residual_after_act));
+            e = match ep.act {
+                Act::Silu => run_act::<S, ACT_SILU>(dst, src, n, b, res),
+                Act::Relu => run_act::<S, ACT_RELU>(dst, src, n, b, res),
+                Act::None => run_act::<S, ACT_NONE>(dst, src, n, b, res),
+                Act::Sigmoid => run_act::<S, ACT_SIGMOID>(dst, src, n, b, res),
+                _ => 0,
+            };
+        }
         while e + S::W <= n {
             let x = epilogue_vec::<S>(ep, i, j0 + e, S::W, S::load(src.add(e)));
             S::store(dst.add(e), x);

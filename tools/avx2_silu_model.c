@@ -37,6 +37,18 @@ static inline __m256 poly(__m256 f) {
     return _mm256_fmadd_ps(p, f, _mm256_set1_ps(1.0000001f));
 }
 
+/* The same polynomial by Estrin's scheme: (c5 + c4 f) + f^2 (c3 + c2 f) + f^4 (c1 + c0 f),
+ * a dependency chain of four operations after f instead of Horner's five, one product more. */
+static inline __m256 poly_estrin(__m256 f) {
+    __m256 f2 = _mm256_mul_ps(f, f);
+    __m256 p01 = _mm256_fmadd_ps(_mm256_set1_ps(1.3276733e-3f), f, _mm256_set1_ps(9.675544e-3f));
+    __m256 p23 = _mm256_fmadd_ps(_mm256_set1_ps(5.5507123e-2f), f, _mm256_set1_ps(2.402212e-1f));
+    __m256 p45 = _mm256_fmadd_ps(_mm256_set1_ps(6.9314694e-1f), f, _mm256_set1_ps(1.0000001f));
+    __m256 f4 = _mm256_mul_ps(f2, f2);
+    __m256 q = _mm256_fmadd_ps(p23, f2, p45);
+    return _mm256_fmadd_ps(p01, f4, q);
+}
+
 static inline __m256 clamp(__m256 x) {
     return _mm256_min_ps(_mm256_max_ps(x, _mm256_set1_ps(-88.f)), _mm256_set1_ps(87.f));
 }
@@ -84,17 +96,33 @@ __attribute__((noinline)) static void v_magic(void) {
     }
 }
 
+static inline __m256 expneg_estrin(__m256 x) {
+    x = clamp(x);
+    __m256 nl = _mm256_set1_ps(-1.44269504f), magic = _mm256_set1_ps(12582912.f);
+    __m256 nm = _mm256_fmadd_ps(x, nl, magic);
+    __m256 f = _mm256_fmsub_ps(x, nl, _mm256_sub_ps(nm, magic));
+    __m256i e = _mm256_slli_epi32(_mm256_castps_si256(nm), 23);
+    return _mm256_castsi256_ps(_mm256_add_epi32(_mm256_castps_si256(poly_estrin(f)), e));
+}
+
+__attribute__((noinline)) static void v_estrin(void) {
+    for (int i = 0; i < N; i += 8) {
+        __m256 x = _mm256_load_ps(in + i);
+        _mm256_store_ps(out + i, _mm256_div_ps(x, _mm256_add_ps(_mm256_set1_ps(1.f), expneg_estrin(x))));
+    }
+}
+
 __attribute__((noinline)) static void v_none(void) {
     for (int i = 0; i < N; i += 8)
         _mm256_store_ps(out + i, _mm256_load_ps(in + i));
 }
 
 int main(void) {
-    const char *name[] = {"round", "rcp", "magic", "none"};
-    void (*fn[])(void) = {v_round, v_rcp, v_magic, v_none};
+    const char *name[] = {"round", "rcp", "magic", "estrin", "none"};
+    void (*fn[])(void) = {v_round, v_rcp, v_magic, v_estrin, v_none};
     for (int i = 0; i < N; i++) in[i] = (i % 200 - 100) * 0.1f;
     for (int pass = 0; pass < 2; pass++)
-        for (int k = 0; k < 4; k++) {
+        for (int k = 0; k < 5; k++) {
             double best = 1e9;
             for (int r = 0; r < 20; r++) {
                 double t = now();
@@ -103,7 +131,7 @@ int main(void) {
                 if (t < best) best = t;
             }
             double err = 0;
-            for (int i = 0; i < N && k < 3; i++) {
+            for (int i = 0; i < N && k < 4; i++) {
                 double x = in[i], want = x / (1 + exp(-x));
                 double e = fabs(out[i] - want) / (fabs(want) + 1e-30);
                 if (e > err) err = e;

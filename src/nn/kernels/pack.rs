@@ -145,11 +145,20 @@ pub(crate) fn panel_width(rem: usize, nr: usize, w: usize) -> usize {
     if rem >= nr { nr } else { rem.div_ceil(w) * w }
 }
 
-/// Pack `B[pc .. pc+kc, jc .. jc+nc]` into panels (see [`panel_width`]); panel `q` starts
-/// at `q * nr * kc`, row `p` of a panel of width `wp` at `p * wp` inside it; columns past
-/// `nc` are zero.
+crate::nn::conv::multiversion! {
+    /// Pack `B[pc .. pc+kc, jc .. jc+nc]` into panels (see [`panel_width`]); panel `q`
+    /// starts at `q * nr * kc`, row `p` of a panel of width `wp` at `p * wp` inside it;
+    /// columns past `nc` are zero. Compiled per x86-64 family, so that the moves are whole
+    /// ymm / zmm ones (1x1 64->64 on 160x160, AVX2, 1 thread: medians 3.89 -> 3.47-3.76 ms).
+    pub(crate) fn pack_b => pack_b_body(
+        b: &BIn, pc: usize, kc: usize, jc: usize, nc: usize, nr: usize, w: usize,
+        dst: &mut [f32],
+    )
+}
+
+#[inline(always)]
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn pack_b(
+fn pack_b_body(
     b: &BIn,
     pc: usize,
     kc: usize,

@@ -352,6 +352,26 @@ pub(crate) unsafe fn store_tile<S: Simd, const MR: usize, const NV: usize>(
                         }
                     }
                 }
+                (false, Some(ep))
+                    if ep.bias.is_none()
+                        && ep.residual.is_none()
+                        && ep.act == Act::Sigmoid
+                        && ep.col_bias.is_some() =>
+                {
+                    // A transposed product's per-column bias (the Detect head, whose columns
+                    // are its outputs): one bias vector per tile column, for every row.
+                    let cb = ep.col_bias.unwrap_or_default();
+                    let mut bv = [S::zero(); NV];
+                    for (v, b) in bv.iter_mut().enumerate() {
+                        *b = S::load(cb.as_ptr().add(tail.j0 + v * S::W));
+                    }
+                    for (r, accr) in acc.iter().enumerate() {
+                        for (v, &x) in accr.iter().enumerate() {
+                            let y = act_vec::<S>(Act::Sigmoid, S::add(x, bv[v]));
+                            S::store(c.add(r * ldc + v * S::W), y);
+                        }
+                    }
+                }
                 (false, Some(ep)) if ep.col_bias.is_none() && ep.residual.is_none() => {
                     // The common case (a conv's bias and activation): the activation chosen
                     // once per tile, so the tile's vectors run as one straight-line block.

@@ -214,17 +214,20 @@ fn pad_channel_band_body(
         // Both column phases of each padded row in one pass: the row zero-padded into a
         // stack buffer, then split into the two phase rows (one vectorised de-interleave
         // instead of two strided picks per row; ResNet-18's 3x3 s2 64->128 on 56x56 ...).
+        // Phase rows in the order of the image rows they read (`(q0 + r) * sh + py`, `py`
+        // inner), so the input is read front to back, as the prefetchers expect.
         let mut prow = [0.0f32; PAIR_ROW_MAX];
         let prow = &mut prow[..2 * wq];
-        for py in 0..npy {
-            let (p0, p1) = oc[py * 2 * pq..(py * 2 + 2) * pq].split_at_mut(pq);
-            for (r, (d0, d1)) in p0
-                .chunks_exact_mut(wq)
-                .zip(p1.chunks_exact_mut(wq))
-                .enumerate()
-            {
+        for r in 0..hq {
+            for py in 0..npy {
+                let o = py * 2 * pq + r * wq;
+                let (p0, p1) = oc[o..o + pq + wq].split_at_mut(pq);
                 padded_row(plane, row0, h, w, (q0 + r) * g.sh + py, g, prow);
-                for ((a, b), pair) in d0.iter_mut().zip(d1.iter_mut()).zip(prow.chunks_exact(2)) {
+                for ((a, b), pair) in p0[..wq]
+                    .iter_mut()
+                    .zip(p1[..wq].iter_mut())
+                    .zip(prow.chunks_exact(2))
+                {
                     *a = pair[0];
                     *b = pair[1];
                 }

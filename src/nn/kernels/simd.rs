@@ -372,33 +372,43 @@ pub(crate) unsafe fn store_tile<S: Simd, const MR: usize, const NV: usize>(
                         }
                     }
                 }
-                (false, Some(ep)) if ep.col_bias.is_none() && ep.residual.is_none() => {
-                    // The common case (a conv's bias and activation): the activation chosen
-                    // once per tile, so the tile's vectors run as one straight-line block.
-                    match ep.act {
-                        Act::Silu => {
-                            store_tile_act::<S, MR, NV, ACT_SILU>(acc, c, ldc, ep.bias, tail.i0)
+                (load_c, Some(ep)) if ep.col_bias.is_none() && ep.residual.is_none() => {
+                    // The common case (a conv's bias and activation, after the last K block
+                    // or the only one): the activation chosen once per tile, so the tile's
+                    // vectors run as one straight-line block.
+                    let (b, i0) = (ep.bias, tail.i0);
+                    match (ep.act, load_c) {
+                        (Act::Silu, false) => {
+                            store_tile_act::<S, MR, NV, ACT_SILU, false>(acc, c, ldc, b, i0)
                         }
-                        Act::Relu => {
-                            store_tile_act::<S, MR, NV, ACT_RELU>(acc, c, ldc, ep.bias, tail.i0)
+                        (Act::Silu, true) => {
+                            store_tile_act::<S, MR, NV, ACT_SILU, true>(acc, c, ldc, b, i0)
                         }
-                        Act::None => {
-                            store_tile_act::<S, MR, NV, ACT_NONE>(acc, c, ldc, ep.bias, tail.i0)
+                        (Act::Relu, false) => {
+                            store_tile_act::<S, MR, NV, ACT_RELU, false>(acc, c, ldc, b, i0)
                         }
-                        Act::Sigmoid => {
-                            store_tile_act::<S, MR, NV, ACT_SIGMOID>(acc, c, ldc, ep.bias, tail.i0)
+                        (Act::Relu, true) => {
+                            store_tile_act::<S, MR, NV, ACT_RELU, true>(acc, c, ldc, b, i0)
+                        }
+                        (Act::None, false) => {
+                            store_tile_act::<S, MR, NV, ACT_NONE, false>(acc, c, ldc, b, i0)
+                        }
+                        (Act::None, true) => {
+                            store_tile_act::<S, MR, NV, ACT_NONE, true>(acc, c, ldc, b, i0)
+                        }
+                        (Act::Sigmoid, false) => {
+                            store_tile_act::<S, MR, NV, ACT_SIGMOID, false>(acc, c, ldc, b, i0)
+                        }
+                        (Act::Sigmoid, true) => {
+                            store_tile_act::<S, MR, NV, ACT_SIGMOID, true>(acc, c, ldc, b, i0)
                         }
                         _ => {
                             for (r, accr) in acc.iter().enumerate() {
-                                for (v, &x) in accr.iter().enumerate() {
+                                for (v, &x0) in accr.iter().enumerate() {
                                     let p = c.add(r * ldc + v * S::W);
-                                    let x = epilogue_vec::<S>(
-                                        ep,
-                                        tail.i0 + r,
-                                        tail.j0 + v * S::W,
-                                        S::W,
-                                        x,
-                                    );
+                                    let x = if load_c { S::add(x0, S::load(p)) } else { x0 };
+                                    let x =
+                                        epilogue_vec::<S>(ep, i0 + r, tail.j0 + v * S::W, S::W, x);
                                     S::store(p, x);
                                 }
                             }
@@ -516,9 +526,10 @@ const ACT_SILU: u8 = 2;
 const ACT_SIGMOID: u8 = 3;
 
 /// A full tile stored with a per-row bias (if any) and the activation `A` (one of the
-/// `ACT_*` constants, so no branch is left between the tile's vectors).
+/// `ACT_*` constants, so no branch is left between the tile's vectors), first adding the
+/// partial sums already in C when `L` (a later K block).
 #[inline(always)]
-unsafe fn store_tile_act<S: Simd, const MR: usize, const NV: usize, const A: u8>(
+unsafe fn store_tile_act<S: Simd, const MR: usize, const NV: usize, const A: u8, const L: bool>(
     acc: &[[S::V; NV]; MR],
     c: *mut f32,
     ldc: usize,
@@ -527,21 +538,14 @@ unsafe fn store_tile_act<S: Simd, const MR: usize, const NV: usize, const A: u8>
 ) {
     unsafe {
         let act = act_of(A);
-        match bias {
-            Some(b) => {
-                for (r, accr) in acc.iter().enumerate() {
-                    let br = S::splat(*b.get_unchecked(i0 + r));
-                    for (v, &x) in accr.iter().enumerate() {
-                        S::store(c.add(r * ldc + v * S::W), act_vec::<S>(act, S::add(x, br)));
-                    }
-                }
-            }
-            None => {
-                for (r, accr) in acc.iter().enumerate() {
-                    for (v, &x) in accr.iter().enumerate() {
-                        S::store(c.add(r * ldc + v * S::W), act_vec::<S>(act, x));
-                    }
-                }
+        // `-0.0` adds exactly nothing (`-0.0 + -0.0` stays `-0.0`).
+        let bias_of = |r: usize| S::splat(bias.map_or(-0.0, |b| *b.get_unchecked(i0 + r)));
+        for (r, accr) in acc.iter().enumerate() {
+            let br = bias_of(r);
+            for (v, &x) in accr.iter().enumerate() {
+                let p = c.add(r * ldc + v * S::W);
+                let x = if L { S::add(x, S::load(p)) } else { x };
+                S::store(p, act_vec::<S>(act, S::add(x, br)));
             }
         }
     }

@@ -377,30 +377,18 @@ pub(crate) unsafe fn store_tile<S: Simd, const MR: usize, const NV: usize>(
                     // or the only one): the activation chosen once per tile, so the tile's
                     // vectors run as one straight-line block.
                     let (b, i0) = (ep.bias, tail.i0);
-                    match (ep.act, load_c) {
-                        (Act::Silu, false) => {
-                            store_tile_act::<S, MR, NV, ACT_SILU, false>(acc, c, ldc, b, i0)
+                    match ep.act {
+                        Act::Silu => {
+                            store_tile_act::<S, MR, NV, ACT_SILU>(acc, c, ldc, b, i0, load_c)
                         }
-                        (Act::Silu, true) => {
-                            store_tile_act::<S, MR, NV, ACT_SILU, true>(acc, c, ldc, b, i0)
+                        Act::Relu => {
+                            store_tile_act::<S, MR, NV, ACT_RELU>(acc, c, ldc, b, i0, load_c)
                         }
-                        (Act::Relu, false) => {
-                            store_tile_act::<S, MR, NV, ACT_RELU, false>(acc, c, ldc, b, i0)
+                        Act::None => {
+                            store_tile_act::<S, MR, NV, ACT_NONE>(acc, c, ldc, b, i0, load_c)
                         }
-                        (Act::Relu, true) => {
-                            store_tile_act::<S, MR, NV, ACT_RELU, true>(acc, c, ldc, b, i0)
-                        }
-                        (Act::None, false) => {
-                            store_tile_act::<S, MR, NV, ACT_NONE, false>(acc, c, ldc, b, i0)
-                        }
-                        (Act::None, true) => {
-                            store_tile_act::<S, MR, NV, ACT_NONE, true>(acc, c, ldc, b, i0)
-                        }
-                        (Act::Sigmoid, false) => {
-                            store_tile_act::<S, MR, NV, ACT_SIGMOID, false>(acc, c, ldc, b, i0)
-                        }
-                        (Act::Sigmoid, true) => {
-                            store_tile_act::<S, MR, NV, ACT_SIGMOID, true>(acc, c, ldc, b, i0)
+                        Act::Sigmoid => {
+                            store_tile_act::<S, MR, NV, ACT_SIGMOID>(acc, c, ldc, b, i0, load_c)
                         }
                         _ => {
                             for (r, accr) in acc.iter().enumerate() {
@@ -466,8 +454,8 @@ pub(crate) unsafe fn store_tile<S: Simd, const MR: usize, const NV: usize>(
     }
 }
 
-/// The whole vectors of [`epilogue_run`]'s row with bias `b` (`-0.0`, which adds exactly
-/// nothing, for none), the activation `A` and the residual `res` (its row, and whether it
+/// The whole vectors of [`epilogue_run`]'s row with bias `b` (`-0.0` for none: `x + -0.0
+/// == x` for every `x`), the activation `A` and the residual `res` (its row, and whether it
 /// is added after the activation); returns how many values it wrote.
 #[inline(always)]
 unsafe fn run_act<S: Simd, const A: u8>(
@@ -527,9 +515,28 @@ const ACT_SIGMOID: u8 = 3;
 
 /// A full tile stored with a per-row bias (if any) and the activation `A` (one of the
 /// `ACT_*` constants, so no branch is left between the tile's vectors), first adding the
-/// partial sums already in C when `L` (a later K block).
+/// partial sums already in C when `load_c` (a later K block).
 #[inline(always)]
-unsafe fn store_tile_act<S: Simd, const MR: usize, const NV: usize, const A: u8, const L: bool>(
+unsafe fn store_tile_act<S: Simd, const MR: usize, const NV: usize, const A: u8>(
+    acc: &[[S::V; NV]; MR],
+    c: *mut f32,
+    ldc: usize,
+    bias: Option<&[f32]>,
+    i0: usize,
+    load_c: bool,
+) {
+    unsafe {
+        if load_c {
+            tile_act_body::<S, MR, NV, A, true>(acc, c, ldc, bias, i0)
+        } else {
+            tile_act_body::<S, MR, NV, A, false>(acc, c, ldc, bias, i0)
+        }
+    }
+}
+
+/// [`store_tile_act`] with `load_c` as the constant `L`.
+#[inline(always)]
+unsafe fn tile_act_body<S: Simd, const MR: usize, const NV: usize, const A: u8, const L: bool>(
     acc: &[[S::V; NV]; MR],
     c: *mut f32,
     ldc: usize,
@@ -538,7 +545,7 @@ unsafe fn store_tile_act<S: Simd, const MR: usize, const NV: usize, const A: u8,
 ) {
     unsafe {
         let act = act_of(A);
-        // `-0.0` adds exactly nothing (`-0.0 + -0.0` stays `-0.0`).
+        // No bias adds -0.0: `x + -0.0 == x` for every `x`, -0.0 included.
         let bias_of = |r: usize| S::splat(bias.map_or(-0.0, |b| *b.get_unchecked(i0 + r)));
         for (r, accr) in acc.iter().enumerate() {
             let br = bias_of(r);

@@ -12,6 +12,8 @@
  * - "rcp": the same e^-x, the division as vrcpps and one Newton step;
  * - "magic": n rounded by one FMA with 1.5 * 2^23 (its low bits are the exponent), no low part
  *   of log2 e, vdivps (the AVX2 kernel since session 12);
+ * - "estrin": "magic" with the polynomial by Estrin's scheme (a shorter dependency chain, one
+ *   product more; session 14: 2.45 against 2.39 ns, not taken);
  * - "none": load and store only. */
 #include <immintrin.h>
 #include <math.h>

@@ -65,21 +65,18 @@ static inline __m256 expneg_round(__m256 x) {
     return _mm256_castsi256_ps(_mm256_add_epi32(_mm256_castps_si256(poly(f)), e));
 }
 
-static inline __m256 expneg_magic(__m256 x) {
+/* n rounded by one FMA with 1.5 * 2^23; `p` is the polynomial for 2^f. */
+static inline __m256 expneg_magic_with(__m256 x, __m256 (*p)(__m256)) {
     x = clamp(x);
     __m256 nl = _mm256_set1_ps(-1.44269504f), magic = _mm256_set1_ps(12582912.f);
     __m256 nm = _mm256_fmadd_ps(x, nl, magic);
     __m256 f = _mm256_fmsub_ps(x, nl, _mm256_sub_ps(nm, magic));
     __m256i e = _mm256_slli_epi32(_mm256_castps_si256(nm), 23);
-    return _mm256_castsi256_ps(_mm256_add_epi32(_mm256_castps_si256(poly(f)), e));
+    return _mm256_castsi256_ps(_mm256_add_epi32(_mm256_castps_si256(p(f)), e));
 }
 
-__attribute__((noinline)) static void v_round(void) {
-    for (int i = 0; i < N; i += 8) {
-        __m256 x = _mm256_load_ps(in + i);
-        _mm256_store_ps(out + i, _mm256_div_ps(x, _mm256_add_ps(_mm256_set1_ps(1.f), expneg_round(x))));
-    }
-}
+static inline __m256 expneg_magic(__m256 x) { return expneg_magic_with(x, poly); }
+
 
 __attribute__((noinline)) static void v_rcp(void) {
     for (int i = 0; i < N; i += 8) {
@@ -91,28 +88,20 @@ __attribute__((noinline)) static void v_rcp(void) {
     }
 }
 
-__attribute__((noinline)) static void v_magic(void) {
+
+static inline __m256 expneg_estrin(__m256 x) { return expneg_magic_with(x, poly_estrin); }
+
+/* SiLU as x / (1 + e^-x) with the given e^-x. */
+static inline void silu_with(__m256 (*expneg)(__m256)) {
     for (int i = 0; i < N; i += 8) {
         __m256 x = _mm256_load_ps(in + i);
-        _mm256_store_ps(out + i, _mm256_div_ps(x, _mm256_add_ps(_mm256_set1_ps(1.f), expneg_magic(x))));
+        _mm256_store_ps(out + i, _mm256_div_ps(x, _mm256_add_ps(_mm256_set1_ps(1.f), expneg(x))));
     }
 }
 
-static inline __m256 expneg_estrin(__m256 x) {
-    x = clamp(x);
-    __m256 nl = _mm256_set1_ps(-1.44269504f), magic = _mm256_set1_ps(12582912.f);
-    __m256 nm = _mm256_fmadd_ps(x, nl, magic);
-    __m256 f = _mm256_fmsub_ps(x, nl, _mm256_sub_ps(nm, magic));
-    __m256i e = _mm256_slli_epi32(_mm256_castps_si256(nm), 23);
-    return _mm256_castsi256_ps(_mm256_add_epi32(_mm256_castps_si256(poly_estrin(f)), e));
-}
-
-__attribute__((noinline)) static void v_estrin(void) {
-    for (int i = 0; i < N; i += 8) {
-        __m256 x = _mm256_load_ps(in + i);
-        _mm256_store_ps(out + i, _mm256_div_ps(x, _mm256_add_ps(_mm256_set1_ps(1.f), expneg_estrin(x))));
-    }
-}
+__attribute__((noinline)) static void v_round(void) { silu_with(expneg_round); }
+__attribute__((noinline)) static void v_magic(void) { silu_with(expneg_magic); }
+__attribute__((noinline)) static void v_estrin(void) { silu_with(expneg_estrin); }
 
 __attribute__((noinline)) static void v_none(void) {
     for (int i = 0; i < N; i += 8)

@@ -133,6 +133,10 @@ pub const CASES: &[Case] = &[
     ("yolov5s_c3_1x1_256to256", 256, 256, 1, 1, 0, 40, 40),
     ("yolov5s_c3_1x1_512to512", 512, 512, 1, 1, 0, 20, 20),
     ("yolov5s_c3_1x1_128to128", 128, 128, 1, 1, 0, 80, 80),
+    // YOLOv5n's low-channel 1x1 layers, where onnxruntime's NCHWc kernels lead most
+    // (session 14): C3's joined cv1 + cv2 on 160x160, and the 64-channel ones on 80x80.
+    ("yolov5n_c3_1x1_32to32", 32, 32, 1, 1, 0, 160, 160),
+    ("yolov5n_c3_1x1_64to64", 64, 64, 1, 1, 0, 80, 80),
     ("yolov5n_detect_1x1_64to255", 64, 255, 1, 1, 0, 80, 80),
     ("yolov5n_sppf_1x1_256to128", 256, 128, 1, 1, 0, 20, 20),
 ];

@@ -372,36 +372,18 @@ pub(crate) unsafe fn store_tile<S: Simd, const MR: usize, const NV: usize>(
                         }
                     }
                 }
-                (load_c, Some(ep)) if ep.col_bias.is_none() && ep.residual.is_none() => {
+                (load_c, Some(ep))
+                    if ep.col_bias.is_none()
+                        && ep.residual.is_none()
+                        && act_code(ep.act).is_some() =>
+                {
                     // The common case (a conv's bias and activation, after the last K block
                     // or the only one): the activation chosen once per tile, so the tile's
                     // vectors run as one straight-line block.
                     let (b, i0) = (ep.bias, tail.i0);
-                    match ep.act {
-                        Act::Silu => {
-                            store_tile_act::<S, MR, NV, ACT_SILU>(acc, c, ldc, b, i0, load_c)
-                        }
-                        Act::Relu => {
-                            store_tile_act::<S, MR, NV, ACT_RELU>(acc, c, ldc, b, i0, load_c)
-                        }
-                        Act::None => {
-                            store_tile_act::<S, MR, NV, ACT_NONE>(acc, c, ldc, b, i0, load_c)
-                        }
-                        Act::Sigmoid => {
-                            store_tile_act::<S, MR, NV, ACT_SIGMOID>(acc, c, ldc, b, i0, load_c)
-                        }
-                        _ => {
-                            for (r, accr) in acc.iter().enumerate() {
-                                for (v, &x0) in accr.iter().enumerate() {
-                                    let p = c.add(r * ldc + v * S::W);
-                                    let x = if load_c { S::add(x0, S::load(p)) } else { x0 };
-                                    let x =
-                                        epilogue_vec::<S>(ep, i0 + r, tail.j0 + v * S::W, S::W, x);
-                                    S::store(p, x);
-                                }
-                            }
-                        }
-                    }
+                    with_act!(act_code(ep.act).unwrap_or(ACT_NONE), |A| {
+                        store_tile_act::<S, MR, NV, A>(acc, c, ldc, b, i0, load_c)
+                    })
                 }
                 (load_c, Some(ep)) => {
                     for (r, accr) in acc.iter().enumerate() {
@@ -508,10 +490,49 @@ const fn act_of(a: u8) -> Act {
     }
 }
 
+/// The `ACT_*` constant of an activation that has a straight-line epilogue path (the
+/// inverse of [`act_of`]); the others take the per-vector [`epilogue_vec`].
+#[inline(always)]
+const fn act_code(act: Act) -> Option<u8> {
+    match act {
+        Act::None => Some(ACT_NONE),
+        Act::Relu => Some(ACT_RELU),
+        Act::Silu => Some(ACT_SILU),
+        Act::Sigmoid => Some(ACT_SIGMOID),
+        _ => None,
+    }
+}
+
 const ACT_NONE: u8 = 0;
 const ACT_RELU: u8 = 1;
 const ACT_SILU: u8 = 2;
 const ACT_SIGMOID: u8 = 3;
+
+/// Run `$e` with the const `$a` = the `ACT_*` code `$code` (one [`act_code`] returned; any
+/// other value runs as `ACT_NONE`).
+macro_rules! with_act {
+    ($code:expr, |$a:ident| $e:expr) => {
+        match $code {
+            ACT_RELU => {
+                const $a: u8 = ACT_RELU;
+                $e
+            }
+            ACT_SILU => {
+                const $a: u8 = ACT_SILU;
+                $e
+            }
+            ACT_SIGMOID => {
+                const $a: u8 = ACT_SIGMOID;
+                $e
+            }
+            _ => {
+                const $a: u8 = ACT_NONE;
+                $e
+            }
+        }
+    };
+}
+use with_act;
 
 /// A full tile stored with a per-row bias (if any) and the activation `A` (one of the
 /// `ACT_*` constants, so no branch is left between the tile's vectors), first adding the
@@ -731,13 +752,9 @@ pub(crate) unsafe fn epilogue_run<S: Simd>(
             let res = ep
                 .residual
                 .map(|(r, ld)| (r.as_ptr().add(i * ld + j0), ep.residual_after_act));
-            e = match ep.act {
-                Act::Silu => run_act::<S, ACT_SILU>(dst, src, n, b, res),
-                Act::Relu => run_act::<S, ACT_RELU>(dst, src, n, b, res),
-                Act::None => run_act::<S, ACT_NONE>(dst, src, n, b, res),
-                Act::Sigmoid => run_act::<S, ACT_SIGMOID>(dst, src, n, b, res),
-                _ => 0,
-            };
+            if let Some(code) = act_code(ep.act) {
+                e = with_act!(code, |A| run_act::<S, A>(dst, src, n, b, res));
+            }
         }
         while e + S::W <= n {
             let x = epilogue_vec::<S>(ep, i, j0 + e, S::W, S::load(src.add(e)));

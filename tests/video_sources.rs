@@ -1,5 +1,7 @@
 //! Frame sources: folders, y4m, raw, MJPEG; bad input gives errors, never panics.
 
+mod common;
+
 use std::io::Cursor;
 use twinchange::video::{
     FrameSource, ImageFolder, MjpegReader, RawFormat, RawReader, Y4mReader, frames,
@@ -228,4 +230,52 @@ fn open_recognises_inputs() {
     assert_eq!(s.len_hint(), Some(300));
     assert!(open(Some("/nonexistent/x.y4m"), &InputOptions::default()).is_err());
     let _ = std::fs::remove_dir_all(&d);
+}
+
+/// Every frame of a source until its end or its first error.
+fn drain(mut s: impl FrameSource) -> twinchange::Result<usize> {
+    let mut n = 0;
+    while let Some(f) = s.next_frame()? {
+        assert_eq!(f.data.len(), f.width * f.height, "frame {n}");
+        n += 1;
+    }
+    Ok(n)
+}
+
+/// Seeded mutations of a y4m and an MJPEG stream (`common::Mutator`, half of the edits in
+/// the headers): each reads to its end or stops at an error naming the stream, never a
+/// panic. Includes header tokens that are not ASCII (a replacement character where the key
+/// letter should be, which once panicked in the header parser).
+#[test]
+fn mutated_streams_read_or_fail_clearly() {
+    let e = Y4mReader::new(Cursor::new(b"YUV4MPEG2 \xe9W4 H4\n".to_vec()), "latin1.y4m");
+    assert!(e.is_err());
+    let mut hdr = b"YUV4MPEG2 W4 H2 ".to_vec();
+    hdr.extend_from_slice(&[0xC3, 0xA9, b'X', b' ', 0xFF, b'\n']);
+    hdr.extend_from_slice(b"FRAME\n");
+    hdr.extend_from_slice(&[7; 12]);
+    assert_eq!(
+        drain(Y4mReader::new(Cursor::new(hdr), "odd.y4m").unwrap()).unwrap(),
+        1
+    );
+
+    let data = y4m("YUV4MPEG2 W6 H4 F25:1 Ip A1:1 C420jpeg", 6, 4, 4, 36);
+    let (ok, bad) = common::for_mutants("y4m", &data, 60, 2000, |label, b| {
+        let r = Y4mReader::new(Cursor::new(b.to_vec()), label).and_then(drain);
+        if let Err(e) = &r {
+            assert!(e.to_string().contains(label), "{label}: {e}");
+        }
+        r.is_ok()
+    });
+    assert!(ok > 0 && bad > 0, "{ok} / {bad}");
+
+    let mut mj = jpeg(40);
+    mj.extend_from_slice(&jpeg(90));
+    common::for_mutants("mjpeg", &mj, 400, 600, |label, b| {
+        let r = drain(MjpegReader::new(Cursor::new(b.to_vec()), label, 25.0));
+        if let Err(e) = &r {
+            assert!(e.to_string().contains(label), "{label}: {e}");
+        }
+        r.is_ok()
+    });
 }

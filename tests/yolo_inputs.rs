@@ -1,5 +1,7 @@
 //! Bad and odd inputs for the YOLOv5 path: clear errors or correct output, never a panic.
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::path::Path;
 use twinchange::nn::Weights;
@@ -188,11 +190,11 @@ with zipfile.ZipFile(sys.argv[1], "w") as z:
     }
 }
 
-/// Seeded mutations of a JPEG (bytes overwritten, bits flipped, bytes inserted, cuts), half
-/// of them in the headers, through the decoder: every one decodes or returns an error that
-/// names the file, none panics. The decoder's own baseline path (`yolo::jpeg`) sees the
-/// generated image (chroma subsampled, as the `image` crate encodes it); bus.jpg adds a
-/// real camera file where it is present.
+/// Seeded mutations of a JPEG (`common::Mutator`: bytes overwritten, bits flipped, bytes
+/// inserted, cuts, half of them in the headers) through the decoder: every one decodes or
+/// returns an error that names the file, none panics. The decoder's own baseline path
+/// (`yolo::jpeg`) sees the generated image (chroma subsampled, as the `image` crate encodes
+/// it); bus.jpg adds a real camera file where it is present.
 #[test]
 fn mutated_jpegs_decode_or_fail_clearly() {
     let rgb = image::RgbImage::from_fn(97, 61, |x, y| {
@@ -213,46 +215,23 @@ fn mutated_jpegs_decode_or_fail_clearly() {
         Ok(b) => sources.push(("bus.jpg", b, 150)),
         Err(_) => eprintln!("SKIP bus.jpg mutations: {} is missing", bus.display()),
     }
-    let mut seed: u64 = 0x9e37_79b9_7f4a_7c15;
-    let mut rnd = move || {
-        seed ^= seed << 13;
-        seed ^= seed >> 7;
-        seed ^= seed << 17;
-        seed
-    };
     for (name, bytes, rounds) in sources {
         RgbImage::decode(name, &bytes).expect("the unmutated JPEG decodes");
-        let (mut decoded, mut refused) = (0, 0);
-        for round in 0..rounds {
-            let mut b = bytes.clone();
-            for _ in 0..1 + rnd() % 6 {
-                let at = rnd() as usize % b.len();
-                let at = if rnd() % 2 == 0 {
-                    at % b.len().min(700)
-                } else {
-                    at
-                };
-                match rnd() % 4 {
-                    0 => b[at] = rnd() as u8,
-                    1 => b[at] ^= 1 << (rnd() % 8),
-                    2 => b.truncate(at.max(1)),
-                    _ => b.insert(at, rnd() as u8),
-                }
-            }
-            let label = format!("{name}#{round}");
-            let r = std::panic::catch_unwind(|| RgbImage::decode(&label, &b));
-            match r {
-                Ok(Ok(img)) => {
+        common::for_mutants(
+            name,
+            &bytes,
+            700,
+            rounds,
+            |label, b| match RgbImage::decode(label, b) {
+                Ok(img) => {
                     assert!(img.width > 0 && img.height > 0, "{label}");
-                    decoded += 1;
+                    true
                 }
-                Ok(Err(e)) => {
-                    assert!(e.to_string().contains(&label), "{label}: {e}");
-                    refused += 1;
+                Err(e) => {
+                    assert!(e.to_string().contains(label), "{label}: {e}");
+                    false
                 }
-                Err(_) => panic!("{label}: the decoder panicked on a mutated JPEG"),
-            }
-        }
-        eprintln!("{name}: {decoded} mutants decoded, {refused} refused");
+            },
+        );
     }
 }

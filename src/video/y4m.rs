@@ -125,11 +125,15 @@ impl<R: Read> Y4mReader<R> {
         let (mut w, mut h, mut fps) = (None, None, 30.0);
         let mut cs_tag = "420jpeg".to_string();
         for t in tokens {
-            let (key, val) = t.split_at(1);
+            // The first character is the key (a header that is not ASCII has replacement
+            // characters here, several bytes long).
+            let mut chars = t.chars();
+            let key = chars.next();
+            let val = chars.as_str();
             match key {
-                "W" => w = val.parse::<usize>().ok(),
-                "H" => h = val.parse::<usize>().ok(),
-                "F" => {
+                Some('W') => w = val.parse::<usize>().ok(),
+                Some('H') => h = val.parse::<usize>().ok(),
+                Some('F') => {
                     let mut it = val.split(':');
                     let n = it.next().and_then(|s| s.parse::<f64>().ok());
                     let d = it.next().and_then(|s| s.parse::<f64>().ok());
@@ -138,7 +142,7 @@ impl<R: Read> Y4mReader<R> {
                         _ => return Err(Error::format(&what, format!("bad y4m frame rate {t:?}"))),
                     }
                 }
-                "C" => cs_tag = val.to_string(),
+                Some('C') => cs_tag = val.to_string(),
                 _ => {} // I (interlacing), A (aspect), X (comments) do not matter for luma
             }
         }

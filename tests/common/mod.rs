@@ -1,0 +1,68 @@
+//! Helpers shared by the integration tests (`mod common;` in each test file that needs them).
+
+/// Seeded mutations of a valid input file, for the "bad input never panics" tests: each
+/// mutant has one to six edits (a byte overwritten, a bit flipped, a byte inserted, the rest
+/// cut off), half of them inside the first `head` bytes, where the headers are.
+pub struct Mutator(u64);
+
+impl Mutator {
+    pub fn new(seed: u64) -> Mutator {
+        Mutator(seed.max(1))
+    }
+
+    fn next(&mut self) -> u64 {
+        // xorshift64
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        self.0
+    }
+
+    pub fn mutant(&mut self, bytes: &[u8], head: usize) -> Vec<u8> {
+        let mut b = bytes.to_vec();
+        for _ in 0..1 + self.next() % 6 {
+            if b.is_empty() {
+                break;
+            }
+            let at = self.next() as usize % b.len();
+            let at = if self.next() % 2 == 0 {
+                at % b.len().min(head.max(1))
+            } else {
+                at
+            };
+            match self.next() % 4 {
+                0 => b[at] = self.next() as u8,
+                1 => b[at] ^= 1 << (self.next() % 8),
+                2 => b.truncate(at.max(1)),
+                _ => b.insert(at, self.next() as u8),
+            }
+        }
+        b
+    }
+}
+
+/// Run `check` on `rounds` mutants of `bytes` (see [`Mutator`]), each labelled
+/// `{name}#{round}`: `check` returns whether the mutant was accepted and asserts what an
+/// accepted or refused mutant must satisfy; a panic inside it fails the test with the label.
+/// Returns (accepted, refused).
+pub fn for_mutants(
+    name: &str,
+    bytes: &[u8],
+    head: usize,
+    rounds: usize,
+    mut check: impl FnMut(&str, &[u8]) -> bool,
+) -> (usize, usize) {
+    let mut m = Mutator::new(0x9e37_79b9_7f4a_7c15 ^ bytes.len() as u64);
+    let (mut accepted, mut refused) = (0, 0);
+    for round in 0..rounds {
+        let b = m.mutant(bytes, head);
+        let label = format!("{name}#{round}");
+        match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| check(&label, &b))) {
+            Ok(true) => accepted += 1,
+            Ok(false) => refused += 1,
+            Err(_) => panic!("{label}: panicked on a mutated input ({} bytes)", b.len()),
+        }
+    }
+    eprintln!("{name}: {accepted} mutants accepted, {refused} refused");
+    (accepted, refused)
+}

@@ -25,7 +25,7 @@ impl Mutator {
                 break;
             }
             let at = self.next() as usize % b.len();
-            let at = if self.next() % 2 == 0 {
+            let at = if self.next() & 1 == 0 {
                 at % b.len().min(head.max(1))
             } else {
                 at

@@ -1,5 +1,7 @@
 //! Mesh loading: the real meshes of ../shared/data/meshes, STL, and bad input.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use twinchange::scene::grid::{self, GridOptions};
 use twinchange::scene::stl::{parse_stl, write_binary_stl};
@@ -376,4 +378,56 @@ fn random_garbage_never_panics() {
             assert!(m.bounds().unwrap().min.is_finite());
         }
     }
+}
+
+/// MTL files are parsed by tobj, which panics on a colour line with fewer than three values
+/// (tobj 4.0.5): such a file is refused before tobj sees it, so the mesh loads with the
+/// default material and a warning. Then seeded mutations of a textured OBJ + MTL pair
+/// (`common::Mutator`): each OBJ mutant loads or is refused naming the file, each MTL
+/// mutant leaves the geometry loadable; none panics.
+#[test]
+fn mtl_short_colour_lines_and_mutants_never_panic() {
+    let dir = tmp("mtlfuzz");
+    image::RgbImage::from_pixel(4, 4, image::Rgb([10, 200, 30]))
+        .save(dir.join("t.png"))
+        .unwrap();
+    let obj = b"mtllib t.mtl\no quad\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 1 1\n\
+        vt 0 1\nvn 0 0 1\nusemtl a\nf 1/1/1 2/2/1 3/3/1 4/4/1\ng rest\nusemtl b\nf 1 3 4\n";
+    let obj_path = write(&dir, "t.obj", obj);
+    for short in ["Kd 0.5 0.5", "Ka", "Ks 1", "Ke 0 0"] {
+        write(
+            &dir,
+            "t.mtl",
+            format!("newmtl a\n{short}\nmap_Kd t.png\n").as_bytes(),
+        );
+        let m = load(&obj_path).unwrap();
+        assert_eq!(m.triangle_count(), 3, "{short}");
+        assert!(
+            !m.is_textured(),
+            "{short}: the refused MTL's texture is not used"
+        );
+    }
+    let mtl = b"newmtl a\nKa 0.1 0.1 0.1\nKd 0.8 0.2 0.2\nKs 0.5 0.5 0.5\nNs 10\nd 1\nillum 2\n\
+        map_Kd t.png\nnewmtl b\nKd 0.1 0.9 0.1\nKe 0 0 0\n";
+    write(&dir, "t.mtl", mtl);
+    assert!(load(&obj_path).unwrap().is_textured());
+    common::for_mutants("t.mtl", mtl, 200, 400, |label, b| {
+        write(&dir, "t.mtl", b);
+        let m = load(&obj_path).unwrap_or_else(|e| panic!("{label}: geometry lost: {e}"));
+        assert_eq!(m.triangle_count(), 3, "{label}");
+        true
+    });
+    write(&dir, "t.mtl", mtl);
+    common::for_mutants("t.obj", obj, 200, 400, |label, b| {
+        match load(&write(&dir, "m.obj", b)) {
+            Ok(m) => {
+                assert!(m.triangle_count() > 0, "{label}");
+                true
+            }
+            Err(e) => {
+                assert!(e.to_string().contains("m.obj"), "{label}: {e}");
+                false
+            }
+        }
+    });
 }

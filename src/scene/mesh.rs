@@ -478,6 +478,20 @@ fn tobj_error(path: &Path, e: tobj::LoadError) -> Error {
     }
 }
 
+/// An MTL file through tobj, refusing first the colour lines (`Ka`, `Kd`, `Ks`, `Ke`) with
+/// fewer than three values, which tobj 4.0 panics on instead of reporting.
+fn load_mtl_checked(path: &Path) -> tobj::MTLLoadResult {
+    let bytes = std::fs::read(path).map_err(|_| tobj::LoadError::OpenFileFailed)?;
+    let text = std::str::from_utf8(&bytes).map_err(|_| tobj::LoadError::ReadError)?;
+    for line in text.lines() {
+        let mut words = line.split_whitespace();
+        if matches!(words.next(), Some("Ka" | "Kd" | "Ks" | "Ke")) && words.count() < 3 {
+            return Err(tobj::LoadError::MaterialParseError);
+        }
+    }
+    tobj::load_mtl_buf(&mut std::io::BufReader::new(text.as_bytes()))
+}
+
 /// Load a Wavefront OBJ with its MTL materials and diffuse textures.
 pub fn load_obj(path: &Path) -> Result<Mesh> {
     let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
@@ -490,7 +504,12 @@ pub fn load_obj(path: &Path) -> Result<Mesh> {
         ignore_points: true,
         ignore_lines: true,
     };
-    let (models, materials) = tobj::load_obj(path, &opts).map_err(|e| tobj_error(path, e))?;
+    let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut reader = std::io::BufReader::new(file);
+    let (models, materials) = tobj::load_obj_buf(&mut reader, &opts, |mtl| {
+        load_mtl_checked(&path.parent().unwrap_or(Path::new(".")).join(mtl))
+    })
+    .map_err(|e| tobj_error(path, e))?;
     let dir = path.parent().unwrap_or(Path::new("."));
     let materials = match materials {
         Ok(m) => m,

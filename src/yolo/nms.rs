@@ -115,6 +115,10 @@ fn nms(c: &[RawDet], iou: f32, agnostic: bool, max_det: usize) -> Vec<usize> {
         .collect();
     let mut suppressed = vec![false; c.len()];
     let mut keep = Vec::new();
+    if max_det == 0 {
+        // ultralytics keeps `i[:max_det]`: none.
+        return keep;
+    }
     for i in 0..c.len() {
         if suppressed[i] {
             continue;
@@ -200,7 +204,19 @@ mod tests {
             },
         );
         assert_eq!((c.len(), c[0].class_id), (1, 1));
-        let m = non_max_suppression(&p, 7, &NmsOptions { max_det: 1, ..o });
+        let m = non_max_suppression(
+            &p,
+            7,
+            &NmsOptions {
+                max_det: 1,
+                ..o.clone()
+            },
+        );
         assert_eq!(m.len(), 1);
+        let none = non_max_suppression(&p, 7, &NmsOptions { max_det: 0, ..o });
+        assert!(
+            none.is_empty(),
+            "max_det 0 keeps nothing, as ultralytics' i[:0]"
+        );
     }
 }

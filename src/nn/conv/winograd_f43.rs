@@ -735,8 +735,15 @@ fn input_transform_body(
     // The zero-padded plane with its rows in row-phase order: row (py, Y) is padded row
     // 4Y + py. Then one de-interleave of the whole buffer by column phase:
     // xp[px][py][Y][X] = padded row 4Y + py, column 4X + px (a full 2-D phase split).
-    for (r, dst) in padded.chunks_exact_mut(l).enumerate() {
-        let (py, yy) = (r / hy, r % hy);
+    // Filled in the order of the image rows they read (`yy` outer, `py` inner), one forward
+    // stream through the cold input plane instead of four interleaved ones, 4 rows apart
+    // (the copy's loads held 42% of the transform's samples). `twinchange --threads 1 bench
+    // conv --case yolov5s_c3_bottleneck_3x3 --act silu --rotate 4`, 8 interleaved rounds,
+    // minima: 64->64 on 80x80 3.27 -> 3.01 ms, 128->128 on 40x40 2.93 -> 2.71, 256->256 on
+    // 20x20 2.93 -> 2.86, 32->32 on 160x160 4.83 -> 4.64.
+    for (yy, py) in (0..hy).flat_map(|yy| (0..4).map(move |py| (yy, py))) {
+        let r = py * hy + yy;
+        let dst = &mut padded[r * l..(r + 1) * l];
         let iy = (4 * (ty0 + yy) + py) as isize - ph as isize;
         if iy < 0 || iy as usize >= h {
             dst.fill(0.0);

@@ -947,13 +947,10 @@ fn output_transform_body(
         let y1 = &y[(r * 4 + 1) * t + base..(r * 4 + 1) * t + base + tw];
         let y2 = &y[(r * 4 + 2) * t + base..(r * 4 + 2) * t + base + tw];
         let y3 = &y[(r * 4 + 3) * t + base..(r * 4 + 3) * t + base + tw];
-        let dst = &mut tmp[oy * ow..oy * ow + 4 * tw];
-        for (e, ch) in dst.chunks_exact_mut(4).enumerate() {
-            ch[0] = y0[e];
-            ch[1] = y1[e];
-            ch[2] = y2[e];
-            ch[3] = y3[e];
-        }
+        // One vector interleave per row (it was a scalar loop: a third of the transform's
+        // samples on 80x80 maps; with it and AVX2's vector `deinterleave4`, 64->64 on 80x80,
+        // 1 thread, minima 2.90 -> 2.80 ms, 32->32 on 160x160 4.38 -> 4.16).
+        kernels::interleave4([y0, y1, y2, y3], &mut tmp[oy * ow..oy * ow + 4 * tw]);
     }
     let n = oh * ow;
     kernels::epilogue_row(&mut op[..n], &tmp[..n], o, oy0 * ow, ep);

@@ -1,7 +1,7 @@
 //! Choosing the kernel family: once per process from the CPU's features, overridable with
 //! `TWINCHANGE_KERNEL=scalar|avx2|avx512|neon`.
 
-use super::simd::{Deint4Fn, DotFn, EpilogueFn, GemvFn, MicroFn, MicroRowsFn};
+use super::simd::{Deint4Fn, DotFn, EpilogueFn, GemvFn, Int4Fn, MicroFn, MicroRowsFn};
 use crate::{Error, Result};
 use std::sync::OnceLock;
 
@@ -117,6 +117,7 @@ pub(crate) struct Kernels {
     pub gemv: GemvFn,
     pub dot: DotFn,
     pub deinterleave4: Deint4Fn,
+    pub interleave4: Int4Fn,
 }
 
 impl Kernels {
@@ -152,6 +153,7 @@ static SCALAR: Kernels = Kernels {
     gemv: super::scalar::gemv,
     dot: super::scalar::dot,
     deinterleave4: super::scalar::deinterleave4,
+    interleave4: super::scalar::interleave4,
 };
 
 #[cfg(target_arch = "x86_64")]
@@ -169,6 +171,7 @@ static AVX2: Kernels = Kernels {
     gemv: super::x86_64::avx2::gemv,
     dot: super::x86_64::avx2::dot,
     deinterleave4: super::x86_64::avx2::deinterleave4,
+    interleave4: super::x86_64::avx2::interleave4,
 };
 
 #[cfg(target_arch = "x86_64")]
@@ -189,6 +192,7 @@ static AVX512: Kernels = Kernels {
     gemv: super::x86_64::avx512::gemv,
     dot: super::x86_64::avx512::dot,
     deinterleave4: super::x86_64::avx512::deinterleave4,
+    interleave4: super::x86_64::avx512::interleave4,
 };
 
 #[cfg(target_arch = "aarch64")]
@@ -206,6 +210,7 @@ static NEON: Kernels = Kernels {
     gemv: super::aarch64::neon::gemv,
     dot: super::aarch64::neon::dot,
     deinterleave4: super::aarch64::neon::deinterleave4,
+    interleave4: super::aarch64::neon::interleave4,
 };
 
 /// The family's kernels if this build and CPU support it.

@@ -947,6 +947,30 @@ pub fn deinterleave4(src: &[f32], d: [&mut [f32]; 4]) {
     }
 }
 
+/// Join four phase streams into one interleaved row: `dst[4e + k] = s[k][e]` for `e` below
+/// the streams' common length `n` (`dst` holds at least `4n` floats), with the process's
+/// kernel family.
+///
+/// # Panics
+/// If the streams differ in length or `dst` is shorter than `4n` (a programming error).
+pub fn interleave4(s: [&[f32]; 4], dst: &mut [f32]) {
+    let n = s[0].len();
+    assert!(
+        s.iter().all(|x| x.len() == n) && dst.len() >= 4 * n,
+        "interleave4: 4 x {n} floats into {}",
+        dst.len()
+    );
+    let kern = process_kernels();
+    // SAFETY: lengths checked above; `dst` is a mutable borrow, so it overlaps no source.
+    unsafe {
+        (kern.interleave4)(
+            [s[0].as_ptr(), s[1].as_ptr(), s[2].as_ptr(), s[3].as_ptr()],
+            dst.as_mut_ptr(),
+            n,
+        )
+    }
+}
+
 /// `dst[e] = epilogue(src[e])` for row `i` (output channel), columns `j0 .. j0 + dst.len()`
 /// of C, vectorised with the process's kernel family: for algorithms that produce C
 /// outside the microkernel (the Winograd output transform).

@@ -84,6 +84,13 @@ pub(crate) trait Simd: Copy {
     unsafe fn deinterleave4(src: *const f32, d: [*mut f32; 4], n: usize) {
         unsafe { deinterleave4_scalar(src, d, n, 0) }
     }
+    /// `dst[4e + k] = s[k][e]` for `e < n`, `k < 4` (see [`Int4Fn`]): the inverse of
+    /// [`Simd::deinterleave4`]; families with an interleaving store or in-lane unpacks
+    /// override this loop.
+    #[inline(always)]
+    unsafe fn interleave4(s: [*const f32; 4], dst: *mut f32, n: usize) {
+        unsafe { interleave4_scalar(s, dst, n, 0) }
+    }
 }
 
 /// The scalar de-interleave of groups `e0 .. n` (the tail of a vector version).
@@ -97,6 +104,22 @@ pub(crate) unsafe fn deinterleave4_scalar(src: *const f32, d: [*mut f32; 4], n: 
         }
     }
 }
+
+/// The scalar interleave of groups `e0 .. n` (the tail of a vector version).
+#[inline(always)]
+pub(crate) unsafe fn interleave4_scalar(s: [*const f32; 4], dst: *mut f32, n: usize, e0: usize) {
+    unsafe {
+        for e in e0..n {
+            for (k, sk) in s.iter().enumerate() {
+                *dst.add(4 * e + k) = *sk.add(e);
+            }
+        }
+    }
+}
+
+/// Join 4 phase streams of `n` floats into `4n` interleaved ones: `dst[4e + k] = s[k][e]`
+/// (Winograd F(4,3)'s output tiles, four columns each, into output rows). No two overlap.
+pub(crate) type Int4Fn = unsafe fn(s: [*const f32; 4], dst: *mut f32, n: usize);
 
 /// Split `4n` interleaved floats by phase: `d[k][e] = src[4e + k]` (a 4-way column-phase
 /// split, as Winograd F(4,3)'s input transform needs). `src` holds `4n` floats, each
@@ -957,6 +980,12 @@ macro_rules! family_entries {
         $(#[target_feature(enable = $tf)])*
         pub(crate) unsafe fn deinterleave4(src: *const f32, d: [*mut f32; 4], n: usize) {
             unsafe { <$s as $crate::nn::kernels::simd::Simd>::deinterleave4(src, d, n) }
+        }
+
+        /// The family's 4-way interleave (see `simd::Int4Fn`).
+        $(#[target_feature(enable = $tf)])*
+        pub(crate) unsafe fn interleave4(s: [*const f32; 4], dst: *mut f32, n: usize) {
+            unsafe { <$s as $crate::nn::kernels::simd::Simd>::interleave4(s, dst, n) }
         }
 
         /// The family's row-dot product (see `simd::dot_rows`).

@@ -685,6 +685,54 @@ fn transposed_a_packed_b_every_family() {
 }
 
 #[test]
+fn interleave4_every_family() {
+    let mut rng = SplitMix64::new(92);
+    let src: Vec<Vec<f32>> = (0..4).map(|_| rand_vec(&mut rng, 71)).collect();
+    for f in families() {
+        let kern = dispatch::kernels(f).unwrap();
+        // Every group count up to several vector steps (tails included), into a row with
+        // a guard float after it; then back through the family's de-interleave.
+        for n in 0..=70 {
+            let mut row = vec![PAD; 4 * n + 1];
+            let s = [
+                src[0].as_ptr(),
+                src[1].as_ptr(),
+                src[2].as_ptr(),
+                src[3].as_ptr(),
+            ];
+            // SAFETY: each source holds 71 >= n floats, the row 4n + 1.
+            unsafe { (kern.interleave4)(s, row.as_mut_ptr(), n) };
+            assert_eq!(row[4 * n], PAD, "{f}: wrote past group {n}");
+            for e in 0..n {
+                for (k, sk) in src.iter().enumerate() {
+                    assert_eq!(row[4 * e + k], sk[e], "{f} n={n} phase {k} group {e}");
+                }
+            }
+            let mut back = vec![0.0f32; 4 * n];
+            let (b0, rest) = back.split_at_mut(n);
+            let (b1, rest) = rest.split_at_mut(n);
+            let (b2, b3) = rest.split_at_mut(n);
+            // SAFETY: the row holds 4n floats, each destination n.
+            unsafe {
+                (kern.deinterleave4)(
+                    row.as_ptr(),
+                    [
+                        b0.as_mut_ptr(),
+                        b1.as_mut_ptr(),
+                        b2.as_mut_ptr(),
+                        b3.as_mut_ptr(),
+                    ],
+                    n,
+                )
+            };
+            for (k, bk) in [&*b0, &*b1, &*b2, &*b3].iter().enumerate() {
+                assert_eq!(&bk[..], &src[k][..n], "{f} n={n} round trip, phase {k}");
+            }
+        }
+    }
+}
+
+#[test]
 fn deinterleave4_every_family() {
     let mut rng = SplitMix64::new(91);
     let src = rand_vec(&mut rng, 4 * 70 + 3);

@@ -32,6 +32,25 @@ impl Simd for Neon {
             crate::nn::kernels::simd::deinterleave4_scalar(src, d, n, full);
         }
     }
+    /// 4 groups per step with the interleaving store `st4`.
+    #[inline(always)]
+    unsafe fn interleave4(s: [*const f32; 4], dst: *mut f32, n: usize) {
+        unsafe {
+            let full = n / 4 * 4;
+            let mut e = 0;
+            while e < full {
+                let v = float32x4x4_t(
+                    vld1q_f32(s[0].add(e)),
+                    vld1q_f32(s[1].add(e)),
+                    vld1q_f32(s[2].add(e)),
+                    vld1q_f32(s[3].add(e)),
+                );
+                vst4q_f32(dst.add(4 * e), v);
+                e += 4;
+            }
+            crate::nn::kernels::simd::interleave4_scalar(s, dst, n, full);
+        }
+    }
     #[inline(always)]
     unsafe fn zero() -> float32x4_t {
         unsafe { vdupq_n_f32(0.0) }

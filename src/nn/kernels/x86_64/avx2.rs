@@ -24,6 +24,66 @@ unsafe fn mask(n: usize) -> __m256i {
 impl Simd for Avx2 {
     const W: usize = 8;
     type V = __m256;
+    /// 8 groups (32 floats, 4 vectors) per step: 128-bit halves regrouped so that each
+    /// lane holds groups `e` and `e + 4`, then two rounds of in-lane unpacks.
+    #[inline(always)]
+    unsafe fn deinterleave4(src: *const f32, d: [*mut f32; 4], n: usize) {
+        unsafe {
+            let full = n / 8 * 8;
+            let mut e = 0;
+            while e < full {
+                let s = src.add(4 * e);
+                let (v0, v1) = (_mm256_loadu_ps(s), _mm256_loadu_ps(s.add(8)));
+                let (v2, v3) = (_mm256_loadu_ps(s.add(16)), _mm256_loadu_ps(s.add(24)));
+                // u0 = groups 0 | 4, u1 = 1 | 5, u2 = 2 | 6, u3 = 3 | 7.
+                let u0 = _mm256_permute2f128_ps(v0, v2, 0x20);
+                let u1 = _mm256_permute2f128_ps(v0, v2, 0x31);
+                let u2 = _mm256_permute2f128_ps(v1, v3, 0x20);
+                let u3 = _mm256_permute2f128_ps(v1, v3, 0x31);
+                // t0 = a0 a1 b0 b1, t1 = c0 c1 d0 d1, t2 = a2 a3 b2 b3, t3 = c2 c3 d2 d3.
+                let t0 = _mm256_castps_pd(_mm256_unpacklo_ps(u0, u1));
+                let t1 = _mm256_castps_pd(_mm256_unpackhi_ps(u0, u1));
+                let t2 = _mm256_castps_pd(_mm256_unpacklo_ps(u2, u3));
+                let t3 = _mm256_castps_pd(_mm256_unpackhi_ps(u2, u3));
+                _mm256_storeu_ps(d[0].add(e), _mm256_castpd_ps(_mm256_unpacklo_pd(t0, t2)));
+                _mm256_storeu_ps(d[1].add(e), _mm256_castpd_ps(_mm256_unpackhi_pd(t0, t2)));
+                _mm256_storeu_ps(d[2].add(e), _mm256_castpd_ps(_mm256_unpacklo_pd(t1, t3)));
+                _mm256_storeu_ps(d[3].add(e), _mm256_castpd_ps(_mm256_unpackhi_pd(t1, t3)));
+                e += 8;
+            }
+            crate::nn::kernels::simd::deinterleave4_scalar(src, d, n, full);
+        }
+    }
+    /// The inverse of [`Avx2::deinterleave4`]: in-lane unpacks make groups `e | e + 4` per
+    /// vector, then the 128-bit halves are put in order.
+    #[inline(always)]
+    unsafe fn interleave4(s: [*const f32; 4], dst: *mut f32, n: usize) {
+        unsafe {
+            let full = n / 8 * 8;
+            let mut e = 0;
+            while e < full {
+                let (a, b) = (_mm256_loadu_ps(s[0].add(e)), _mm256_loadu_ps(s[1].add(e)));
+                let (c, d) = (_mm256_loadu_ps(s[2].add(e)), _mm256_loadu_ps(s[3].add(e)));
+                // t0 = a0 b0 a1 b1, t1 = a2 b2 a3 b3, t2 = c0 d0 c1 d1, t3 = c2 d2 c3 d3.
+                let t0 = _mm256_castps_pd(_mm256_unpacklo_ps(a, b));
+                let t1 = _mm256_castps_pd(_mm256_unpackhi_ps(a, b));
+                let t2 = _mm256_castps_pd(_mm256_unpacklo_ps(c, d));
+                let t3 = _mm256_castps_pd(_mm256_unpackhi_ps(c, d));
+                // u0 = groups 0 | 4, u1 = 1 | 5, u2 = 2 | 6, u3 = 3 | 7.
+                let u0 = _mm256_castpd_ps(_mm256_unpacklo_pd(t0, t2));
+                let u1 = _mm256_castpd_ps(_mm256_unpackhi_pd(t0, t2));
+                let u2 = _mm256_castpd_ps(_mm256_unpacklo_pd(t1, t3));
+                let u3 = _mm256_castpd_ps(_mm256_unpackhi_pd(t1, t3));
+                let o = dst.add(4 * e);
+                _mm256_storeu_ps(o, _mm256_permute2f128_ps(u0, u1, 0x20));
+                _mm256_storeu_ps(o.add(8), _mm256_permute2f128_ps(u2, u3, 0x20));
+                _mm256_storeu_ps(o.add(16), _mm256_permute2f128_ps(u0, u1, 0x31));
+                _mm256_storeu_ps(o.add(24), _mm256_permute2f128_ps(u2, u3, 0x31));
+                e += 8;
+            }
+            crate::nn::kernels::simd::interleave4_scalar(s, dst, n, full);
+        }
+    }
     /// As for AVX-512 (see [`Simd::PREFETCH_NEXT_TILE`]).
     const PREFETCH_NEXT_TILE: bool = false;
     const K_UNROLL: usize = 4;

@@ -1,21 +1,19 @@
 //! Helpers shared by the integration tests (`mod common;` in each test file that needs them).
 
+use twinchange::nn::rng::SplitMix64;
+
 /// Seeded mutations of a valid input file, for the "bad input never panics" tests: each
 /// mutant has one to six edits (a byte overwritten, a bit flipped, a byte inserted, the rest
 /// cut off), half of them inside the first `head` bytes, where the headers are.
-pub struct Mutator(u64);
+pub struct Mutator(SplitMix64);
 
 impl Mutator {
     pub fn new(seed: u64) -> Mutator {
-        Mutator(seed.max(1))
+        Mutator(SplitMix64::new(seed))
     }
 
     fn next(&mut self) -> u64 {
-        // xorshift64
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        self.0
+        self.0.next_u64()
     }
 
     pub fn mutant(&mut self, bytes: &[u8], head: usize) -> Vec<u8> {

@@ -466,10 +466,6 @@ impl Mesh {
 
 fn tobj_error(path: &Path, e: tobj::LoadError) -> Error {
     match e {
-        tobj::LoadError::OpenFileFailed => match std::fs::metadata(path) {
-            Err(io) => Error::io(path, io),
-            Ok(_) => Error::format(path.display(), "cannot open OBJ file"),
-        },
         tobj::LoadError::ReadError => Error::format(
             path.display(),
             "not a text OBJ file (read error or invalid UTF-8)",

@@ -93,6 +93,10 @@ pub fn non_max_suppression(pred: &[f32], no: usize, opt: &NmsOptions) -> Vec<Raw
 /// torchvision `ops.nms` on boxes offset by `class * MAX_WH` (unless agnostic): greedy
 /// in score order (the input is already sorted), suppressing IoU > `iou`.
 fn nms(c: &[RawDet], iou: f32, agnostic: bool, max_det: usize) -> Vec<usize> {
+    if max_det == 0 {
+        // ultralytics keeps `i[:max_det]`: none (the loop below stops after a push).
+        return Vec::new();
+    }
     let boxes: Vec<[f32; 4]> = c
         .iter()
         .map(|d| {
@@ -115,10 +119,6 @@ fn nms(c: &[RawDet], iou: f32, agnostic: bool, max_det: usize) -> Vec<usize> {
         .collect();
     let mut suppressed = vec![false; c.len()];
     let mut keep = Vec::new();
-    if max_det == 0 {
-        // ultralytics keeps `i[:max_det]`: none.
-        return keep;
-    }
     for i in 0..c.len() {
         if suppressed[i] {
             continue;

@@ -14,8 +14,8 @@ pub struct BenchConvArgs {
     #[arg(long)]
     pub case: Option<String>,
     /// Force an algorithm: direct_1x1, im2col, direct, im2col_t, im2col_explicit,
-    /// winograd_f43, winograd_f23_t, winograd_f43_t (default: the automatic choice; cases it
-    /// cannot compute are skipped).
+    /// winograd_f43, winograd_f23_t, winograd_f43_t, winograd_s2 (default: the automatic
+    /// choice; cases it cannot compute are skipped).
     #[arg(long)]
     pub algo: Option<String>,
     /// Batch size N.

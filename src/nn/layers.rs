@@ -70,10 +70,13 @@ pub enum ConvAlgo {
     WinogradF23T,
     /// Winograd F(4x4, 3x3) with the tiles as the GEMMs' rows (3x3 stride 1; small maps).
     WinogradF43T,
+    /// Winograd F(4x4, 3x3) for 3x3 stride 2 pad 1 by polyphase decomposition (36 GEMMs,
+    /// 1.78x fewer multiplies).
+    WinogradS2,
 }
 
 impl ConvAlgo {
-    pub const ALL: [ConvAlgo; 8] = [
+    pub const ALL: [ConvAlgo; 9] = [
         ConvAlgo::Direct1x1,
         ConvAlgo::Im2col,
         ConvAlgo::Direct,
@@ -82,6 +85,7 @@ impl ConvAlgo {
         ConvAlgo::WinogradF43,
         ConvAlgo::WinogradF23T,
         ConvAlgo::WinogradF43T,
+        ConvAlgo::WinogradS2,
     ];
 
     pub fn name(self) -> &'static str {
@@ -94,6 +98,7 @@ impl ConvAlgo {
             ConvAlgo::WinogradF43 => "winograd_f43",
             ConvAlgo::WinogradF23T => "winograd_f23_t",
             ConvAlgo::WinogradF43T => "winograd_f43_t",
+            ConvAlgo::WinogradS2 => "winograd_s2",
         }
     }
 
@@ -108,9 +113,10 @@ impl ConvAlgo {
             "winograd_f43" => ConvAlgo::WinogradF43,
             "winograd_f23_t" => ConvAlgo::WinogradF23T,
             "winograd_f43_t" => ConvAlgo::WinogradF43T,
+            "winograd_s2" => ConvAlgo::WinogradS2,
             _ => {
                 return Err(Error::invalid(format!(
-                    "unknown conv algorithm '{s}' (direct_1x1, im2col, direct, im2col_t, im2col_explicit, winograd_f43, winograd_f23_t, winograd_f43_t)"
+                    "unknown conv algorithm '{s}' (direct_1x1, im2col, direct, im2col_t, im2col_explicit, winograd_f43, winograd_f23_t, winograd_f43_t, winograd_s2)"
                 )));
             }
         })
@@ -126,6 +132,7 @@ impl ConvAlgo {
             ConvAlgo::WinogradF43 | ConvAlgo::WinogradF23T | ConvAlgo::WinogradF43T => {
                 g.kh == 3 && g.kw == 3 && g.sh == 1 && g.sw == 1
             }
+            ConvAlgo::WinogradS2 => conv::winograd_s2::WinogradS2::supports(g),
         }
     }
 
@@ -139,6 +146,8 @@ impl ConvAlgo {
             ConvAlgo::Direct1x1
         } else if ConvAlgo::WinogradF43.supports(g) && g.in_c >= wmin && g.out_c >= wmin {
             ConvAlgo::WinogradF43
+        } else if ConvAlgo::WinogradS2.supports(g) && g.in_c >= winograd_s2_min_channels() {
+            ConvAlgo::WinogradS2
         } else {
             ConvAlgo::Direct
         }
@@ -272,6 +281,20 @@ fn winograd_min_channels() -> usize {
         &V,
         "TWINCHANGE_WINOGRAD_MIN_CHANNELS",
         WINOGRAD_MIN_CHANNELS,
+    )
+}
+
+/// 3x3 stride-2 (pad 1) layers with at least this many input channels run
+/// [`ConvAlgo::WinogradS2`] under the automatic choice. `TWINCHANGE_WINOGRAD_S2_MIN_CHANNELS`
+/// overrides it, for measurements.
+pub const WINOGRAD_S2_MIN_CHANNELS: usize = 128;
+
+fn winograd_s2_min_channels() -> usize {
+    static V: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    env_override(
+        &V,
+        "TWINCHANGE_WINOGRAD_S2_MIN_CHANNELS",
+        WINOGRAD_S2_MIN_CHANNELS,
     )
 }
 
@@ -741,6 +764,16 @@ impl Conv2d {
             ConvAlgo::WinogradF23T | ConvAlgo::WinogradF43T => {
                 self.wino_t(algo).forward(g, xb, h, w, oh, ow, ob, &ep)
             }
+            ConvAlgo::WinogradS2 => conv::winograd_s2::WinogradS2::new(g.in_c, g.out_c).forward(
+                &self.packed,
+                xb,
+                h,
+                w,
+                oh,
+                ow,
+                ob,
+                &ep,
+            ),
             ConvAlgo::Im2col if g.sh == 1 && g.sw == 1 => {
                 let src = conv::im2col::Im2colSource {
                     g,

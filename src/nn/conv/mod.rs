@@ -12,6 +12,8 @@
 //! - `winograd_f43`: Winograd F(4x4, 3x3) for 3x3 stride 1 (36 GEMMs, 4x fewer multiplies).
 //! - `winograd_t`: Winograd F(2x2, 3x3) or F(4x4, 3x3) on small maps, tiles as the GEMMs'
 //!   rows against the transposed transformed weights.
+//! - `winograd_s2`: Winograd F(4x4, 3x3) for 3x3 stride 2 pad 1 by polyphase decomposition
+//!   (36 GEMMs over 81 points, 1.78x fewer multiplies).
 //!
 //! [`conv2d_reference`] is the naive definition all paths are tested against.
 
@@ -55,6 +57,7 @@ pub mod direct_nchw;
 pub mod im2col;
 pub mod im2col_t;
 pub mod winograd_f43;
+pub mod winograd_s2;
 pub mod winograd_t;
 
 use crate::{Error, Result};

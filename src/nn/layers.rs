@@ -157,7 +157,8 @@ impl ConvAlgo {
     /// an `oh x ow` output: a Winograd layer runs with the tiles as the GEMMs'
     /// rows on maps of at most [`WINOGRAD_T_MAX_TILES`] 4x4 tiles (F(2,3) on at most 4);
     /// other layers with outputs of at most [`SMALL_IMAGE_PIXELS`] pixels run
-    /// [`ConvAlgo::Im2colT`]. Under the low-memory policy the tiles-as-rows forms, whose
+    /// [`ConvAlgo::Im2colT`]; a stride-2 Winograd layer runs `direct` on maps of fewer than
+    /// [`WINOGRAD_S2_MIN_TILES`] tiles. Under the low-memory policy the tiles-as-rows forms, whose
     /// transformed weights are kept, are not used: F(4,3) with its weights transformed per
     /// call instead, or on at most 4 tiles [`ConvAlgo::Im2colT`] (`W^T`, 1x the weights).
     /// Measured per layer with `twinchange bench conv --algo ...`.
@@ -180,6 +181,10 @@ impl ConvAlgo {
         }
         if oh * ow <= SMALL_IMAGE_PIXELS {
             return ConvAlgo::Im2colT;
+        }
+        if chosen == ConvAlgo::WinogradS2 && oh.div_ceil(4) * ow.div_ceil(4) < WINOGRAD_S2_MIN_TILES
+        {
+            return ConvAlgo::Direct;
         }
         chosen
     }
@@ -285,9 +290,21 @@ fn winograd_min_channels() -> usize {
 }
 
 /// 3x3 stride-2 (pad 1) layers with at least this many input channels run
-/// [`ConvAlgo::WinogradS2`] under the automatic choice. `TWINCHANGE_WINOGRAD_S2_MIN_CHANNELS`
-/// overrides it, for measurements.
+/// [`ConvAlgo::WinogradS2`] under the automatic choice (on maps of at least
+/// [`WINOGRAD_S2_MIN_TILES`] tiles). Measured (interleaved minima, `twinchange --threads 1|2
+/// bench conv --case yolov5s_conv3x3s2 --act silu --rotate 4 --algo direct|winograd_s2`, Zen 3
+/// VM): 128->256 and 128->128 on 80x80, 256->512 and 256->256 on 40x40 0.71-0.83x of direct;
+/// 64->128 on 160x160 1.03x (and its direct form chains to the 1x1 before it), yolov5n's
+/// 64->128 on 80x80 0.93-0.97x, 32->64 on 320x320 1.26-1.49x.
+/// `TWINCHANGE_WINOGRAD_S2_MIN_CHANNELS` overrides it, for measurements.
 pub const WINOGRAD_S2_MIN_CHANNELS: usize = 128;
+
+/// Fewest 4x4 output tiles on which the automatic choice runs [`ConvAlgo::WinogradS2`];
+/// smaller maps run `direct`. Measured (interleaved minima, `bench conv --act relu|silu
+/// --rotate 4 --algo direct|winograd_s2`, Zen 3 VM): ResNet-18 layer3 128->256 on 28x28 (16
+/// tiles, a quarter of them partial) 1.02-1.10x slower; YOLOv5s 256->512 and 256->256 on
+/// 40x30 (20 tiles) 0.65-0.89x.
+pub const WINOGRAD_S2_MIN_TILES: usize = 20;
 
 fn winograd_s2_min_channels() -> usize {
     static V: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
@@ -1099,6 +1116,31 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The automatic choice for 3x3 stride-2 layers: the polyphase Winograd from
+    /// `WINOGRAD_S2_MIN_CHANNELS` inputs and `WINOGRAD_S2_MIN_TILES` tiles, `direct` below
+    /// either, `im2col_t` on maps of at most 64 pixels; other paddings never take it.
+    #[test]
+    fn stride2_winograd_is_chosen_where_measured() {
+        let g = |ic: usize, p: usize| ConvGeom {
+            in_c: ic,
+            out_c: 256,
+            kh: 3,
+            kw: 3,
+            sh: 2,
+            sw: 2,
+            ph: p,
+            pw: p,
+        };
+        let wide = ConvAlgo::auto(&g(WINOGRAD_S2_MIN_CHANNELS, 1));
+        assert_eq!(wide, ConvAlgo::WinogradS2);
+        assert_eq!(ConvAlgo::auto(&g(64, 1)), ConvAlgo::Direct);
+        assert_eq!(ConvAlgo::auto(&g(256, 0)), ConvAlgo::Direct);
+        assert_eq!(ConvAlgo::pick(wide, 40, 40), ConvAlgo::WinogradS2);
+        assert_eq!(ConvAlgo::pick(wide, 20, 15), ConvAlgo::WinogradS2);
+        assert_eq!(ConvAlgo::pick(wide, 14, 14), ConvAlgo::Direct);
+        assert_eq!(ConvAlgo::pick(wide, 8, 8), ConvAlgo::Im2colT);
     }
 
     /// Two direct convs chained (the first's rows made band by band inside the second's

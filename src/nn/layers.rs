@@ -158,7 +158,7 @@ impl ConvAlgo {
     /// rows on maps of at most [`WINOGRAD_T_MAX_TILES`] 4x4 tiles (F(2,3) on at most 4);
     /// other layers with outputs of at most [`SMALL_IMAGE_PIXELS`] pixels run
     /// [`ConvAlgo::Im2colT`]; a stride-2 Winograd layer runs `direct` on maps of fewer than
-    /// [`WINOGRAD_S2_MIN_TILES`] tiles. Under the low-memory policy the tiles-as-rows forms, whose
+    /// [`WINOGRAD_S2_MIN_TILES`] or more than [`WINOGRAD_S2_MAX_TILES`] tiles. Under the low-memory policy the tiles-as-rows forms, whose
     /// transformed weights are kept, are not used: F(4,3) with its weights transformed per
     /// call instead, or on at most 4 tiles [`ConvAlgo::Im2colT`] (`W^T`, 1x the weights).
     /// Measured per layer with `twinchange bench conv --algo ...`.
@@ -182,7 +182,9 @@ impl ConvAlgo {
         if oh * ow <= SMALL_IMAGE_PIXELS {
             return ConvAlgo::Im2colT;
         }
-        if chosen == ConvAlgo::WinogradS2 && oh.div_ceil(4) * ow.div_ceil(4) < WINOGRAD_S2_MIN_TILES
+        let tiles = oh.div_ceil(4) * ow.div_ceil(4);
+        if chosen == ConvAlgo::WinogradS2
+            && !(WINOGRAD_S2_MIN_TILES..=WINOGRAD_S2_MAX_TILES).contains(&tiles)
         {
             return ConvAlgo::Direct;
         }
@@ -305,6 +307,14 @@ pub const WINOGRAD_S2_MIN_CHANNELS: usize = 128;
 /// tiles, a quarter of them partial) 1.02-1.10x slower; YOLOv5s 256->512 and 256->256 on
 /// 40x30 (20 tiles) 0.65-0.89x.
 pub const WINOGRAD_S2_MIN_TILES: usize = 20;
+
+/// Most 4x4 output tiles on which the automatic choice runs [`ConvAlgo::WinogradS2`]; larger
+/// maps run `direct` (each block of output channels reads the whole map's `V`, and a block's
+/// `M` (81 points of its channels) fits one core's L2 only for a panel or two). Measured
+/// (interleaved minima, `bench conv --act silu --rotate 4`, 1 / 2 threads, Zen 3 VM):
+/// YOLOv5s at 1280 (128->256 on 160x160, 400 tiles) 1.00-1.54x / 1.02-1.20x of direct,
+/// also in bands of 100-250 tiles; 256->512 on 80x80 (100 tiles) 0.53-0.62x.
+pub const WINOGRAD_S2_MAX_TILES: usize = 128;
 
 fn winograd_s2_min_channels() -> usize {
     static V: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
@@ -1119,8 +1129,9 @@ mod tests {
     }
 
     /// The automatic choice for 3x3 stride-2 layers: the polyphase Winograd from
-    /// `WINOGRAD_S2_MIN_CHANNELS` inputs and `WINOGRAD_S2_MIN_TILES` tiles, `direct` below
-    /// either, `im2col_t` on maps of at most 64 pixels; other paddings never take it.
+    /// `WINOGRAD_S2_MIN_CHANNELS` inputs on maps of `WINOGRAD_S2_MIN_TILES` to
+    /// `WINOGRAD_S2_MAX_TILES` tiles, `direct` otherwise, `im2col_t` on maps of at most 64
+    /// pixels; other paddings never take it.
     #[test]
     fn stride2_winograd_is_chosen_where_measured() {
         let g = |ic: usize, p: usize| ConvGeom {
@@ -1140,6 +1151,7 @@ mod tests {
         assert_eq!(ConvAlgo::pick(wide, 40, 40), ConvAlgo::WinogradS2);
         assert_eq!(ConvAlgo::pick(wide, 20, 15), ConvAlgo::WinogradS2);
         assert_eq!(ConvAlgo::pick(wide, 14, 14), ConvAlgo::Direct);
+        assert_eq!(ConvAlgo::pick(wide, 80, 80), ConvAlgo::Direct);
         assert_eq!(ConvAlgo::pick(wide, 8, 8), ConvAlgo::Im2colT);
     }
 

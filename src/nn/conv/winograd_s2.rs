@@ -652,6 +652,9 @@ mod tests {
             (33, 70, 16, 16),
             (64, 13, 40, 41),
             (128, 100, 20, 19),
+            // Maps of more tiles than the automatic choice gives it (169 and 190).
+            (4, 10, 100, 98),
+            (7, 3, 77, 150),
         ] {
             let g = ConvGeom {
                 in_c: ic,

@@ -970,15 +970,7 @@ mod tests {
     #[test]
     fn bands_and_streamed_weights_match_the_reference() {
         let mut r = SplitMix64::new(11);
-        let families: Vec<kernels::Family> = [
-            kernels::Family::Scalar,
-            kernels::Family::Avx2,
-            kernels::Family::Avx512,
-            kernels::Family::Neon,
-        ]
-        .into_iter()
-        .filter(|&f| PackedA::new_for(f, 1, 1, &[0.0], 1).is_ok())
-        .collect();
+        let families = kernels::available_families();
         // (in_c, out_c, h, w, tolerance on the largest absolute error).
         for &(ic, oc, h, w, tol) in &[
             (5, 7, 13, 14, 1e-4f32),

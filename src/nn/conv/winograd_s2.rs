@@ -415,8 +415,10 @@ fn input_transform_body(
             let (o5, x) = x.split_at_mut(t);
             let (o6, x) = x.split_at_mut(t);
             let (o7, o8) = x.split_at_mut(t);
-            row_pass(
-                prow,
+            // Window column j of tile tx is prow[8 tx + j].
+            let prow = &*prow;
+            split9(
+                |e| prow[8 * e..8 * e + 9].try_into().expect("9 columns"),
                 &mut o0[..tw],
                 &mut o1[..tw],
                 &mut o2[..tw],
@@ -442,18 +444,30 @@ fn input_transform_body(
             unsafe { std::slice::from_raw_parts_mut(base[u].add(at), t) }
         });
         let [o0, o1, o2, o3, o4, o5, o6, o7, o8] = o;
-        let d: [&[f32]; 9] = std::array::from_fn(|r| xs(r, cx));
-        col_pass(d, o0, o1, o2, o3, o4, o5, o6, o7, o8);
+        let d: [&[f32]; 9] = std::array::from_fn(|r| &xs(r, cx)[..t]);
+        split9(
+            |e| std::array::from_fn(|r| d[r][e]),
+            o0,
+            o1,
+            o2,
+            o3,
+            o4,
+            o5,
+            o6,
+            o7,
+            o8,
+        );
     }
 }
 
-/// The row pass of one image row over a tile row: window column `j` of tile `tx` is
-/// `prow[8 tx + j]`; the even columns (1, 3, 5, 7) pass through to `o0..o3`, the odd ones
-/// (0, 2, ..., 8) through `B^T` to `o4..o8`, one value per tile.
+/// Nine output streams from nine inputs per element (`get(e)`: window rows or columns 0..9
+/// of element `e`): the even ones (1, 3, 5, 7) pass through to `o0..o3`, the odd ones (0, 2,
+/// ..., 8) through `B^T` to `o4..o8`. Separate parameters, so that the loop vectorises once
+/// inlined (the outputs provably do not overlap).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn row_pass(
-    prow: &[f32],
+fn split9(
+    get: impl Fn(usize) -> [f32; 9],
     o0: &mut [f32],
     o1: &mut [f32],
     o2: &mut [f32],
@@ -468,46 +482,12 @@ fn row_pass(
     let (o1, o2, o3, o4) = (&mut o1[..n], &mut o2[..n], &mut o3[..n], &mut o4[..n]);
     let (o5, o6, o7, o8) = (&mut o5[..n], &mut o6[..n], &mut o7[..n], &mut o8[..n]);
     for e in 0..n {
-        let d: &[f32; 9] = prow[8 * e..8 * e + 9].try_into().expect("9 columns");
+        let d = get(e);
         o0[e] = d[1];
         o1[e] = d[3];
         o2[e] = d[5];
         o3[e] = d[7];
         let b = bt5(d[0], d[2], d[4], d[6], d[8]);
-        o4[e] = b[0];
-        o5[e] = b[1];
-        o6[e] = b[2];
-        o7[e] = b[3];
-        o8[e] = b[4];
-    }
-}
-
-/// The column pass over nine row-transformed streams `d` (window rows 0..9): the even rows
-/// pass through to `o0..o3`, the odd ones through `B^T` to `o4..o8`.
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn col_pass(
-    d: [&[f32]; 9],
-    o0: &mut [f32],
-    o1: &mut [f32],
-    o2: &mut [f32],
-    o3: &mut [f32],
-    o4: &mut [f32],
-    o5: &mut [f32],
-    o6: &mut [f32],
-    o7: &mut [f32],
-    o8: &mut [f32],
-) {
-    let n = o0.len();
-    let d: [&[f32]; 9] = d.map(|s| &s[..n]);
-    let (o1, o2, o3, o4) = (&mut o1[..n], &mut o2[..n], &mut o3[..n], &mut o4[..n]);
-    let (o5, o6, o7, o8) = (&mut o5[..n], &mut o6[..n], &mut o7[..n], &mut o8[..n]);
-    for e in 0..n {
-        o0[e] = d[1][e];
-        o1[e] = d[3][e];
-        o2[e] = d[5][e];
-        o3[e] = d[7][e];
-        let b = bt5(d[0][e], d[2][e], d[4][e], d[6][e], d[8][e]);
         o4[e] = b[0];
         o5[e] = b[1];
         o6[e] = b[2];
@@ -634,15 +614,7 @@ mod tests {
     #[test]
     fn matches_the_reference() {
         let mut r = SplitMix64::new(23);
-        let families: Vec<kernels::Family> = [
-            kernels::Family::Scalar,
-            kernels::Family::Avx2,
-            kernels::Family::Avx512,
-            kernels::Family::Neon,
-        ]
-        .into_iter()
-        .filter(|&f| PackedA::new_for(f, 1, 1, &[0.0], 1).is_ok())
-        .collect();
+        let families = kernels::available_families();
         for &(ic, oc, h, w) in &[
             (1, 1, 1, 1),
             (3, 5, 2, 3),

@@ -158,9 +158,10 @@ impl ConvAlgo {
     /// rows on maps of at most [`WINOGRAD_T_MAX_TILES`] 4x4 tiles (F(2,3) on at most 4);
     /// other layers with outputs of at most [`SMALL_IMAGE_PIXELS`] pixels run
     /// [`ConvAlgo::Im2colT`]; a stride-2 Winograd layer runs `direct` on maps of fewer than
-    /// [`WINOGRAD_S2_MIN_TILES`] or more than [`WINOGRAD_S2_MAX_TILES`] tiles. Under the low-memory policy the tiles-as-rows forms, whose
-    /// transformed weights are kept, are not used: F(4,3) with its weights transformed per
-    /// call instead, or on at most 4 tiles [`ConvAlgo::Im2colT`] (`W^T`, 1x the weights).
+    /// [`WINOGRAD_S2_MIN_TILES`] or more than [`WINOGRAD_S2_MAX_TILES`] tiles. Under the
+    /// low-memory policy the tiles-as-rows forms, whose transformed weights are kept, are not
+    /// used: F(4,3) with its weights transformed per call instead, or on at most 4 tiles
+    /// [`ConvAlgo::Im2colT`] (`W^T`, 1x the weights).
     /// Measured per layer with `twinchange bench conv --algo ...`.
     pub fn pick(chosen: ConvAlgo, oh: usize, ow: usize) -> ConvAlgo {
         if chosen == ConvAlgo::WinogradF43 {
@@ -292,8 +293,8 @@ fn winograd_min_channels() -> usize {
 }
 
 /// 3x3 stride-2 (pad 1) layers with at least this many input channels run
-/// [`ConvAlgo::WinogradS2`] under the automatic choice (on maps of at least
-/// [`WINOGRAD_S2_MIN_TILES`] tiles). Measured (interleaved minima, `twinchange --threads 1|2
+/// [`ConvAlgo::WinogradS2`] under the automatic choice (on maps of
+/// [`WINOGRAD_S2_MIN_TILES`] to [`WINOGRAD_S2_MAX_TILES`] tiles). Measured (interleaved minima, `twinchange --threads 1|2
 /// bench conv --case yolov5s_conv3x3s2 --act silu --rotate 4 --algo direct|winograd_s2`, Zen 3
 /// VM): 128->256 and 128->128 on 80x80, 256->512 and 256->256 on 40x40 0.71-0.83x of direct;
 /// 64->128 on 160x160 1.03x (and its direct form chains to the 1x1 before it), yolov5n's

@@ -13,7 +13,7 @@
 //! points, each F(4,2) point of the even-odd block shares one matrix over its four even rows
 //! (and the odd-even block likewise), the odd-odd block has 25 of its own. Each distinct
 //! matrix is one GEMM `M[u] (out_c x np T) = U[u] (out_c x in_c) * V[u] (in_c x np T)`
-//! over all its `np` points' tiles at once ([`group_points`]): 36 products whose columns
+//! over all its `np` points' tiles at once (`group_points`): 36 products whose columns
 //! are 16 T, 4 T or T wide (`T` tiles per image). The transforms are exact in integers:
 //! `B^T` and `A^T` have small integer entries, `G` (the weights, per call) the sixths.
 //!

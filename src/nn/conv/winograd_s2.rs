@@ -176,6 +176,9 @@ impl WinogradS2 {
                     let (planes, rest) = s.split_at_mut(plen);
                     let (u, rest) = rest.split_at_mut(ulen);
                     let (m, os) = rest.split_at_mut(mb[GROUPS]);
+                    // The panels' slack (a GEMV step may read a vector past the last panel)
+                    // holds zeros, not a previous task's floats.
+                    u[pc * mr..].fill(0.0);
                     let wsrc = &src[q0 * 9 * ic * mr..q1 * 9 * ic * mr];
                     tap_planes(wsrc, pc, mr, planes);
                     for g in 0..GROUPS {

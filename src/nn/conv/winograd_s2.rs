@@ -308,7 +308,6 @@ fn tap_planes_body(src: &[f32], pc: usize, mr: usize, planes: &mut [f32]) {
         4 => run::<4>(src, pc, planes),
         6 => run::<6>(src, pc, planes),
         8 => run::<8>(src, pc, planes),
-        16 => run::<16>(src, pc, planes),
         _ => {
             for j in 0..pc {
                 for tap in 0..9 {
@@ -330,6 +329,7 @@ super::multiversion! {
 #[inline(always)]
 fn weight_group_body(planes: &[f32], len: usize, u: usize, dst: &mut [f32]) {
     let (gt, coef, n) = group_taps(u);
+    debug_assert!(n != 3, "group {u}: three taps");
     let plane = |tap: usize| &planes[tap * len..(tap + 1) * len];
     let dst = &mut dst[..len];
     match n {
@@ -345,13 +345,9 @@ fn weight_group_body(planes: &[f32], len: usize, u: usize, dst: &mut [f32]) {
                 dst[e] = coef[0] * p0[e] + coef[1] * p1[e];
             }
         }
-        3 => {
-            let (p0, p1, p2) = (plane(gt[0]), plane(gt[1]), plane(gt[2]));
-            for e in 0..len {
-                dst[e] = coef[0] * p0[e] + coef[1] * p1[e] + coef[2] * p2[e];
-            }
-        }
         _ => {
+            // Four taps (no group has three: a zero of `G` removes a whole row or column
+            // of the corner products).
             let (p0, p1, p2, p3) = (plane(gt[0]), plane(gt[1]), plane(gt[2]), plane(gt[3]));
             for e in 0..len {
                 dst[e] = coef[0] * p0[e] + coef[1] * p1[e] + coef[2] * p2[e] + coef[3] * p3[e];

@@ -184,6 +184,7 @@ pub(crate) unsafe fn micro<S: Simd, const MR: usize, const R: usize, const NV: u
     tail: &Tail,
 ) {
     unsafe {
+        prefetch_c_tile::<S, R, NV>(c, ldc, rows, tail);
         let mut acc = [[S::zero(); NV]; R];
         let mut a = a;
         let mut b = b;
@@ -198,6 +199,34 @@ pub(crate) unsafe fn micro<S: Simd, const MR: usize, const R: usize, const NV: u
             packed_step::<S, MR, R, NV>(&mut acc, &mut a, &mut b, bs);
         }
         store_tile::<S, R, NV>(&acc, c, ldc, rows, cols, tail);
+    }
+}
+
+/// A later K block adds into the C tile an earlier one stored, by now out of L1 (a band of
+/// tiles lies between the two): prefetch its rows while the K loop runs, so the epilogue's
+/// loads do not stall it. That stall is what the fused SiLU felt: its long dependency chain
+/// per vector waits on the load, and the next tile's FMAs wait behind it (YOLOv5s's 32->64
+/// on 320x320, K = 288 in two blocks, one thread: 13.4 ms with SiLU against 12.0 without, and
+/// 12.8 with SiLU when K is not split). Measured on the 2-vCPU Zen 2 VM (`tools/ab_interleave.py
+/// 6` of `twinchange --threads 2 bench conv --case yolov5s_conv3x3s2_32to64,...
+/// --act silu --rotate 4`, minima): that layer 7.28 -> 6.98 ms (one thread 14.11 -> 13.67),
+/// 64->128 on 160x160 6.28 -> 6.12, the 1x1 layers with K = 512 level (0.98-1.02).
+#[inline(always)]
+unsafe fn prefetch_c_tile<S: Simd, const R: usize, const NV: usize>(
+    c: *mut f32,
+    ldc: usize,
+    rows: usize,
+    tail: &Tail,
+) {
+    if !tail.load_c {
+        return;
+    }
+    unsafe {
+        for r in 0..R.min(rows) {
+            let p = c.wrapping_add(r * ldc);
+            S::prefetch(p as *const f32);
+            S::prefetch(p.wrapping_add(NV * S::W - 1) as *const f32);
+        }
     }
 }
 
@@ -285,6 +314,7 @@ pub(crate) unsafe fn micro_rows<S: Simd, const MR: usize, const R: usize, const 
     tail: &Tail,
 ) {
     unsafe {
+        prefetch_c_tile::<S, R, NV>(c, ldc, rows, tail);
         let mut acc = [[S::zero(); NV]; R];
         let mut a = a;
         if cols >= NV * S::W {

@@ -190,6 +190,80 @@ with zipfile.ZipFile(sys.argv[1], "w") as z:
     }
 }
 
+/// A checkpoint trained with the `yolov5` PyPI package pickles its classes under that
+/// package (`yolov5.models.yolo.DetectionModel`, `yolov5.models.common.C3`): the real yolov5n.pt
+/// with its pickle's class references so prefixed (rewritten with the standard library)
+/// converts to the same tensors and metadata as the original.
+#[test]
+fn converter_takes_checkpoints_of_the_yolov5_package() {
+    let pt = Path::new(ROOT).join("../shared/data/weights/yolov5n.pt");
+    if !pt.is_file() {
+        eprintln!("SKIP: {} is missing (the shared test data)", pt.display());
+        return;
+    }
+    let dir = std::env::temp_dir().join(format!("twinchange-yolo-pkg-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let script = r#"
+import sys, zipfile
+src, dst = sys.argv[1], sys.argv[2]
+with zipfile.ZipFile(src) as zi, zipfile.ZipFile(dst, "w") as zo:
+    for info in zi.infolist():
+        data = zi.read(info.filename)
+        if info.filename.endswith("/data.pkl"):
+            n = data.count(b"cmodels.")
+            assert n > 0, "no GLOBAL models.* in the pickle"
+            data = data.replace(b"cmodels.", b"cyolov5.models.")
+        zo.writestr(info, data)
+"#;
+    let prefixed = dir.join("prefixed.pt");
+    let st = std::process::Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .arg(&pt)
+        .arg(&prefixed)
+        .status();
+    let Ok(st) = st else {
+        assert!(std::env::var_os("CI").is_none(), "python3 is needed");
+        eprintln!("SKIP: python3 is missing");
+        return;
+    };
+    assert!(st.success());
+    let convert = |input: &Path, out: &Path| {
+        let o = std::process::Command::new("python3")
+            .arg(format!("{ROOT}/tools/export_weights.py"))
+            .arg("yolov5")
+            .arg(input)
+            .arg(out)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        std::fs::read(out).unwrap()
+    };
+    let a = convert(&pt, &dir.join("a.safetensors"));
+    let b = convert(&prefixed, &dir.join("b.safetensors"));
+    let (sa, sb) = (
+        safetensors::SafeTensors::deserialize(&a).unwrap(),
+        safetensors::SafeTensors::deserialize(&b).unwrap(),
+    );
+    let mut names = sa.names();
+    names.sort();
+    let mut names_b = sb.names();
+    names_b.sort();
+    assert_eq!(names, names_b);
+    for n in names {
+        let (ta, tb) = (sa.tensor(n).unwrap(), sb.tensor(n).unwrap());
+        assert_eq!((ta.shape(), ta.data()), (tb.shape(), tb.data()), "{n}");
+    }
+    let meta = |bytes: &[u8]| {
+        let (_, m) = safetensors::SafeTensors::read_metadata(bytes).unwrap();
+        let mut m = m.metadata().clone().unwrap();
+        m.remove("source");
+        m.into_iter().collect::<BTreeMap<_, _>>()
+    };
+    assert_eq!(meta(&a), meta(&b));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 /// Seeded mutations of a JPEG (`common::Mutator`: bytes overwritten, bits flipped, bytes
 /// inserted, cuts, half of them in the headers) through the decoder: every one decodes or
 /// returns an error that names the file, none panics. The decoder's own baseline path

@@ -297,7 +297,11 @@ def extract(ckpt, source="checkpoint"):
     q = _qual(model)
     if q.startswith("ultralytics."):
         raise ValueError(f"model class {q} is an ultralytics YOLOv8+ model (anchor-free head), not YOLOv5")
-    if q not in ("models.yolo.Model", "models.yolo.DetectionModel"):
+    # ultralytics' repository pickles `models.yolo.Model` (v6.x) or `...DetectionModel`
+    # (v7.0); checkpoints trained with the `yolov5` PyPI package carry its package prefix
+    # (`yolov5.models.yolo.DetectionModel`).
+    base = q.split(".", 1)[1] if q.startswith("yolov5.") else q
+    if base not in ("models.yolo.Model", "models.yolo.DetectionModel"):
         raise ValueError(f"model class {q} is not a YOLOv5 detection model "
                          "(expected models.yolo.Model or models.yolo.DetectionModel)")
     md = model.__dict__

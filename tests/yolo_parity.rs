@@ -275,7 +275,16 @@ fn check_random(name: &str) {
     );
     let mut m = YoloModel::from_weights(&w).unwrap();
     drop(w);
-    let x = input(meta["input_seed"].as_u64().unwrap(), [1, 3, 64, 96]);
+    let shape: Vec<usize> = meta["shape"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| d.as_u64().unwrap() as usize)
+        .collect();
+    let x = input(
+        meta["input_seed"].as_u64().unwrap(),
+        shape.try_into().unwrap(),
+    );
     let y = m.forward(&x).unwrap().to_vec();
     let no = m.no();
     assert_eq!(y.len() / no, meta["rows"].as_u64().unwrap() as usize);
@@ -307,4 +316,10 @@ fn random_yolov5s_matches_torch() {
 #[test]
 fn random_v5_focus_spp_nc3_matches_torch() {
     check_random("v5");
+}
+
+/// A P6 model (yolov5n6's layout): four Detect levels, strides 8 to 64, SPPF at P6.
+#[test]
+fn random_p6_four_levels_nc4_matches_torch() {
+    check_random("n6");
 }

@@ -12,9 +12,10 @@ Stored (small: subsampled rows, not whole outputs):
   objectness, and the sum of every column.
 - `bus_*`: the letterboxed bus.jpg (cv2.imread + ultralytics letterbox) for auto=True
   (640x480) and auto=False (640x640): every 61st byte of the HWC image and the byte sum.
-- `rand_{n,s,v5}_*`: seeded random weights (the same stream as twinchange::yolo::random) for
-  yolov5n, yolov5s (v6+ yaml) and a v5.0 Focus/SPP model with nc=3 and width 0.25, on a
-  SplitMix64 input [1, 3, 64, 96] (seed 5): every 3rd output row.
+- `rand_{n,s,v5,n6}_*`: seeded random weights (the same stream as twinchange::yolo::random) for
+  yolov5n, yolov5s (v6+ yaml), a v5.0 Focus/SPP model with nc=3 and width 0.25, on a
+  SplitMix64 input [1, 3, 64, 96] (seed 5), and a P6 model (yolov5n6's layout: four levels,
+  strides 8-64) with nc=4 on [1, 3, 128, 192] (seed 5): every 3rd output row.
 """
 import json
 import math
@@ -56,6 +57,28 @@ def yaml_v5(gd, gw, nc):
                          [-1, 9, "C3", [512]], [-1, 1, "Conv", [1024, 3, 2]], [-1, 1, "SPP", [1024, [5, 9, 13]]],
                          [-1, 3, "C3", [1024, False]]],
             "head": HEAD, "ch": 3}
+
+
+def yaml_p6(gd, gw, nc):
+    """yolov5n6.yaml's layout (P3-P6 outputs, strides 8-64, four anchor sets)."""
+    return {"nc": nc, "depth_multiple": gd, "width_multiple": gw,
+            "anchors": [[19, 27, 44, 40, 38, 94], [96, 68, 86, 152, 180, 137],
+                        [140, 301, 303, 264, 238, 542], [436, 615, 739, 380, 925, 792]],
+            "backbone": [[-1, 1, "Conv", [64, 6, 2, 2]], [-1, 1, "Conv", [128, 3, 2]], [-1, 3, "C3", [128]],
+                         [-1, 1, "Conv", [256, 3, 2]], [-1, 6, "C3", [256]], [-1, 1, "Conv", [512, 3, 2]],
+                         [-1, 9, "C3", [512]], [-1, 1, "Conv", [768, 3, 2]], [-1, 3, "C3", [768]],
+                         [-1, 1, "Conv", [1024, 3, 2]], [-1, 3, "C3", [1024]], [-1, 1, "SPPF", [1024, 5]]],
+            "head": [[-1, 1, "Conv", [768, 1, 1]], [-1, 1, "nn.Upsample", ["None", 2, "nearest"]],
+                     [[-1, 8], 1, "Concat", [1]], [-1, 3, "C3", [768, False]],
+                     [-1, 1, "Conv", [512, 1, 1]], [-1, 1, "nn.Upsample", ["None", 2, "nearest"]],
+                     [[-1, 6], 1, "Concat", [1]], [-1, 3, "C3", [512, False]],
+                     [-1, 1, "Conv", [256, 1, 1]], [-1, 1, "nn.Upsample", ["None", 2, "nearest"]],
+                     [[-1, 4], 1, "Concat", [1]], [-1, 3, "C3", [256, False]],
+                     [-1, 1, "Conv", [256, 3, 2]], [[-1, 20], 1, "Concat", [1]], [-1, 3, "C3", [512, False]],
+                     [-1, 1, "Conv", [512, 3, 2]], [[-1, 16], 1, "Concat", [1]], [-1, 3, "C3", [768, False]],
+                     [-1, 1, "Conv", [768, 3, 2]], [[-1, 12], 1, "Concat", [1]], [-1, 3, "C3", [1024, False]],
+                     [[23, 26, 29, 32], 1, "Detect", ["nc", "anchors"]]],
+            "ch": 3}
 
 
 def yolov5_modules():
@@ -134,9 +157,11 @@ def make(outdir):
         meta[f"bus_{name}"] = json.dumps({"hw": list(im.shape[:2])})
 
     # --- seeded random models
-    xr = SplitMix64(5).uniform(3 * 64 * 96).reshape(1, 3, 64, 96)
-    for name, yaml, seed in (("n", yaml_v6(0.33, 0.25), 21), ("s", yaml_v6(0.33, 0.50), 22),
-                             ("v5", yaml_v5(0.33, 0.25, 3), 23)):
+    for name, yaml, seed, shape in (("n", yaml_v6(0.33, 0.25), 21, [1, 3, 64, 96]),
+                                    ("s", yaml_v6(0.33, 0.50), 22, [1, 3, 64, 96]),
+                                    ("v5", yaml_v5(0.33, 0.25, 3), 23, [1, 3, 64, 96]),
+                                    ("n6", yaml_p6(0.33, 0.25, 4), 24, [1, 3, 128, 192])):
+        xr = SplitMix64(5).uniform(int(np.prod(shape))).reshape(shape)
         model = DetectionModel(json.loads(json.dumps(yaml)), ch=3).eval()
         ntens = random_state(model, seed)
         with torch.no_grad():
@@ -145,7 +170,7 @@ def make(outdir):
         tensors[f"rand_{name}_idx"] = idx
         tensors[f"rand_{name}_rows"] = rows
         meta[f"rand_{name}"] = json.dumps({"yaml": yaml, "seed": seed, "tensors": ntens,
-                                           "rows": int(yr.shape[0]), "input_seed": 5, "shape": [1, 3, 64, 96]})
+                                           "rows": int(yr.shape[0]), "input_seed": 5, "shape": shape})
         print(f"rand_{name}: {ntens} tensors, out {yr.shape}, obj max {yr[:, 4].max():.3f}", file=sys.stderr)
 
     path = os.path.join(outdir, "yolo_parity.safetensors")

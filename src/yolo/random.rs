@@ -147,13 +147,44 @@ pub fn state_dict_shapes(spec: &ModelSpec) -> BTreeMap<String, Vec<usize>> {
     out
 }
 
-/// Seeded random weights (with metadata) for the model `yaml` (strides 8/16/32 assumed for
-/// the anchors, as the standard P3-P5 heads have).
+/// The strides of the Detect levels of `spec` (input pixels per grid cell), from its layer
+/// list: what ultralytics measures with a probe pass and stores beside the anchors (8/16/32
+/// for the P3-P5 heads, 8-64 for P6 models, 4-32 with a P2 level).
+fn detect_strides(spec: &ModelSpec) -> Result<Vec<f32>> {
+    let mut st: Vec<f64> = Vec::with_capacity(spec.layers.len());
+    for layer in &spec.layers {
+        let s_of = |f: &Option<usize>| f.map_or(Some(1.0), |j| st.get(j).copied());
+        let s_in = layer
+            .from
+            .first()
+            .and_then(s_of)
+            .ok_or_else(|| Error::invalid(format!("layer {}: bad 'from'", layer.index)))?;
+        let s = match &layer.kind {
+            LayerKind::Conv { conv, n } => s_in * (conv.s as f64).powi(*n as i32),
+            LayerKind::Focus { conv } => s_in * 2.0 * conv.s as f64,
+            LayerKind::Upsample { scale } => s_in / (*scale).max(1) as f64,
+            LayerKind::Detect { .. } => {
+                return layer
+                    .from
+                    .iter()
+                    .map(|f| s_of(f).map(|s| s as f32))
+                    .collect::<Option<Vec<f32>>>()
+                    .ok_or_else(|| Error::invalid("Detect: bad 'from'"));
+            }
+            _ => s_in,
+        };
+        st.push(s);
+    }
+    Err(Error::invalid("the layer list has no Detect head"))
+}
+
+/// Seeded random weights (with metadata) for the model `yaml`; the anchors are the yaml's
+/// pixel sizes over each level's stride, as ultralytics stores them.
 pub fn random_weights(yaml: &Value, seed: u64) -> Result<Weights> {
     let spec = ModelSpec::parse(yaml).map_err(Error::invalid)?;
     let shapes = state_dict_shapes(&spec);
     let mut rng = SplitMix64::new(seed);
-    let strides = [8.0f32, 16.0, 32.0];
+    let strides = detect_strides(&spec)?;
     let mut tensors = Vec::with_capacity(shapes.len());
     for (name, shape) in &shapes {
         let n: usize = shape.iter().product();
@@ -166,7 +197,7 @@ pub fn random_weights(yaml: &Value, seed: u64) -> Result<Weights> {
             for (l, lvl) in a.iter().enumerate().take(shape[0]) {
                 let s = *strides
                     .get(l)
-                    .ok_or_else(|| Error::invalid("more than 3 Detect levels"))?;
+                    .ok_or_else(|| Error::invalid("more anchor sets than Detect levels"))?;
                 for x in lvl.as_array().into_iter().flatten() {
                     v.push(x.as_f64().unwrap_or(0.0) as f32 / s);
                 }

@@ -124,6 +124,11 @@ unsafe fn run_block(
     let (m, k) = (a.m(), a.k());
     let (kc_max, mc_max, nc_max) = kern.blocks();
     let (mr, nr, w) = (kern.mr, kern.nr, kern.w);
+    let nc_max = if k <= kc_max {
+        single_k_nc(nc_max, k, nr)
+    } else {
+        nc_max
+    };
     let apanel = a.data();
     let direct = match *b {
         BIn::Mat { b, ldb } if i1 - i0 <= 2 * mr => Some((b, ldb)),
@@ -230,6 +235,26 @@ fn ir_outer(b_bytes: usize) -> bool {
         _ => None,
     });
     o.unwrap_or(b_bytes <= IR_OUTER_B_BYTES)
+}
+
+/// Bytes of a packed B block when K fits one block ([`single_k_nc`]): half of a 512 KB L2.
+const SINGLE_K_B_BYTES: usize = 256 * 1024;
+
+/// The B block width for a product whose K fits one block (the 1x1 convolutions: K = the
+/// input channels): narrow enough that the block packed from the activations stays in L2
+/// ([`SINGLE_K_B_BYTES`]: 512 columns for K = 128, 256 for K = 256) instead of the family's
+/// `nc` (3072 columns for AVX2, up to 3 MB). Each block is then packed, swept by every A
+/// micro-panel ([`ir_outer`]) and left, without a trip to L3 and back: with one K block
+/// and M no larger than a few `mc` rows, nothing gains from a wider block. Measured on the
+/// 2-vCPU Zen 2 VM (`tools/ab_interleave.py 4` of `twinchange --threads 2 bench conv --case
+/// yolov5s_c3_1x1,yolov5n_c3_1x1 --act silu --rotate 4`, minima, `TWINCHANGE_GEMM_BLOCKS`
+/// setting the width): YOLOv5s 64->32 and 64->64 on 160x160 0.80-0.86x, 128->128 on 80x80
+/// 0.90x (medians 0.81x), 256->64 on 80x80 0.93x, 256->256 on 40x40 0.98x; YOLOv5n 32->32
+/// on 160x160 0.80x, 64->64 on 80x80 0.87x; the K = 512 layers (two K blocks, unchanged
+/// here) 0.98-1.03x with narrower blocks.
+pub(crate) fn single_k_nc(nc_max: usize, k: usize, nr: usize) -> usize {
+    let cols = SINGLE_K_B_BYTES / (4 * k.max(1));
+    (cols / nr.max(1) * nr).clamp(nr.max(1), nc_max.max(nr.max(1)))
 }
 
 /// Packed B blocks up to this size are swept by each A micro-panel in turn ([`ir_outer`]):

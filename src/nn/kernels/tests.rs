@@ -320,6 +320,16 @@ fn large(f: Family) -> (usize, usize, usize) {
     }
 }
 
+/// Columns of one packed B block when `k` fits one K block ([`super::gemm::single_k_nc`]).
+fn single_k_cols(f: Family, k: usize) -> usize {
+    let (kc, _, nc) = f.blocks();
+    assert!(
+        k <= kc,
+        "single_k_cols: {k} is more than one K block ({kc})"
+    );
+    super::gemm::single_k_nc(nc, k, f.tile().1)
+}
+
 /// Rows of A in one A block of the in-place-B path ([`super::gemm::run_rows`]) for depth `k`.
 fn rows_a_block(f: Family, k: usize) -> usize {
     let kc = super::gemm::even_kc(k, f.blocks().0);
@@ -362,6 +372,9 @@ fn blocks_and_threads_every_family() {
             (lm, 3, lk, 4),                  // GEMV-like
             // A beyond the A block of the in-place-B path (blocks of panels per K block)
             (rows_a_block(f, lk) + mr + 3, 2 * nr + 3, lk, 1),
+            // One K block (a 1x1 conv's): n beyond the narrower B blocks of that case,
+            // the last one partial
+            (2 * mr + 1, 2 * single_k_cols(f, 200) + nr + 3, 200, 2),
         ];
         for threads in [1, 3] {
             pool(threads).install(|| {

@@ -348,9 +348,13 @@ def extract(ckpt, source="checkpoint"):
         if _short(m) in ("Conv", "Focus") and "act" in (m.__dict__.get("_modules") or {}):
             a = m.__dict__["_modules"]["act"]
             acts.add(_act_name(a) if a is not None else "Identity")
-    if len(acts) > 1:
-        raise ValueError(f"mixed Conv activations {sorted(acts)} are not supported")
-    act = acts.pop() if acts else "SiLU"
+    # Convs built with act=False (a yaml Conv's `act` argument, which the layer list carries to
+    # the Rust side; GhostConv's second half) have Identity: the model's activation is the one
+    # the others share.
+    shared = acts - {"Identity"}
+    if len(shared) > 1:
+        raise ValueError(f"mixed Conv activations {sorted(shared)} are not supported")
+    act = shared.pop() if shared else ("Identity" if acts else "SiLU")
     eps = {float(m.__dict__.get("eps", 1e-5)) for m in _walk(model) if _short(m) == "BatchNorm2d"}
     if len(eps) > 1:
         raise ValueError(f"mixed BatchNorm eps {sorted(eps)} are not supported")

@@ -148,6 +148,23 @@ fn class_count_disagreements_are_clear_errors() {
     assert!(e.to_string().contains("C3TR"), "{e}");
 }
 
+/// `python3 -c script args...`, which must succeed; `false` (after a SKIP line) where python3
+/// is missing, outside CI.
+fn python(script: &str, args: &[&Path]) -> bool {
+    let st = std::process::Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .args(args)
+        .status();
+    let Ok(st) = st else {
+        assert!(std::env::var_os("CI").is_none(), "python3 is needed");
+        eprintln!("SKIP: python3 is missing");
+        return false;
+    };
+    assert!(st.success(), "python3 -c failed: {script}");
+    true
+}
+
 #[test]
 fn converter_refuses_non_yolov5_checkpoints() {
     let dir = std::env::temp_dir().join(format!("twinchange-yolo-conv-{}", std::process::id()));
@@ -159,17 +176,9 @@ with zipfile.ZipFile(sys.argv[1], "w") as z:
     z.writestr("archive/data.pkl", pickle.dumps({"epoch": 3, "optimizer": None}, protocol=2))
 "#;
     let fake = dir.join("fake.pt");
-    let st = std::process::Command::new("python3")
-        .arg("-c")
-        .arg(script)
-        .arg(&fake)
-        .status();
-    let Ok(st) = st else {
-        assert!(std::env::var_os("CI").is_none(), "python3 is needed");
-        eprintln!("SKIP: python3 is missing");
+    if !python(script, &[&fake]) {
         return;
-    };
-    assert!(st.success());
+    }
     for (input, needle) in [
         (fake.as_path(), "not a YOLOv5 checkpoint"),
         (
@@ -216,18 +225,9 @@ with zipfile.ZipFile(src) as zi, zipfile.ZipFile(dst, "w") as zo:
         zo.writestr(info, data)
 "#;
     let prefixed = dir.join("prefixed.pt");
-    let st = std::process::Command::new("python3")
-        .arg("-c")
-        .arg(script)
-        .arg(&pt)
-        .arg(&prefixed)
-        .status();
-    let Ok(st) = st else {
-        assert!(std::env::var_os("CI").is_none(), "python3 is needed");
-        eprintln!("SKIP: python3 is missing");
+    if !python(script, &[&pt, &prefixed]) {
         return;
-    };
-    assert!(st.success());
+    }
     let convert = |input: &Path, out: &Path| {
         let o = std::process::Command::new("python3")
             .arg(format!("{ROOT}/tools/export_weights.py"))

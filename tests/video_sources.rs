@@ -1,10 +1,10 @@
-//! Frame sources: folders, y4m, raw, MJPEG; bad input gives errors, never panics.
+//! Frame sources: folders, y4m, raw, MJPEG, AVI; bad input gives errors, never panics.
 
 mod common;
 
 use std::io::Cursor;
 use twinchange::video::{
-    FrameSource, ImageFolder, MjpegReader, RawFormat, RawReader, Y4mReader, frames,
+    AviReader, FrameSource, ImageFolder, MjpegReader, RawFormat, RawReader, Y4mReader, frames,
 };
 
 fn tmpdir(name: &str) -> std::path::PathBuf {
@@ -218,6 +218,14 @@ fn open_recognises_inputs() {
         .unwrap()
         .to_string();
     assert!(e.contains("--format"), "{e}");
+    // Containers of compressed video are named, with the way in.
+    let p4 = d.join("clip.mp4");
+    std::fs::write(&p4, b"\0\0\0\x18ftypisom\0\0\x02\0").unwrap();
+    let e = open(Some(p4.to_str().unwrap()), &InputOptions::default())
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("MP4") && e.contains("yuv4mpegpipe"), "{e}");
     let opts = InputOptions {
         format: Some(RawFormat::Gray),
         width: Some(4),
@@ -278,4 +286,259 @@ fn mutated_streams_read_or_fail_clearly() {
         }
         r.is_ok()
     });
+}
+
+/// A RIFF chunk: id, little-endian size, body, a pad byte if the size is odd.
+fn chunk(id: &[u8; 4], body: &[u8]) -> Vec<u8> {
+    let mut c = id.to_vec();
+    c.extend_from_slice(&(body.len() as u32).to_le_bytes());
+    c.extend_from_slice(body);
+    if body.len() % 2 == 1 {
+        c.push(0);
+    }
+    c
+}
+
+fn list(kind: &[u8; 4], parts: &[Vec<u8>]) -> Vec<u8> {
+    let mut body = kind.to_vec();
+    for p in parts {
+        body.extend_from_slice(p);
+    }
+    chunk(b"LIST", &body)
+}
+
+fn le(words: &[u32]) -> Vec<u8> {
+    words.iter().flat_map(|w| w.to_le_bytes()).collect()
+}
+
+/// The header list of a 16x8 AVI: a video stream (`handler`, `compression`, 25/2 fps)
+/// after an audio stream, so the video chunks are `01dc`.
+fn avi_header(frames: u32, handler: &[u8; 4], compression: &[u8; 4]) -> Vec<u8> {
+    let avih = chunk(
+        b"avih",
+        &le(&[40_000, 0, 0, 0, frames, 0, 2, 0, 16, 8, 0, 0, 0, 0]),
+    );
+    let mut strh_a = b"auds".to_vec();
+    strh_a.extend_from_slice(&[0; 52]);
+    let audio = list(
+        b"strl",
+        &[chunk(b"strh", &strh_a), chunk(b"strf", &[0; 18])],
+    );
+    let mut strh_v = b"vids".to_vec();
+    strh_v.extend_from_slice(handler);
+    strh_v.extend_from_slice(&le(&[0, 0, 0, 2, 25, 0, frames, 0, 0, 0, 0, 0]));
+    let mut strf = le(&[40, 16, 8]);
+    strf.extend_from_slice(&[1, 0, 24, 0]);
+    strf.extend_from_slice(compression);
+    strf.extend_from_slice(&[0; 20]);
+    let video = list(b"strl", &[chunk(b"strh", &strh_v), chunk(b"strf", &strf)]);
+    list(b"hdrl", &[avih, audio, video, chunk(b"JUNK", &[0; 7])])
+}
+
+fn riff(kind: &[u8; 4], parts: &[Vec<u8>]) -> Vec<u8> {
+    let mut body = kind.to_vec();
+    for p in parts {
+        body.extend_from_slice(p);
+    }
+    chunk(b"RIFF", &body)
+}
+
+/// A Motion JPEG AVI as recorders write them: audio chunks (odd sizes, so padded) between
+/// the frames, a `rec ` list, a zero-length video chunk (frame 3 repeats frame 2), an index
+/// after the frame list, and an OpenDML `AVIX` extension with two more frames.
+fn sample_avi(j: &[Vec<u8>; 5]) -> Vec<u8> {
+    let movi = list(
+        b"movi",
+        &[
+            chunk(b"01wb", &[1, 2, 3]),
+            chunk(b"01dc", &j[0]),
+            chunk(b"JUNK", &[0; 5]),
+            list(b"rec ", &[chunk(b"01dc", &j[1]), chunk(b"01wb", &[9])]),
+            chunk(b"01dc", &j[2]),
+            chunk(b"01dc", &[]),
+        ],
+    );
+    let mut f = riff(
+        b"AVI ",
+        &[
+            avi_header(6, b"MJPG", b"MJPG"),
+            movi,
+            chunk(b"idx1", &[0; 16]),
+        ],
+    );
+    f.extend_from_slice(&riff(
+        b"AVIX",
+        &[list(
+            b"movi",
+            &[chunk(b"01db", &j[3]), chunk(b"01dc", &j[4])],
+        )],
+    ));
+    f
+}
+
+fn five_jpegs() -> [Vec<u8>; 5] {
+    [jpeg(10), jpeg(60), jpeg(110), jpeg(160), jpeg(210)]
+}
+
+#[test]
+fn avi_frames_are_the_mjpeg_frames() {
+    let j = five_jpegs();
+    let mut r = AviReader::new(Cursor::new(sample_avi(&j)), "cam.avi", 30.0).unwrap();
+    assert!((r.fps() - 12.5).abs() < 1e-12, "{}", r.fps());
+    assert!(r.describe().contains("MJPG"), "{}", r.describe());
+    assert_eq!(r.len_hint(), Some(6));
+    let mut got = Vec::new();
+    while let Some(f) = r.next_frame().unwrap() {
+        got.push(f);
+    }
+    // The same JPEGs as a plain MJPEG stream, frame 2 doubled for the repeat.
+    let mut mj = Vec::new();
+    for k in [0, 1, 2, 2, 3, 4] {
+        mj.extend_from_slice(&j[k]);
+    }
+    let want: Vec<_> = frames(MjpegReader::new(Cursor::new(mj), "cam.mjpeg", 12.5))
+        .map(|f| f.unwrap())
+        .collect();
+    assert_eq!(got.len(), 6);
+    for (g, w) in got.iter().zip(&want) {
+        assert_eq!(
+            (g.index, g.width, g.height, &g.name),
+            (w.index, w.width, w.height, &w.name)
+        );
+        assert_eq!(g.data, w.data, "frame {}", g.index);
+        assert!((g.timestamp - w.timestamp).abs() < 1e-12);
+    }
+    // Recognised by content.
+    let d = tmpdir("avi");
+    let p = d.join("clip.avi");
+    std::fs::write(&p, sample_avi(&j)).unwrap();
+    let s = twinchange::video::open(
+        Some(p.to_str().unwrap()),
+        &twinchange::video::InputOptions::default(),
+    )
+    .unwrap();
+    assert!(s.describe().starts_with("avi"), "{}", s.describe());
+    assert_eq!(frames(s).count(), 6);
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn avi_truncation_and_other_codecs_are_clear_errors() {
+    let j = five_jpegs();
+    let full = sample_avi(&j);
+    let first_riff = u32::from_le_bytes(full[4..8].try_into().unwrap()) as usize + 8;
+    let at = |needle: &[u8]| {
+        full.windows(needle.len())
+            .position(|w| w == needle)
+            .unwrap()
+    };
+    // Cut inside frame 2's chunk: frames 0 and 1, then an error naming the file.
+    let cut = at(&j[2]) + j[2].len() / 2;
+    let mut r = AviReader::new(Cursor::new(full[..cut].to_vec()), "cut.avi", 30.0).unwrap();
+    assert!(r.next_frame().unwrap().is_some() && r.next_frame().unwrap().is_some());
+    let e = r.next_frame().unwrap_err().to_string();
+    assert!(
+        e.contains("cut.avi") && e.contains("truncated") && e.contains("frame 2"),
+        "{e}"
+    );
+    // Cut between chunks of the frame list: an error too (frames are missing).
+    let cut = at(b"01dc\0\0\0\0");
+    let r = AviReader::new(Cursor::new(full[..cut].to_vec()), "short.avi", 30.0).unwrap();
+    let e = drain(r).unwrap_err().to_string();
+    assert!(e.contains("ends") && e.contains("3 complete frames"), "{e}");
+    // Without its index and extension (the file ends after the frame list): every frame.
+    let cut = at(b"idx1");
+    let r = AviReader::new(Cursor::new(full[..cut].to_vec()), "noidx.avi", 30.0).unwrap();
+    assert_eq!(drain(r).unwrap(), 4);
+    let r = AviReader::new(Cursor::new(full[..first_riff].to_vec()), "one.avi", 30.0).unwrap();
+    assert_eq!(drain(r).unwrap(), 4);
+    // Another codec, or no video stream at all.
+    let h264 = riff(
+        b"AVI ",
+        &[avi_header(1, b"H264", b"H264"), list(b"movi", &[])],
+    );
+    let e = AviReader::new(Cursor::new(h264), "h264.avi", 30.0)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("h264.avi") && e.contains("'H264'") && e.contains("yuv4mpegpipe"),
+        "{e}"
+    );
+    let mut hdr = avi_header(1, b"MJPG", b"MJPG");
+    let v = hdr.windows(4).position(|w| w == b"vids").unwrap();
+    hdr[v..v + 4].copy_from_slice(b"txts");
+    let e = AviReader::new(Cursor::new(riff(b"AVI ", &[hdr])), "audio.avi", 30.0)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("no video stream"), "{e}");
+    let e = AviReader::new(Cursor::new(b"RIFF\x04\0\0\0WAVE".to_vec()), "x.wav", 30.0)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("not an AVI"), "{e}");
+}
+
+/// Seeded mutations of the sample AVI: every one reads to its end or stops at an error that
+/// names the file, never a panic.
+#[test]
+fn mutated_avis_read_or_fail_clearly() {
+    let avi = sample_avi(&five_jpegs());
+    let (ok, bad) = common::for_mutants("avi", &avi, 400, 1500, |label, b| {
+        let r = AviReader::new(Cursor::new(b.to_vec()), label, 25.0).and_then(drain);
+        if let Err(e) = &r {
+            assert!(e.to_string().contains(label), "{label}: {e}");
+        }
+        r.is_ok()
+    });
+    assert!(ok > 0 && bad > 0, "{ok} / {bad}");
+}
+
+/// `jpeg` without its DHT segments, as many webcams send Motion JPEG frames.
+fn strip_dht(jpeg: &[u8]) -> Vec<u8> {
+    let mut out = jpeg[..2].to_vec();
+    let mut i = 2;
+    loop {
+        let code = jpeg[i + 1];
+        if code == 0xDA {
+            out.extend_from_slice(&jpeg[i..]);
+            return out;
+        }
+        let len = u16::from_be_bytes([jpeg[i + 2], jpeg[i + 3]]) as usize;
+        if code != 0xC4 {
+            out.extend_from_slice(&jpeg[i..i + 2 + len]);
+        }
+        i += 2 + len;
+    }
+}
+
+/// Frames that leave out their Huffman tables (the "AVI1" Motion JPEG of many webcams)
+/// decode with the standard ones (ITU-T T.81 Annex K.3), in an MJPEG stream and in an AVI:
+/// the same pixels as the frames with tables (the `image` encoder codes with those tables).
+#[test]
+fn mjpeg_frames_without_huffman_tables_decode() {
+    let j = five_jpegs();
+    let bare: Vec<Vec<u8>> = j.iter().map(|f| strip_dht(f)).collect();
+    assert!(
+        bare.iter()
+            .all(|b| !b.windows(2).any(|w| w == [0xFF, 0xC4]))
+    );
+    let stream = |jpegs: &[Vec<u8>]| -> Vec<Vec<u8>> {
+        frames(MjpegReader::new(
+            Cursor::new(jpegs.concat()),
+            "cam.mjpeg",
+            25.0,
+        ))
+        .map(|f| f.unwrap().data)
+        .collect()
+    };
+    assert_eq!(stream(&bare), stream(&j));
+    let bare: [Vec<u8>; 5] = bare.try_into().unwrap();
+    let from_avi = |a: &[Vec<u8>; 5]| -> Vec<Vec<u8>> {
+        frames(AviReader::new(Cursor::new(sample_avi(a)), "cam.avi", 25.0).unwrap())
+            .map(|f| f.unwrap().data)
+            .collect()
+    };
+    assert_eq!(from_avi(&bare), from_avi(&j));
 }

@@ -15,8 +15,9 @@ use twinchange::{Error, Result};
 
 #[derive(clap::Args)]
 pub struct MotionArgs {
-    /// Input: a folder of images, a .y4m file, an MJPEG file, a raw file (with --format),
-    /// or `-` for stdin (y4m or MJPEG recognised by content; raw with --format). Without an
+    /// Input: a folder of images, a .y4m file, an MJPEG file, a Motion JPEG .avi, a raw file
+    /// (with --format), or `-` for stdin (y4m, MJPEG or AVI recognised by content; raw with
+    /// --format). Without an
     /// input: the built-in synthetic clip (an object enters, moves and stops, twice).
     pub input: Option<String>,
     /// Events (and a final summary) as JSON lines on stdout.
@@ -52,7 +53,8 @@ pub struct MotionArgs {
     pub width: Option<usize>,
     #[arg(long)]
     pub height: Option<usize>,
-    /// Frame rate for timestamps of folders, raw and MJPEG input (default 30; y4m has its own).
+    /// Frame rate for timestamps of folders, raw and MJPEG input (default 30; y4m and AVI have
+    /// their own).
     #[arg(long)]
     pub fps: Option<f64>,
     /// Stop after this many frames.

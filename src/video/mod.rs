@@ -7,6 +7,7 @@
 //! | [`Y4mReader`] | YUV4MPEG2 (`ffmpeg -f yuv4mpegpipe`), file or stdin; C420*/C422/C444/C411/mono, 8 to 16 bits |
 //! | [`RawReader`] | raw I420 (`libcamera-vid --codec yuv420`) or gray frames of a given size |
 //! | [`MjpegReader`] | concatenated JPEGs (MJPEG), split on the JPEG marker structure |
+//! | [`AviReader`] | AVI files of Motion JPEG (webcams, IP cameras, OpenCV's `MJPG` writer), OpenDML too |
 //! | [`SyntheticSource`] | the built-in procedurally generated clip with ground truth ([`synthetic`]) |
 //!
 //! [`open`] picks one from a path (`-` is stdin) and [`InputOptions`].
@@ -14,6 +15,7 @@
 //! A source that fails part-way (a truncated stream, a corrupt image, a frame of another size)
 //! returns every frame before the failure and then an [`crate::Error`] naming the frame.
 
+mod avi;
 mod folder;
 mod mjpeg;
 mod open;
@@ -21,6 +23,7 @@ mod raw;
 pub mod synthetic;
 mod y4m;
 
+pub use avi::AviReader;
 pub use folder::ImageFolder;
 pub use mjpeg::MjpegReader;
 pub use open::{InputOptions, RawFormat, open};
@@ -137,6 +140,11 @@ pub(crate) struct SizeGuard {
 }
 
 impl SizeGuard {
+    /// The size of the frames checked so far.
+    pub(crate) fn size(&self) -> Option<(usize, usize)> {
+        self.size
+    }
+
     pub(crate) fn check(&mut self, what: &str, w: usize, h: usize) -> Result<()> {
         match self.size {
             None => {

@@ -1,6 +1,8 @@
 //! Pick a frame source from a command-line input.
 
-use super::{FrameSource, ImageFolder, MjpegReader, RawReader, SyntheticSource, Y4mReader};
+use super::{
+    AviReader, FrameSource, ImageFolder, MjpegReader, RawReader, SyntheticSource, Y4mReader,
+};
 use crate::{Error, Result};
 use std::io::{Cursor, Read};
 use std::path::Path;
@@ -46,7 +48,8 @@ pub struct InputOptions {
 }
 
 /// Open `input`: `None` is the built-in synthetic clip, `-` is stdin, a directory is an
-/// image folder, a file is y4m / MJPEG (recognised by content) or raw (with `--format`).
+/// image folder, a file is y4m / MJPEG / Motion JPEG AVI (recognised by content) or raw (with
+/// `--format`).
 pub fn open(input: Option<&str>, opts: &InputOptions) -> Result<Box<dyn FrameSource>> {
     let fps = opts.fps.unwrap_or(30.0);
     if !(fps > 0.0 && fps.is_finite()) {
@@ -91,22 +94,38 @@ fn from_reader<R: Read + 'static>(
         };
         return Ok(Box::new(RawReader::new(r, what, w, h, format, fps)?));
     }
-    let mut head = [0u8; 9];
+    let mut head = [0u8; 12];
     let got = super::read_full(&mut r, &mut head).map_err(|e| Error::io(what, e))?;
     let head = head[..got].to_vec();
     let is_y4m = head.starts_with(b"YUV4MPEG2");
     let is_jpeg = head.starts_with(&[0xFF, 0xD8]);
+    let is_avi = head.starts_with(b"RIFF") && head.get(8..12) == Some(b"AVI ");
     let r = Cursor::new(head.clone()).chain(r);
     if is_y4m {
         Ok(Box::new(Y4mReader::new(r, what)?))
     } else if is_jpeg {
         Ok(Box::new(MjpegReader::new(r, what, fps)))
+    } else if is_avi {
+        Ok(Box::new(AviReader::new(r, what, fps)?))
     } else if got == 0 {
         Err(Error::format(what, "empty input (no frames)"))
+    } else if head.get(4..8) == Some(b"ftyp") || head.starts_with(&[0x1A, 0x45, 0xDF, 0xA3]) {
+        let kind = if head.get(4..8) == Some(b"ftyp") {
+            "an MP4 / MOV file"
+        } else {
+            "a Matroska / WebM file"
+        };
+        Err(Error::format(
+            what,
+            format!(
+                "{kind}: its compressed video is not decoded here; pipe it in as y4m \
+                 (ffmpeg -i IN -f yuv4mpegpipe - | twinchange motion -)"
+            ),
+        ))
     } else {
         Err(Error::format(
             what,
-            "not YUV4MPEG2 or MJPEG; for raw frames pass --format i420|gray --width W --height H",
+            "not YUV4MPEG2, MJPEG or a Motion JPEG AVI; for raw frames pass --format i420|gray --width W --height H",
         ))
     }
 }

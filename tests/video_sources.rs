@@ -495,31 +495,13 @@ fn mutated_avis_read_or_fail_clearly() {
     assert!(ok > 0 && bad > 0, "{ok} / {bad}");
 }
 
-/// `jpeg` without its DHT segments, as many webcams send Motion JPEG frames.
-fn strip_dht(jpeg: &[u8]) -> Vec<u8> {
-    let mut out = jpeg[..2].to_vec();
-    let mut i = 2;
-    loop {
-        let code = jpeg[i + 1];
-        if code == 0xDA {
-            out.extend_from_slice(&jpeg[i..]);
-            return out;
-        }
-        let len = u16::from_be_bytes([jpeg[i + 2], jpeg[i + 3]]) as usize;
-        if code != 0xC4 {
-            out.extend_from_slice(&jpeg[i..i + 2 + len]);
-        }
-        i += 2 + len;
-    }
-}
-
 /// Frames that leave out their Huffman tables (the "AVI1" Motion JPEG of many webcams)
 /// decode with the standard ones (ITU-T T.81 Annex K.3), in an MJPEG stream and in an AVI:
 /// the same pixels as the frames with tables (the `image` encoder codes with those tables).
 #[test]
 fn mjpeg_frames_without_huffman_tables_decode() {
     let j = five_jpegs();
-    let bare: Vec<Vec<u8>> = j.iter().map(|f| strip_dht(f)).collect();
+    let bare: Vec<Vec<u8>> = j.iter().map(|f| common::strip_dht(f)).collect();
     assert!(
         bare.iter()
             .all(|b| !b.windows(2).any(|w| w == [0xFF, 0xC4]))

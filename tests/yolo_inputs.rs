@@ -309,3 +309,23 @@ fn mutated_jpegs_decode_or_fail_clearly() {
         );
     }
 }
+
+/// A JPEG without Huffman tables (a Motion JPEG frame saved as it came from a webcam) decodes
+/// with the standard ones, as libjpeg-turbo (cv2.imread) supplies them: the same pixels as
+/// the file with its tables (the `image` encoder codes with the standard tables).
+#[test]
+fn jpegs_without_huffman_tables_decode_as_cv2_does() {
+    let rgb = image::RgbImage::from_fn(50, 37, |x, y| {
+        image::Rgb([(x * 5) as u8, (y * 6) as u8, 77])
+    });
+    let mut jpeg = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 90)
+        .encode_image(&rgb)
+        .unwrap();
+    let bare = common::strip_dht(&jpeg);
+    assert!(bare.len() < jpeg.len());
+    let want = RgbImage::decode("with.jpg", &jpeg).unwrap();
+    let got = RgbImage::decode("bare.jpg", &bare).unwrap();
+    assert_eq!((got.width, got.height), (want.width, want.height));
+    assert_eq!(got.data, want.data);
+}

@@ -423,14 +423,7 @@ impl<R: Read> FrameSource for AviReader<R> {
         self.prev = Some(data.clone());
         self.next += 1;
         self.done = false;
-        Ok(Some(Frame {
-            index,
-            name: Frame::stream_name(index),
-            timestamp: index as f64 / self.fps,
-            width: w,
-            height: h,
-            data,
-        }))
+        Ok(Some(Frame::of_stream(index, self.fps, w, h, data)))
     }
 
     fn describe(&self) -> String {

@@ -55,6 +55,19 @@ impl Frame {
         format!("frame{index:06}")
     }
 
+    /// Frame `index` of a stream at `fps` frames per second: named [`Frame::stream_name`],
+    /// timestamped `index / fps`.
+    pub fn of_stream(index: usize, fps: f64, width: usize, height: usize, data: Vec<u8>) -> Frame {
+        Frame {
+            index,
+            name: Frame::stream_name(index),
+            timestamp: index as f64 / fps,
+            width,
+            height,
+            data,
+        }
+    }
+
     /// The luma as `f32` in 0..=255.
     pub fn to_f32(&self) -> Vec<f32> {
         self.data.iter().map(|&v| v as f32).collect()

@@ -84,14 +84,13 @@ impl<R: Read> FrameSource for RawReader<R> {
         }
         self.done = false;
         self.next += 1;
-        Ok(Some(Frame {
+        Ok(Some(Frame::of_stream(
             index,
-            name: Frame::stream_name(index),
-            timestamp: index as f64 / self.fps,
-            width: self.width,
-            height: self.height,
-            data: self.buf[..self.width * self.height].to_vec(),
-        }))
+            self.fps,
+            self.width,
+            self.height,
+            self.buf[..self.width * self.height].to_vec(),
+        )))
     }
 
     fn describe(&self) -> String {

@@ -43,6 +43,10 @@ impl RgbImage {
 
     /// Decode an in-memory image file; `label` names it in errors.
     pub fn decode(label: &str, bytes: &[u8]) -> Result<RgbImage> {
+        // A JPEG without Huffman tables (a Motion JPEG frame saved as is) gets the standard
+        // ones, as libjpeg-turbo (and so cv2.imread) supplies them.
+        let fixed = super::jpeg::with_default_huffman(bytes);
+        let bytes = fixed.as_deref().unwrap_or(bytes);
         let fmt = image::guess_format(bytes).map_err(|_| {
             Error::format(
                 label,

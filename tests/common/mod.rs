@@ -64,3 +64,23 @@ pub fn for_mutants(
     eprintln!("{name}: {accepted} mutants accepted, {refused} refused");
     (accepted, refused)
 }
+
+/// `jpeg` without its DHT segments, as many webcams send Motion JPEG frames.
+// Each test crate that declares `mod common;` compiles it apart; not all use this one.
+#[allow(dead_code)]
+pub fn strip_dht(jpeg: &[u8]) -> Vec<u8> {
+    let mut out = jpeg[..2].to_vec();
+    let mut i = 2;
+    loop {
+        let code = jpeg[i + 1];
+        if code == 0xDA {
+            out.extend_from_slice(&jpeg[i..]);
+            return out;
+        }
+        let len = u16::from_be_bytes([jpeg[i + 2], jpeg[i + 3]]) as usize;
+        if code != 0xC4 {
+            out.extend_from_slice(&jpeg[i..i + 2 + len]);
+        }
+        i += 2 + len;
+    }
+}

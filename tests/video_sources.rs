@@ -452,6 +452,18 @@ fn avi_truncation_and_other_codecs_are_clear_errors() {
     assert_eq!(drain(r).unwrap(), 4);
     let r = AviReader::new(Cursor::new(full[..first_riff].to_vec()), "one.avi", 30.0).unwrap();
     assert_eq!(drain(r).unwrap(), 4);
+    // Zero padding after the file (some writers leave it): every frame, a clean end; and
+    // a long run of empty AVIX extensions reads in constant stack.
+    let mut padded = full.clone();
+    padded.extend_from_slice(&[0; 1000]);
+    let r = AviReader::new(Cursor::new(padded), "padded.avi", 30.0).unwrap();
+    assert_eq!(drain(r).unwrap(), 6);
+    let mut many = full.clone();
+    for _ in 0..100_000 {
+        many.extend_from_slice(b"RIFF\x04\0\0\0AVIX");
+    }
+    let r = AviReader::new(Cursor::new(many), "many.avi", 30.0).unwrap();
+    assert_eq!(drain(r).unwrap(), 6);
     // Another codec, or no video stream at all.
     let h264 = riff(
         b"AVI ",

@@ -176,49 +176,51 @@ impl<R: Read> AviReader<R> {
     /// are used up; at the end of the outer RIFF, an OpenDML `RIFF AVIX` continues it.
     /// `None` at the clean end of the file.
     fn chunk_header(&mut self) -> Result<Option<([u8; 4], u32)>> {
-        while let Some(Some(0)) = self.open.last() {
-            self.open.pop();
-            if self.movi == Some(self.open.len()) {
-                self.movi = None;
+        loop {
+            while let Some(Some(0)) = self.open.last() {
+                self.open.pop();
+                if self.movi == Some(self.open.len()) {
+                    self.movi = None;
+                }
             }
-        }
-        let mut h = [0u8; 8];
-        let got = super::read_full(&mut self.r, &mut h).map_err(|e| Error::io(&self.what, e))?;
-        if got == 0 {
-            // The end of the file between chunks is clean unless it cuts the frame list
-            // short (a missing index after it loses no frame).
-            let left = self.movi.and_then(|i| self.open.get(i).copied().flatten());
-            return match left {
-                Some(l) if l > 0 => Err(Error::format(
-                    &self.what,
-                    format!(
-                        "truncated: the file ends {l} bytes before the end of its frame list \
-                         ({} complete frames were read)",
-                        self.next
-                    ),
-                )),
-                _ => Ok(None),
-            };
-        }
-        if got < 8 {
-            return Err(Error::format(
-                &self.what,
-                format!(
-                    "truncated inside a chunk header ({} complete frames were read)",
-                    self.next
-                ),
-            ));
-        }
-        self.consume(8);
-        let id = [h[0], h[1], h[2], h[3]];
-        let size = u32_at(&h, 4);
-        if self.open.is_empty() {
-            // Past the outer RIFF: only an AVIX extension may follow.
-            if &id != b"RIFF" {
+            let mut h = [0u8; 8];
+            let got =
+                super::read_full(&mut self.r, &mut h).map_err(|e| Error::io(&self.what, e))?;
+            if got == 0 {
+                // The end of the file between chunks is clean unless it cuts the frame list
+                // short (a missing index after it loses no frame).
+                let left = self.movi.and_then(|i| self.open.get(i).copied().flatten());
+                return match left {
+                    Some(l) if l > 0 => Err(Error::format(
+                        &self.what,
+                        format!(
+                            "truncated: the file ends {l} bytes before the end of its frame list \
+                             ({} complete frames were read)",
+                            self.next
+                        ),
+                    )),
+                    _ => Ok(None),
+                };
+            }
+            if self.open.is_empty() && !(got == 8 && &h[0..4] == b"RIFF") {
+                // Past the outer RIFF only an AVIX extension counts; anything else (the
+                // zero padding or junk some writers leave after it) ends the file.
+                return Ok(None);
+            }
+            if got < 8 {
                 return Err(Error::format(
                     &self.what,
-                    format!("unexpected chunk '{}' after the end of the RIFF", tag(&id)),
+                    format!(
+                        "truncated inside a chunk header ({} complete frames were read)",
+                        self.next
+                    ),
                 ));
+            }
+            self.consume(8);
+            let id = [h[0], h[1], h[2], h[3]];
+            let size = u32_at(&h, 4);
+            if !self.open.is_empty() {
+                return Ok(Some((id, size)));
             }
             let kind = self.list_kind(size)?;
             if &kind != b"AVIX" {
@@ -229,9 +231,7 @@ impl<R: Read> AviReader<R> {
             }
             self.open
                 .push((size != 0).then(|| u64::from(size).saturating_sub(4)));
-            return self.chunk_header();
         }
-        Ok(Some((id, size)))
     }
 
     /// The 4-byte type of a LIST / RIFF whose header was just read.

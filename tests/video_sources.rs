@@ -535,4 +535,14 @@ fn mjpeg_frames_without_huffman_tables_decode() {
             .collect()
     };
     assert_eq!(from_avi(&bare), from_avi(&j));
+    // And as the files of an image folder.
+    let d = tmpdir("nodht");
+    for (k, b) in bare.iter().enumerate() {
+        std::fs::write(d.join(format!("in{k:06}.jpg")), b).unwrap();
+    }
+    let folder: Vec<Vec<u8>> = frames(ImageFolder::open(&d, 25.0).unwrap())
+        .map(|f| f.unwrap().data)
+        .collect();
+    assert_eq!(folder, stream(&j));
+    let _ = std::fs::remove_dir_all(&d);
 }

@@ -38,13 +38,20 @@ pub struct AviReader<R: Read> {
     movi: Option<usize>,
     next: usize,
     done: bool,
+    /// The last frame's JPEG, decoded again for a repeat (kept compressed: no copy of
+    /// every decoded frame for the rare dropped one).
     prev: Option<Vec<u8>>,
     guard: SizeGuard,
 }
 
-fn u32_at(b: &[u8], at: usize) -> u32 {
+/// The four bytes at `at` (zeros past the end).
+fn four(b: &[u8], at: usize) -> [u8; 4] {
     b.get(at..at + 4)
-        .map_or(0, |s| u32::from_le_bytes([s[0], s[1], s[2], s[3]]))
+        .map_or([0; 4], |s| [s[0], s[1], s[2], s[3]])
+}
+
+fn u32_at(b: &[u8], at: usize) -> u32 {
+    u32::from_le_bytes(four(b, at))
 }
 
 fn tag(t: &[u8]) -> String {
@@ -112,11 +119,9 @@ impl<R: Read> AviReader<R> {
                     return Ok(me);
                 }
                 // Anything else before the header: skip it whole.
-                me.skip(u64::from(size) - 4)?;
-                me.skip_pad(size)?;
+                me.skip_rest(u64::from(size) - 4, size)?;
             } else {
-                me.skip(u64::from(size))?;
-                me.skip_pad(size)?;
+                me.skip_rest(u64::from(size), size)?;
             }
         }
     }
@@ -158,6 +163,12 @@ impl<R: Read> AviReader<R> {
         }
         self.consume(n);
         Ok(())
+    }
+
+    /// Skip the `n` bytes left of a chunk of `size` bytes, and its pad byte.
+    fn skip_rest(&mut self, n: u64, size: u32) -> Result<()> {
+        self.skip(n)?;
+        self.skip_pad(size)
     }
 
     /// RIFF chunks are padded to an even size.
@@ -289,10 +300,8 @@ impl<R: Read> AviReader<R> {
                         } else {
                             0.0
                         };
-                        let handler = strh.get(4..8).map_or([0; 4], |c| [c[0], c[1], c[2], c[3]]);
-                        let compression = strf
-                            .and_then(|f| f.get(16..20))
-                            .map_or([0; 4], |c| [c[0], c[1], c[2], c[3]]);
+                        let handler = four(strh, 4);
+                        let compression = strf.map_or([0; 4], |f| four(f, 16));
                         video = Some((streams, fps, handler, compression));
                     }
                     streams += 1;
@@ -356,8 +365,7 @@ impl<R: Read> AviReader<R> {
                             format!("list '{}' of unknown size", tag(&kind)),
                         ));
                     }
-                    self.skip(u64::from(size) - 4)?;
-                    self.skip_pad(size)?;
+                    self.skip_rest(u64::from(size) - 4, size)?;
                 }
                 continue;
             }
@@ -365,8 +373,7 @@ impl<R: Read> AviReader<R> {
                 && id[0..2] == self.stream
                 && (&id[2..4] == b"dc" || &id[2..4] == b"db");
             if !video {
-                self.skip(u64::from(size))?;
-                self.skip_pad(size)?;
+                self.skip_rest(u64::from(size), size)?;
                 continue;
             }
             if size > MAX_FRAME {
@@ -405,22 +412,18 @@ impl<R: Read> FrameSource for AviReader<R> {
         let Some(payload) = self.next_payload()? else {
             return Ok(None);
         };
-        let (w, h, data) = if payload.is_empty() {
-            let Some(prev) = self.prev.take() else {
-                return Err(Error::format(
-                    &self.what,
-                    "frame 0: an empty video chunk (a repeat) before any frame",
-                ));
-            };
-            let (w, h) = self.guard_size();
-            (w, h, prev)
-        } else {
-            let (w, h, data) = decode_gray(&payload, &self.what, index)?;
-            self.guard
-                .check(&format!("{} frame {index}", self.what), w, h)?;
-            (w, h, data)
+        if !payload.is_empty() {
+            self.prev = Some(payload);
+        }
+        let Some(jpeg) = &self.prev else {
+            return Err(Error::format(
+                &self.what,
+                "frame 0: an empty video chunk (a repeat) before any frame",
+            ));
         };
-        self.prev = Some(data.clone());
+        let (w, h, data) = decode_gray(jpeg, &self.what, index)?;
+        self.guard
+            .check(&format!("{} frame {index}", self.what), w, h)?;
         self.next += 1;
         self.done = false;
         Ok(Some(Frame::of_stream(index, self.fps, w, h, data)))
@@ -439,12 +442,5 @@ impl<R: Read> FrameSource for AviReader<R> {
 
     fn len_hint(&self) -> Option<usize> {
         self.total
-    }
-}
-
-impl<R: Read> AviReader<R> {
-    /// The size of the frames so far (a repeat has the previous frame's).
-    fn guard_size(&self) -> (usize, usize) {
-        self.guard.size().unwrap_or(self.size)
     }
 }

@@ -64,7 +64,9 @@ impl FrameSource for ImageFolder {
         let index = self.next;
         self.next = self.files.len(); // an error ends the source
         let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
-        let img = image::load_from_memory(&bytes).map_err(|e| {
+        // A Motion JPEG frame saved as is may carry no Huffman tables.
+        let fixed = crate::yolo::jpeg::with_default_huffman(&bytes);
+        let img = image::load_from_memory(fixed.as_deref().unwrap_or(&bytes)).map_err(|e| {
             Error::format(
                 path.display(),
                 format!("frame {index}: cannot decode image: {e}"),

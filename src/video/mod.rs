@@ -153,11 +153,6 @@ pub(crate) struct SizeGuard {
 }
 
 impl SizeGuard {
-    /// The size of the frames checked so far.
-    pub(crate) fn size(&self) -> Option<(usize, usize)> {
-        self.size
-    }
-
     pub(crate) fn check(&mut self, what: &str, w: usize, h: usize) -> Result<()> {
         match self.size {
             None => {

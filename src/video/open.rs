@@ -100,6 +100,13 @@ fn from_reader<R: Read + 'static>(
     let is_y4m = head.starts_with(b"YUV4MPEG2");
     let is_jpeg = head.starts_with(&[0xFF, 0xD8]);
     let is_avi = head.starts_with(b"RIFF") && head.get(8..12) == Some(b"AVI ");
+    let container = if head.get(4..8) == Some(b"ftyp") {
+        Some("an MP4 / MOV file")
+    } else if head.starts_with(&[0x1A, 0x45, 0xDF, 0xA3]) {
+        Some("a Matroska / WebM file")
+    } else {
+        None
+    };
     let r = Cursor::new(head.clone()).chain(r);
     if is_y4m {
         Ok(Box::new(Y4mReader::new(r, what)?))
@@ -109,12 +116,7 @@ fn from_reader<R: Read + 'static>(
         Ok(Box::new(AviReader::new(r, what, fps)?))
     } else if got == 0 {
         Err(Error::format(what, "empty input (no frames)"))
-    } else if head.get(4..8) == Some(b"ftyp") || head.starts_with(&[0x1A, 0x45, 0xDF, 0xA3]) {
-        let kind = if head.get(4..8) == Some(b"ftyp") {
-            "an MP4 / MOV file"
-        } else {
-            "a Matroska / WebM file"
-        };
+    } else if let Some(kind) = container {
         Err(Error::format(
             what,
             format!(

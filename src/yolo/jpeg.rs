@@ -828,17 +828,23 @@ pub(crate) fn with_default_huffman(jpeg: &[u8]) -> Option<Vec<u8>> {
             }
         }
     };
-    let mut body = Vec::new();
-    for (class_id, counts, symbols) in &STD_HUFFMAN {
-        body.push(*class_id);
-        body.extend_from_slice(counts);
-        body.extend_from_slice(symbols);
-    }
-    let mut out = Vec::with_capacity(jpeg.len() + body.len() + 4);
+    // The DHT segment of the four tables, made once.
+    static DHT: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
+    let dht = DHT.get_or_init(|| {
+        let mut body = Vec::new();
+        for (class_id, counts, symbols) in &STD_HUFFMAN {
+            body.push(*class_id);
+            body.extend_from_slice(counts);
+            body.extend_from_slice(symbols);
+        }
+        let mut seg = vec![0xFF, 0xC4];
+        seg.extend_from_slice(&((body.len() + 2) as u16).to_be_bytes());
+        seg.extend_from_slice(&body);
+        seg
+    });
+    let mut out = Vec::with_capacity(jpeg.len() + dht.len());
     out.extend_from_slice(&jpeg[..sos]);
-    out.extend_from_slice(&[0xFF, 0xC4]);
-    out.extend_from_slice(&((body.len() + 2) as u16).to_be_bytes());
-    out.extend_from_slice(&body);
+    out.extend_from_slice(dht);
     out.extend_from_slice(&jpeg[sos..]);
     Some(out)
 }

@@ -253,8 +253,9 @@ const SINGLE_K_B_BYTES: usize = 256 * 1024;
 /// on 160x160 0.80x, 64->64 on 80x80 0.87x; the K = 512 layers (two K blocks, unchanged
 /// here) 0.98-1.03x with narrower blocks.
 pub(crate) fn single_k_nc(nc_max: usize, k: usize, nr: usize) -> usize {
+    let nr = nr.max(1);
     let cols = SINGLE_K_B_BYTES / (4 * k.max(1));
-    (cols / nr.max(1) * nr).clamp(nr.max(1), nc_max.max(nr.max(1)))
+    (cols / nr * nr).clamp(nr, nc_max.max(nr))
 }
 
 /// Packed B blocks up to this size are swept by each A micro-panel in turn ([`ir_outer`]):

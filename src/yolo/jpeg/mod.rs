@@ -1,11 +1,17 @@
-//! A baseline (sequential Huffman, 8-bit) JPEG decoder that reproduces libjpeg-turbo's output
-//! bit for bit, which is what OpenCV's `cv2.imread` (and so ultralytics) sees: the accurate
-//! integer IDCT (`jidctint.c`, with its range-limit table), "fancy" triangular chroma
-//! upsampling (`jdsample.c`: h2v1, h2v2, h1v2; integral box otherwise) with the edge rows
-//! duplicated, and the fixed-point YCbCr -> RGB tables of `jdcolor.c`.
+//! A JPEG decoder (Huffman-coded, 8-bit: baseline, extended sequential and progressive) that
+//! reproduces libjpeg-turbo's output bit for bit, which is what OpenCV's `cv2.imread` (and so
+//! ultralytics) sees: the accurate integer IDCT (`jidctint.c`, with its range-limit table),
+//! "fancy" triangular chroma upsampling (`jdsample.c`: h2v1, h2v2, h1v2; integral box
+//! otherwise) with the edge rows duplicated, and the fixed-point YCbCr -> RGB tables of
+//! `jdcolor.c`. A single-scan file is decoded block by block straight into sample planes;
+//! progressive and multi-scan sequential files go through a coefficient buffer
+//! (`multiscan.rs`).
 //!
-//! Other JPEG flavours (progressive, arithmetic, lossless, 12-bit, CMYK, non-integral
-//! sampling) return `Ok(None)` and the caller decodes them with the `image` crate.
+//! Other JPEG flavours (arithmetic, lossless, hierarchical, 12-bit, CMYK, non-integral
+//! sampling, and progressive files libjpeg would smooth) return `Ok(None)` and the caller
+//! decodes them with the `image` crate.
+
+mod multiscan;
 
 const ZIGZAG: [usize; 64] = [
     0, 1, 8, 16, 9, 2, 3, 10, 17, 24, 32, 25, 18, 11, 4, 5, 12, 19, 26, 33, 40, 48, 41, 34, 27, 20,
@@ -432,6 +438,10 @@ pub fn decode(data: &[u8]) -> Result<Option<(usize, usize, Vec<u8>)>, String> {
     let (mut width, mut height) = (0usize, 0usize);
     let mut restart = 0usize;
     let mut adobe_transform: Option<u8> = None;
+    let mut progressive = false;
+    // The coefficient buffer of a progressive or multi-scan sequential file.
+    let mut multi: Option<multiscan::Coefs> = None;
+    let mut scans = 0usize;
     loop {
         // Find the next marker.
         while pos < data.len() && data[pos] != 0xFF {
@@ -441,12 +451,23 @@ pub fn decode(data: &[u8]) -> Result<Option<(usize, usize, Vec<u8>)>, String> {
             pos += 1;
         }
         let Some(&m) = data.get(pos) else {
-            return Err("truncated JPEG: no image data".into());
+            return Err(if scans > 0 {
+                format!(
+                    "truncated JPEG: the file ends after scan {scans}, before the end of the image"
+                )
+            } else {
+                "truncated JPEG: no image data".into()
+            });
         };
         pos += 1;
         match m {
             0xD8 | 0x01 | 0xD0..=0xD7 => continue,
-            0xD9 => return Err("JPEG without image data".into()),
+            0xD9 => {
+                return match multi {
+                    Some(c) => c.finish(adobe_transform),
+                    None => Err("JPEG without image data".into()),
+                };
+            }
             _ => {}
         }
         let len = be16(data, pos)?;
@@ -456,10 +477,14 @@ pub fn decode(data: &[u8]) -> Result<Option<(usize, usize, Vec<u8>)>, String> {
         let seg = &data[pos + 2..pos + len];
         pos += len;
         match m {
-            0xC0 | 0xC1 => {
+            0xC0..=0xC2 => {
+                if !comps.is_empty() {
+                    return Err("corrupt JPEG: two frame headers".into());
+                }
                 if seg.len() < 6 || seg[0] != 8 {
                     return Ok(None);
                 }
+                progressive = m == 0xC2;
                 height = be16(seg, 1)?;
                 width = be16(seg, 3)?;
                 let nf = seg[5] as usize;
@@ -488,7 +513,7 @@ pub fn decode(data: &[u8]) -> Result<Option<(usize, usize, Vec<u8>)>, String> {
                     });
                 }
             }
-            0xC2 | 0xC3 | 0xC5..=0xC7 | 0xC9..=0xCB | 0xCD..=0xCF => return Ok(None),
+            0xC3 | 0xC5..=0xC7 | 0xC9..=0xCB | 0xCD..=0xCF => return Ok(None),
             0xC4 => {
                 let mut i = 0;
                 while i < seg.len() {
@@ -542,24 +567,45 @@ pub fn decode(data: &[u8]) -> Result<Option<(usize, usize, Vec<u8>)>, String> {
                     return Err("JPEG scan before its frame header".into());
                 }
                 let ns = *seg.first().ok_or("truncated JPEG scan header")? as usize;
+                if ns == 0 || ns > 4 {
+                    return Err("corrupt JPEG scan header".into());
+                }
                 if seg.len() < 1 + 2 * ns + 3 {
                     return Err("truncated JPEG scan header".into());
                 }
-                if ns != comps.len() {
-                    return Ok(None); // multi-scan sequential files: leave to the image crate
-                }
+                let mut named = Vec::with_capacity(ns);
                 for i in 0..ns {
                     let id = seg[1 + 2 * i];
                     let t = seg[2 + 2 * i];
-                    let c = comps
-                        .iter_mut()
-                        .find(|c| c.id == id)
+                    let ci = comps
+                        .iter()
+                        .position(|c| c.id == id)
                         .ok_or("JPEG scan names an unknown component")?;
-                    c.td = (t >> 4) as usize;
-                    c.ta = (t & 15) as usize;
-                    if c.td > 3 || c.ta > 3 {
+                    let (td, ta) = ((t >> 4) as usize, (t & 15) as usize);
+                    if td > 3 || ta > 3 || named.iter().any(|&(c, _, _)| c == ci) {
                         return Err("corrupt JPEG scan header".into());
                     }
+                    comps[ci].td = td;
+                    comps[ci].ta = ta;
+                    named.push((ci, td, ta));
+                }
+                scans += 1;
+                if progressive || ns != comps.len() || multi.is_some() {
+                    let geo = Geometry::new(width, height, &comps);
+                    let coefs = match &mut multi {
+                        Some(c) => c,
+                        None => multi.insert(multiscan::Coefs::new(geo, &comps, progressive)?),
+                    };
+                    let p = &seg[1 + 2 * ns..];
+                    let scan = multiscan::Scan {
+                        comps: named,
+                        ss: p[0] as usize,
+                        se: p[1] as usize,
+                        ah: (p[2] >> 4) as u32,
+                        al: (p[2] & 15) as u32,
+                    };
+                    pos += coefs.scan(&data[pos..], &scan, &qt, &dc_tabs, &ac_tabs, restart)?;
+                    continue;
                 }
                 return decode_scan(
                     &data[pos..],
@@ -579,6 +625,109 @@ pub fn decode(data: &[u8]) -> Result<Option<(usize, usize, Vec<u8>)>, String> {
     }
 }
 
+/// One sequential-mode block: the DC difference (added to the component's predictor) and
+/// the AC run/size codes, into `coef` in natural order.
+fn decode_block(
+    bits: &mut Bits,
+    dc: &Huffman,
+    ac: &Huffman,
+    pred: &mut i32,
+    coef: &mut [i32; 64],
+) -> Result<(), String> {
+    coef.fill(0);
+    let s = bits.decode(dc)? as u32;
+    *pred = pred.wrapping_add(bits.receive_extend(s)?);
+    coef[0] = *pred;
+    let mut k = 1;
+    while k < 64 {
+        let rs = bits.decode(ac)?;
+        let (r, s) = ((rs >> 4) as usize, (rs & 15) as u32);
+        if s == 0 {
+            if r == 15 {
+                k += 16;
+                continue;
+            }
+            break;
+        }
+        k += r;
+        if k > 63 {
+            return Err("corrupt JPEG: coefficient index out of range".into());
+        }
+        coef[ZIGZAG[k]] = bits.receive_extend(s)?;
+        k += 1;
+    }
+    Ok(())
+}
+
+/// Frame geometry: the sampling maxima, MCUs per row and column, and how each component's
+/// samples are laid out (a one-component frame is one block per MCU whatever its factors).
+#[derive(Clone, Copy)]
+struct Geometry {
+    width: usize,
+    height: usize,
+    single: bool,
+    hmax: usize,
+    vmax: usize,
+    mcux: usize,
+    mcuy: usize,
+}
+
+impl Geometry {
+    fn new(width: usize, height: usize, comps: &[Comp]) -> Geometry {
+        let single = comps.len() == 1;
+        let (hmax, vmax) = if single {
+            (1, 1)
+        } else {
+            (
+                comps.iter().map(|c| c.h).max().unwrap_or(1),
+                comps.iter().map(|c| c.v).max().unwrap_or(1),
+            )
+        };
+        Geometry {
+            width,
+            height,
+            single,
+            hmax,
+            vmax,
+            mcux: width.div_ceil(8 * hmax),
+            mcuy: height.div_ceil(8 * vmax),
+        }
+    }
+
+    /// Component `c`'s sampling factors in this frame.
+    fn samp(&self, c: &Comp) -> (usize, usize) {
+        if self.single { (1, 1) } else { (c.h, c.v) }
+    }
+
+    /// Blocks per row and column covering component `c`'s own samples (a non-interleaved
+    /// scan's blocks; an interleaved scan also codes the MCUs' padding blocks).
+    fn comp_blocks(&self, c: &Comp) -> (usize, usize) {
+        let (h, v) = self.samp(c);
+        (
+            (self.width * h).div_ceil(8 * self.hmax),
+            (self.height * v).div_ceil(8 * self.vmax),
+        )
+    }
+
+    /// Zeroed sample planes, whole MCUs of each component.
+    fn planes(&self, comps: &[Comp]) -> Vec<Plane> {
+        comps
+            .iter()
+            .map(|c| {
+                let (h, v) = self.samp(c);
+                let stride = self.mcux * h * 8;
+                let rows = self.mcuy * v * 8;
+                Plane {
+                    data: vec![0u8; stride * rows],
+                    stride,
+                    w: (self.width * h).div_ceil(self.hmax),
+                    h: (self.height * v).div_ceil(self.vmax),
+                }
+            })
+            .collect()
+    }
+}
+
 #[allow(clippy::too_many_arguments)]
 fn decode_scan(
     data: &[u8],
@@ -591,34 +740,10 @@ fn decode_scan(
     restart: usize,
     adobe_transform: Option<u8>,
 ) -> Result<(usize, usize, Vec<u8>), String> {
-    let single = comps.len() == 1;
-    let hmax = if single {
-        1
-    } else {
-        comps.iter().map(|c| c.h).max().unwrap_or(1)
-    };
-    let vmax = if single {
-        1
-    } else {
-        comps.iter().map(|c| c.v).max().unwrap_or(1)
-    };
-    let samp = |c: &Comp| -> (usize, usize) { if single { (1, 1) } else { (c.h, c.v) } };
-    let mcux = width.div_ceil(8 * hmax);
-    let mcuy = height.div_ceil(8 * vmax);
-    let mut planes: Vec<Plane> = comps
-        .iter()
-        .map(|c| {
-            let (h, v) = samp(c);
-            let stride = mcux * h * 8;
-            let rows = mcuy * v * 8;
-            Plane {
-                data: vec![0u8; stride * rows],
-                stride,
-                w: (width * h).div_ceil(hmax),
-                h: (height * v).div_ceil(vmax),
-            }
-        })
-        .collect();
+    let geo = Geometry::new(width, height, comps);
+    let single = geo.single;
+    let samp = |c: &Comp| geo.samp(c);
+    let mut planes = geo.planes(comps);
     for c in comps {
         if dc_tabs[c.td].is_none() || ac_tabs[c.ta].is_none() {
             return Err("JPEG scan uses an undefined Huffman table".into());
@@ -635,9 +760,9 @@ fn decode_scan(
     let mut coef = [0i32; 64];
     // Single component: blocks cover its real size only (non-interleaved order).
     let (bx_n, by_n) = if single {
-        (width.div_ceil(8), height.div_ceil(8))
+        geo.comp_blocks(&comps[0])
     } else {
-        (mcux, mcuy)
+        (geo.mcux, geo.mcuy)
     };
     let total = bx_n * by_n;
     for mcu in 0..total {
@@ -652,28 +777,7 @@ fn decode_scan(
             let ac = ac_tabs[c.ta].as_ref().ok_or("missing AC table")?;
             for by in 0..v {
                 for bx in 0..h {
-                    coef.fill(0);
-                    let s = bits.decode(dc)? as u32;
-                    pred[ci] = pred[ci].wrapping_add(bits.receive_extend(s)?);
-                    coef[0] = pred[ci];
-                    let mut k = 1;
-                    while k < 64 {
-                        let rs = bits.decode(ac)?;
-                        let (r, s) = ((rs >> 4) as usize, (rs & 15) as u32);
-                        if s == 0 {
-                            if r == 15 {
-                                k += 16;
-                                continue;
-                            }
-                            break;
-                        }
-                        k += r;
-                        if k > 63 {
-                            return Err("corrupt JPEG: coefficient index out of range".into());
-                        }
-                        coef[ZIGZAG[k]] = bits.receive_extend(s)?;
-                        k += 1;
-                    }
+                    decode_block(&mut bits, dc, ac, &mut pred[ci], &mut coef)?;
                     let p = &mut planes[ci];
                     let x0 = (mx * h + bx) * 8;
                     let y0 = (my * v + by) * 8;
@@ -683,9 +787,19 @@ fn decode_scan(
             }
         }
     }
-    // Upsample and convert.
+    planes_to_rgb(planes, comps, &geo, adobe_transform)
+}
+
+/// Upsample the decoded sample planes and convert them to RGB as libjpeg-turbo does.
+fn planes_to_rgb(
+    planes: Vec<Plane>,
+    comps: &[Comp],
+    geo: &Geometry,
+    adobe_transform: Option<u8>,
+) -> Result<(usize, usize, Vec<u8>), String> {
+    let (width, height, hmax, vmax) = (geo.width, geo.height, geo.hmax, geo.vmax);
     let mut rgb = vec![0u8; width * height * 3];
-    if single {
+    if geo.single {
         let p = &planes[0];
         for y in 0..height {
             for x in 0..width {

@@ -1,0 +1,124 @@
+//! Progressive and multi-scan sequential JPEGs: the pixels cv2.imread (libjpeg-turbo) gives,
+//! from the fixtures and goldens of tools/goldens_jpeg.py (tests/golden/jpeg/), and no panic
+//! on damaged ones.
+
+mod common;
+
+use std::path::PathBuf;
+use twinchange::yolo::{self, RgbImage};
+
+fn dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/golden/jpeg")
+}
+
+fn fnv1a64(b: &[u8]) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &x in b {
+        h = (h ^ x as u64).wrapping_mul(0x100_0000_01b3);
+    }
+    format!("{h:016x}")
+}
+
+fn golden() -> serde_json::Map<String, serde_json::Value> {
+    let text = std::fs::read_to_string(dir().join("cv2.json")).unwrap();
+    serde_json::from_str(&text).unwrap()
+}
+
+/// Every fixture decodes to cv2's pixels exactly (FNV-1a of the RGB bytes), through the
+/// decoder's own path (`yolo::jpeg::decode` gives `Some`): progressive 4:2:0 / 4:2:2 / 4:4:4 /
+/// gray, restarts inside end-of-band runs, deep successive approximation with split bands,
+/// spectral selection only, non-interleaved DC scans, sequential files with components in
+/// separate scans. The one file libjpeg block-smooths goes to the fallback decoder (`None`)
+/// and still decodes at its size.
+#[test]
+fn multiscan_jpegs_decode_to_cv2_pixels() {
+    let g = golden();
+    assert!(g.len() >= 17, "{} goldens", g.len());
+    let mut exact = 0;
+    for (name, want) in &g {
+        let bytes = std::fs::read(dir().join(name)).unwrap();
+        let (w, h) = (
+            want["width"].as_u64().unwrap() as usize,
+            want["height"].as_u64().unwrap() as usize,
+        );
+        let ours = yolo::jpeg::decode(&bytes).unwrap_or_else(|e| panic!("{name}: {e}"));
+        if !want["exact"].as_bool().unwrap() {
+            assert!(ours.is_none(), "{name}: libjpeg smooths this one");
+            let img = RgbImage::decode(name, &bytes).unwrap();
+            assert_eq!((img.width, img.height), (w, h), "{name}");
+            continue;
+        }
+        let (gw, gh, rgb) = ours.unwrap_or_else(|| panic!("{name}: left to the fallback"));
+        assert_eq!((gw, gh), (w, h), "{name}");
+        assert_eq!(
+            fnv1a64(&rgb),
+            want["fnv1a64"].as_str().unwrap(),
+            "{name}: pixels differ from cv2.imread"
+        );
+        let img = RgbImage::decode(name, &bytes).unwrap();
+        assert_eq!(
+            img.data, rgb,
+            "{name}: RgbImage::decode takes the same path"
+        );
+        exact += 1;
+    }
+    assert_eq!(exact, g.len() - 1);
+}
+
+/// jpegtran's re-codings keep the DCT coefficients: each decodes to exactly the pixels of
+/// the baseline file it came from.
+#[test]
+fn lossless_recodings_decode_to_their_baseline_pixels() {
+    let g = golden();
+    let mut n = 0;
+    for (name, want) in &g {
+        let Some(base) = want["lossless_of"].as_str() else {
+            continue;
+        };
+        if !want["exact"].as_bool().unwrap() {
+            continue;
+        }
+        let a = RgbImage::open(dir().join(name)).unwrap();
+        let b = RgbImage::open(dir().join(base)).unwrap();
+        assert_eq!(a, b, "{name} vs {base}");
+        n += 1;
+    }
+    assert!(n >= 11, "{n} re-codings");
+}
+
+/// Damaged progressive and multi-scan files (seeded mutations: bytes overwritten, bits
+/// flipped, bytes inserted, cuts; half in the headers) and every cut of one: each decodes
+/// or fails with an error naming the file, none panics.
+#[test]
+fn damaged_multiscan_jpegs_fail_clearly() {
+    for name in [
+        "prog420.jpg",
+        "deep_sa.jpg",
+        "prog420_rst2b.jpg",
+        "seq3_rst5b.jpg",
+    ] {
+        let bytes = std::fs::read(dir().join(name)).unwrap();
+        common::for_mutants(name, &bytes, 700, 400, |label, b| {
+            match RgbImage::decode(label, b) {
+                Ok(img) => {
+                    assert!(img.width > 0 && img.height > 0, "{label}");
+                    true
+                }
+                Err(e) => {
+                    assert!(e.to_string().contains(label), "{label}: {e}");
+                    false
+                }
+            }
+        });
+    }
+    let bytes = std::fs::read(dir().join("deep_sa.jpg")).unwrap();
+    for cut in (0..bytes.len()).step_by(7) {
+        let r = yolo::jpeg::decode(&bytes[..cut]);
+        assert!(
+            r.is_err(),
+            "cut at {cut} of {}: {:?}",
+            bytes.len(),
+            r.map(|_| ())
+        );
+    }
+}

@@ -122,3 +122,52 @@ fn damaged_multiscan_jpegs_fail_clearly() {
         );
     }
 }
+
+/// The video sources' frames of multi-scan JPEGs (an image folder, an MJPEG stream) are the
+/// luma of the decoder's exact pixels: the `image` crate's own decoder, which the baseline
+/// frames keep for speed, turns a sequential file with one scan per component into stripes.
+#[test]
+fn video_frames_of_multiscan_jpegs_are_decoded_exactly() {
+    use twinchange::video::{ImageFolder, MjpegReader, frames};
+    let names = ["seq3.jpg", "seq12.jpg", "prog420.jpg", "deep_sa.jpg"];
+    let want: Vec<Vec<u8>> = names
+        .iter()
+        .map(|n| {
+            let bytes = std::fs::read(dir().join(n)).unwrap();
+            assert!(yolo::jpeg::is_multiscan(&bytes), "{n}");
+            let (w, h, rgb) = yolo::jpeg::decode(&bytes).unwrap().unwrap();
+            image::DynamicImage::ImageRgb8(
+                image::RgbImage::from_raw(w as u32, h as u32, rgb).unwrap(),
+            )
+            .to_luma8()
+            .into_raw()
+        })
+        .collect();
+    let base = std::fs::read(dir().join("base420.jpg")).unwrap();
+    assert!(!yolo::jpeg::is_multiscan(&base));
+    // All four are re-codings of base420.jpg: one picture.
+    assert!(want.windows(2).all(|w| w[0] == w[1]));
+
+    let d = std::env::temp_dir().join(format!("twinchange-multiscan-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    let mut stream = Vec::new();
+    for (i, n) in names.iter().enumerate() {
+        let bytes = std::fs::read(dir().join(n)).unwrap();
+        std::fs::write(d.join(format!("in{i:03}.jpg")), &bytes).unwrap();
+        stream.extend_from_slice(&bytes);
+    }
+    let got: Vec<_> = frames(ImageFolder::open(&d, 25.0).unwrap())
+        .map(|f| f.unwrap().data)
+        .collect();
+    assert_eq!(got, want, "image folder");
+    let got: Vec<_> = frames(MjpegReader::new(
+        std::io::Cursor::new(stream),
+        "ms.mjpeg",
+        10.0,
+    ))
+    .map(|f| f.unwrap().data)
+    .collect();
+    assert_eq!(got, want, "MJPEG stream");
+    std::fs::remove_dir_all(&d).ok();
+}

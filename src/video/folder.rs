@@ -66,12 +66,13 @@ impl FrameSource for ImageFolder {
         let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
         // A Motion JPEG frame saved as is may carry no Huffman tables.
         let fixed = crate::yolo::jpeg::with_default_huffman(&bytes);
-        let img = image::load_from_memory(fixed.as_deref().unwrap_or(&bytes)).map_err(|e| {
-            Error::format(
-                path.display(),
-                format!("frame {index}: cannot decode image: {e}"),
-            )
-        })?;
+        let img =
+            crate::yolo::jpeg::decode_image(fixed.as_deref().unwrap_or(&bytes)).map_err(|e| {
+                Error::format(
+                    path.display(),
+                    format!("frame {index}: cannot decode image: {e}"),
+                )
+            })?;
         let gray = img.to_luma8();
         let (w, h) = (gray.width() as usize, gray.height() as usize);
         if w == 0 || h == 0 {

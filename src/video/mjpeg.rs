@@ -209,7 +209,9 @@ impl<R: Read> FrameSource for MjpegReader<R> {
 
 /// One JPEG frame of a stream (`what`, frame `index`) as 8-bit gray: (width, height, luma).
 /// A frame without Huffman tables gets the standard ones
-/// ([`crate::yolo::jpeg::with_default_huffman`]).
+/// ([`crate::yolo::jpeg::with_default_huffman`]); progressive and multi-scan frames go
+/// through twinchange's decoder ([`crate::yolo::jpeg::decode_image`]), baseline ones through
+/// the `image` crate's faster one.
 pub(crate) fn decode_gray(
     jpeg: &[u8],
     what: &str,
@@ -217,7 +219,13 @@ pub(crate) fn decode_gray(
 ) -> Result<(usize, usize, Vec<u8>)> {
     let fixed = crate::yolo::jpeg::with_default_huffman(jpeg);
     let jpeg = fixed.as_deref().unwrap_or(jpeg);
-    let img = image::load_from_memory_with_format(jpeg, image::ImageFormat::Jpeg)
+    if !jpeg.starts_with(&[0xFF, 0xD8]) {
+        return Err(Error::format(
+            what,
+            format!("frame {index}: cannot decode JPEG: no SOI marker"),
+        ));
+    }
+    let img = crate::yolo::jpeg::decode_image(jpeg)
         .map_err(|e| Error::format(what, format!("frame {index}: cannot decode JPEG: {e}")))?;
     let gray = img.to_luma8();
     let (w, h) = (gray.width() as usize, gray.height() as usize);

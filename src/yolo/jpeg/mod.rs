@@ -913,6 +913,53 @@ const STD_HUFFMAN: [(u8, [u8; 16], &[u8]); 4] = [
     ),
 ];
 
+/// Whether `jpeg` is progressive or codes its components in more than one scan: the files
+/// the `image` crate's decoder gets wrong (zune-jpeg 0.5 turns a sequential file with one
+/// scan per component into stripes) or only approximately (progressive), which the fast
+/// paths of the video sources therefore hand to [`decode`]. Reads the markers up to the
+/// first scan header; `false` for anything it cannot walk (the decoder reports that).
+pub fn is_multiscan(jpeg: &[u8]) -> bool {
+    if !jpeg.starts_with(&[0xFF, 0xD8]) {
+        return false;
+    }
+    let (mut i, mut nf) = (2usize, None);
+    while i + 4 <= jpeg.len() {
+        if jpeg[i] != 0xFF {
+            return false;
+        }
+        let m = jpeg[i + 1];
+        if m == 0xFF {
+            i += 1;
+            continue;
+        }
+        let len = ((jpeg[i + 2] as usize) << 8) | jpeg[i + 3] as usize;
+        let seg = jpeg.get(i + 4..i + 2 + len.max(2));
+        match (m, seg) {
+            (0xC2, _) => return true,
+            (0xC0 | 0xC1, Some(seg)) if seg.len() >= 6 => nf = Some(seg[5]),
+            (0xDA, Some(seg)) if !seg.is_empty() => return nf.is_some_and(|nf| seg[0] != nf),
+            (0xD9 | 0xDA, _) => return false,
+            _ => {}
+        }
+        i += 2 + len;
+    }
+    false
+}
+
+/// Decode any image file the `image` crate reads, with JPEGs that [`is_multiscan`] through
+/// [`decode`] instead (libjpeg-exact; the crate's own decoder for the flavours [`decode`]
+/// leaves to it).
+pub fn decode_image(bytes: &[u8]) -> Result<image::DynamicImage, String> {
+    if is_multiscan(bytes)
+        && let Some((w, h, rgb)) = decode(bytes)?
+    {
+        return image::RgbImage::from_raw(w as u32, h as u32, rgb)
+            .map(image::DynamicImage::ImageRgb8)
+            .ok_or_else(|| "JPEG size mismatch".to_string());
+    }
+    image::load_from_memory(bytes).map_err(|e| e.to_string())
+}
+
 /// `jpeg` with the standard Huffman tables inserted before its scan, if it defines none:
 /// Motion JPEG frames from many webcams and capture cards (the "AVI1" convention) leave them
 /// out and rely on the decoder knowing them, as ffmpeg's `mjpeg2jpeg` does. `None` when the

@@ -7,7 +7,7 @@ use std::collections::HashMap;
 use twinchange::nn::Weights;
 use twinchange::pose::cache::hash_views;
 use twinchange::pose::metrics::evaluate_network_angles;
-use twinchange::pose::preprocess::{crop, image_tensor, resize_pad};
+use twinchange::pose::preprocess::{crop, image_tensor, resize_bilinear_pil, resize_pad};
 use twinchange::pose::rotation::matrix_from_network_deg;
 use twinchange::pose::seeded::{posefromshape_specs_width, seeded_weights};
 use twinchange::pose::views::{REFERENCE_VIEWS, load_views_dir, view_file_name};
@@ -74,6 +74,33 @@ fn preprocessing_is_bit_exact_with_pil_and_torchvision() {
         err <= 1e-6,
         "normalised values differ by {err} (tolerance 1e-6)"
     );
+}
+
+/// PIL's bilinear resize alone, bit for bit (tools/goldens_pose.py `RESIZES`): Pillow 13
+/// runs the vertical pass first when the height shrinks by more than twice as many pixels as
+/// the width (both orders occur here, on each side of the boundary, and each case differs
+/// between the two orders), else the horizontal one; one-axis resizes; both axes upscaled.
+#[test]
+fn resize_passes_in_pillows_order() {
+    let wide = image::open(format!("{GOLDEN}/pose_preprocess_input.png"))
+        .unwrap()
+        .to_rgb8();
+    let wide = image::imageops::crop_imm(&wide, 40, 20, 81, 49).to_image();
+    let tall = image::RgbImage::from_fn(49, 81, |x, y| *wide.get_pixel(y, x));
+    let (t, meta) = raw_golden("pose_resize.safetensors");
+    assert_eq!(t.len(), 12);
+    for (name, (shape, want)) in &t {
+        let m: Vec<&str> = meta[name].split(',').collect();
+        let (w, h): (usize, usize) = (m[1].parse().unwrap(), m[2].parse().unwrap());
+        let src = if m[0] == "wide" { &wide } else { &tall };
+        let ours = resize_bilinear_pil(src, w, h).unwrap();
+        assert_eq!(shape, &vec![h, w, 3], "{name}");
+        assert!(
+            ours.as_raw() == want,
+            "{name} ({}): differs from PIL",
+            meta[name]
+        );
+    }
 }
 
 #[test]
@@ -227,8 +254,8 @@ fn real_photo_crop_matches_pil() {
     let max = diffs.iter().copied().max().unwrap();
     let mean = diffs.iter().sum::<i32>() as f64 / diffs.len() as f64;
     eprintln!("bus crop vs PIL: max {max}, mean {mean:.4} levels");
-    // JPEG decoders round IDCT/chroma upsampling differently from PIL's libjpeg (measured:
-    // max 3, mean 0.095 levels): tolerance mean <= 0.25 and max <= 8 levels of 255 (the
-    // resampler itself is exact, see above)
-    assert!(mean <= 0.25 && max <= 8, "max {max} mean {mean}");
+    // Exact: the JPEG is decoded as PIL's libjpeg-turbo decodes it (twinchange's decoder,
+    // not the `image` crate's, which was off by up to 3 levels) and the 156x491 crop is
+    // resized vertical pass first, as Pillow 13 does.
+    assert!(max == 0, "max {max} mean {mean}");
 }

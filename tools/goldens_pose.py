@@ -402,11 +402,34 @@ def _preprocess_case(outdir):
         print("skip pose_preprocess_bus: ../shared/data absent", file=sys.stderr)
 
 
+# (source, width, height) resized with PIL BILINEAR: both pass orders of Pillow 13's
+# ImagingResample (vertical first when the height shrinks by more than twice as many pixels as
+# the width: python-pillow/Pillow#9549), its boundary (62 vs 61 columns at 10 rows), width
+# upscaled with height reduced, both upscaled, one-axis resizes. "wide" is the 81x49 crop at
+# (40, 20) of pose_preprocess_input.png, "tall" its transpose.
+RESIZES = [("wide", 75, 15), ("wide", 50, 15), ("wide", 62, 10), ("wide", 61, 10),
+           ("wide", 100, 25), ("wide", 30, 45), ("wide", 90, 60), ("wide", 81, 20),
+           ("wide", 40, 49), ("tall", 45, 30), ("tall", 20, 50), ("tall", 35, 12)]
+
+
+def _resize_case(outdir):
+    from PIL import Image
+    wide = Image.open(os.path.join(outdir, "pose_preprocess_input.png")).convert("RGB")
+    wide = wide.crop((40, 20, 121, 69))
+    src = {"wide": wide, "tall": wide.transpose(Image.Transpose.TRANSPOSE)}
+    t, meta = {}, {}
+    for i, (name, w, h) in enumerate(RESIZES):
+        t[f"r{i}"] = np.asarray(src[name].resize((w, h), Image.BILINEAR), dtype=np.uint8).copy()
+        meta[f"r{i}"] = f"{name},{w},{h}"
+    stio.save(os.path.join(outdir, "pose_resize.safetensors"), t, meta)
+
+
 def make(outdir):
     import torch
     torch.set_num_threads(max(1, torch.get_num_threads()))
     _rotation_case(outdir)
     _preprocess_case(outdir)
+    _resize_case(outdir)
     with tempfile.TemporaryDirectory() as tmp:
         _resnet_case(outdir, tmp)
         _pose_case(outdir, tmp, "mv256", "MultiView", 256, 112, 0)

@@ -143,7 +143,8 @@ pub fn frame_number(stem: &str) -> Option<usize> {
 }
 
 fn load_gray(path: &Path) -> Result<(u32, u32, Vec<u8>)> {
-    let img = image::open(path)
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let img = crate::yolo::jpeg::decode_image(&bytes, false)
         .map_err(|e| Error::format(path.display(), format!("cannot read image: {e}")))?;
     let g = img.to_luma8();
     Ok((g.width(), g.height(), g.into_raw()))

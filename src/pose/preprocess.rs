@@ -118,8 +118,12 @@ fn clip8(v: i32) -> u8 {
     (v >> PRECISION_BITS).clamp(0, 255) as u8
 }
 
-/// PIL `Image.resize((w, h), BILINEAR)` of an RGB image (8-bit fixed point, horizontal pass
-/// then vertical pass), bit-identical to Pillow's `ImagingResample`.
+/// PIL `Image.resize((w, h), BILINEAR)` of an RGB image (8-bit fixed point, one pass per
+/// axis), bit-identical to Pillow's `ImagingResample`: the horizontal pass first, except
+/// (Pillow 13, python-pillow/Pillow#9549) when the height shrinks by more than twice as many
+/// pixels as the width does, where the vertical pass goes first. Both orders are exact
+/// integer passes that round in between, so the order changes results by one level here
+/// and there; Pillow before 13 always went horizontal first.
 pub fn resize_bilinear_pil(img: &RgbImage, out_w: usize, out_h: usize) -> Result<RgbImage> {
     let (iw, ih) = (img.width() as usize, img.height() as usize);
     if out_w == 0 || out_h == 0 || iw == 0 || ih == 0 {
@@ -131,63 +135,82 @@ pub fn resize_bilinear_pil(img: &RgbImage, out_w: usize, out_h: usize) -> Result
         return Ok(img.clone());
     }
     let src = img.as_raw();
-    let (vk, vbounds, vkk) = coeffs(ih, out_h);
-    let need_h = out_w != iw;
-    let need_v = out_h != ih;
-    // horizontal pass over the rows the vertical pass reads
-    let (tmp, tw, y_first) = if need_h {
+    let (need_h, need_v) = (out_w != iw, out_h != ih);
+    let vertical_first =
+        need_h && out_h < ih && (ih - out_h) as i64 > 2 * (iw as i64 - out_w as i64);
+    let out = if !need_h {
+        pass_v(src, iw, ih, out_h)
+    } else if !need_v {
+        pass_h(src, iw, 0, ih, out_w)
+    } else if vertical_first {
+        let t = pass_v(src, iw, ih, out_h);
+        pass_h(&t, iw, 0, out_h, out_w)
+    } else {
+        // Only the source rows the vertical pass reads go through the horizontal one.
+        let (_, vbounds, _) = coeffs(ih, out_h);
         let y_first = vbounds[0].0;
         let y_last = vbounds[out_h - 1].0 + vbounds[out_h - 1].1;
-        let (hk, hbounds, hkk) = coeffs(iw, out_w);
-        let rows = y_last - y_first;
-        let mut t = vec![0u8; rows * out_w * 3];
-        for yy in 0..rows {
-            let row = &src[(yy + y_first) * iw * 3..(yy + y_first + 1) * iw * 3];
-            for xx in 0..out_w {
-                let (xmin, xmax) = hbounds[xx];
-                let k = &hkk[xx * hk..xx * hk + xmax];
-                let mut s = [1i32 << (PRECISION_BITS - 1); 3];
-                for (x, &kx) in k.iter().enumerate() {
-                    let p = &row[(x + xmin) * 3..(x + xmin) * 3 + 3];
-                    s[0] += p[0] as i32 * kx;
-                    s[1] += p[1] as i32 * kx;
-                    s[2] += p[2] as i32 * kx;
-                }
-                let o = (yy * out_w + xx) * 3;
-                t[o] = clip8(s[0]);
-                t[o + 1] = clip8(s[1]);
-                t[o + 2] = clip8(s[2]);
-            }
-        }
-        (t, out_w, y_first)
-    } else {
-        (src.to_vec(), iw, 0)
+        let t = pass_h(src, iw, y_first, y_last - y_first, out_w);
+        pass_v_rows(&t, out_w, ih, out_h, y_first)
     };
-    if !need_v {
-        return RgbImage::from_raw(tw as u32, out_h as u32, tmp)
-            .ok_or_else(|| Error::invalid("resize: buffer size mismatch"));
+    RgbImage::from_raw(out_w as u32, out_h as u32, out)
+        .ok_or_else(|| Error::invalid("resize: buffer size mismatch"))
+}
+
+/// Pillow's horizontal pass: rows `y0 .. y0 + rows` of the `iw`-wide RGB image `src`, each
+/// resampled to `out_w` pixels.
+fn pass_h(src: &[u8], iw: usize, y0: usize, rows: usize, out_w: usize) -> Vec<u8> {
+    let (hk, hbounds, hkk) = coeffs(iw, out_w);
+    let mut t = vec![0u8; rows * out_w * 3];
+    for yy in 0..rows {
+        let row = &src[(yy + y0) * iw * 3..(yy + y0 + 1) * iw * 3];
+        for xx in 0..out_w {
+            let (xmin, xmax) = hbounds[xx];
+            let k = &hkk[xx * hk..xx * hk + xmax];
+            let mut s = [1i32 << (PRECISION_BITS - 1); 3];
+            for (x, &kx) in k.iter().enumerate() {
+                let p = &row[(x + xmin) * 3..(x + xmin) * 3 + 3];
+                s[0] += p[0] as i32 * kx;
+                s[1] += p[1] as i32 * kx;
+                s[2] += p[2] as i32 * kx;
+            }
+            let o = (yy * out_w + xx) * 3;
+            t[o] = clip8(s[0]);
+            t[o + 1] = clip8(s[1]);
+            t[o + 2] = clip8(s[2]);
+        }
     }
-    let mut out = vec![0u8; out_w * out_h * 3];
+    t
+}
+
+/// Pillow's vertical pass of the `w`-wide RGB image `src` (`in_h` rows) to `out_h` rows.
+fn pass_v(src: &[u8], w: usize, in_h: usize, out_h: usize) -> Vec<u8> {
+    pass_v_rows(src, w, in_h, out_h, 0)
+}
+
+/// The vertical pass when `src` holds only source rows `y_first ..` (of `in_h`).
+fn pass_v_rows(src: &[u8], w: usize, in_h: usize, out_h: usize, y_first: usize) -> Vec<u8> {
+    let (vk, vbounds, vkk) = coeffs(in_h, out_h);
+    let mut out = vec![0u8; w * out_h * 3];
     for yy in 0..out_h {
         let (ymin, ymax) = vbounds[yy];
         let ymin = ymin - y_first;
         let k = &vkk[yy * vk..yy * vk + ymax];
-        for xx in 0..tw {
+        for xx in 0..w {
             let mut s = [1i32 << (PRECISION_BITS - 1); 3];
             for (y, &ky) in k.iter().enumerate() {
-                let o = ((y + ymin) * tw + xx) * 3;
-                s[0] += tmp[o] as i32 * ky;
-                s[1] += tmp[o + 1] as i32 * ky;
-                s[2] += tmp[o + 2] as i32 * ky;
+                let o = ((y + ymin) * w + xx) * 3;
+                s[0] += src[o] as i32 * ky;
+                s[1] += src[o + 1] as i32 * ky;
+                s[2] += src[o + 2] as i32 * ky;
             }
-            let o = (yy * tw + xx) * 3;
+            let o = (yy * w + xx) * 3;
             out[o] = clip8(s[0]);
             out[o + 1] = clip8(s[1]);
             out[o + 2] = clip8(s[2]);
         }
     }
-    RgbImage::from_raw(tw as u32, out_h as u32, out)
-        .ok_or_else(|| Error::invalid("resize: buffer size mismatch"))
+    out
 }
 
 /// The reference `resize_pad(im, dim)`: keep the aspect ratio, zero-pad to `dim x dim`.

@@ -83,11 +83,13 @@ fn views_folder(dir: &Path) -> Result<PathBuf> {
     Ok(dir.to_path_buf())
 }
 
-/// Load an image file as RGB the way PIL's `convert('RGB')` does (alpha dropped, gray
-/// replicated).
+/// Load an image file as RGB the way PIL's `Image.open(path).convert('RGB')` does (alpha
+/// dropped, gray replicated, no EXIF orientation; JPEGs decoded as PIL's libjpeg-turbo
+/// decodes them, [`crate::yolo::jpeg::decode_image`]).
 pub fn load_rgb(path: &Path) -> Result<RgbImage> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let img = image::load_from_memory(&bytes).map_err(|e| Error::format(path.display(), e))?;
+    let img = crate::yolo::jpeg::decode_image(&bytes, true)
+        .map_err(|e| Error::format(path.display(), e))?;
     Ok(img.to_rgb8())
 }
 

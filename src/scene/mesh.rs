@@ -76,7 +76,8 @@ impl Texture {
 
     /// Load a PNG/JPEG/BMP file.
     pub fn load(path: &Path) -> Result<Texture> {
-        let img = image::open(path)
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        let img = crate::yolo::jpeg::decode_image(&bytes, false)
             .map_err(|e| Error::format(path.display(), format!("cannot decode texture: {e}")))?;
         Texture::from_rgb8(&img.to_rgb8())
     }

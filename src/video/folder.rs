@@ -64,15 +64,14 @@ impl FrameSource for ImageFolder {
         let index = self.next;
         self.next = self.files.len(); // an error ends the source
         let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
-        // A Motion JPEG frame saved as is may carry no Huffman tables.
-        let fixed = crate::yolo::jpeg::with_default_huffman(&bytes);
-        let img =
-            crate::yolo::jpeg::decode_image(fixed.as_deref().unwrap_or(&bytes)).map_err(|e| {
-                Error::format(
-                    path.display(),
-                    format!("frame {index}: cannot decode image: {e}"),
-                )
-            })?;
+        // (A Motion JPEG frame saved as is may carry no Huffman tables: decode_image adds
+        // the standard ones.)
+        let img = crate::yolo::jpeg::decode_image(&bytes, false).map_err(|e| {
+            Error::format(
+                path.display(),
+                format!("frame {index}: cannot decode image: {e}"),
+            )
+        })?;
         let gray = img.to_luma8();
         let (w, h) = (gray.width() as usize, gray.height() as usize);
         if w == 0 || h == 0 {

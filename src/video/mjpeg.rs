@@ -217,15 +217,13 @@ pub(crate) fn decode_gray(
     what: &str,
     index: usize,
 ) -> Result<(usize, usize, Vec<u8>)> {
-    let fixed = crate::yolo::jpeg::with_default_huffman(jpeg);
-    let jpeg = fixed.as_deref().unwrap_or(jpeg);
     if !jpeg.starts_with(&[0xFF, 0xD8]) {
         return Err(Error::format(
             what,
             format!("frame {index}: cannot decode JPEG: no SOI marker"),
         ));
     }
-    let img = crate::yolo::jpeg::decode_image(jpeg)
+    let img = crate::yolo::jpeg::decode_image(jpeg, false)
         .map_err(|e| Error::format(what, format!("frame {index}: cannot decode JPEG: {e}")))?;
     let gray = img.to_luma8();
     let (w, h) = (gray.width() as usize, gray.height() as usize);

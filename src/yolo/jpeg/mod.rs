@@ -946,11 +946,17 @@ pub fn is_multiscan(jpeg: &[u8]) -> bool {
     false
 }
 
-/// Decode any image file the `image` crate reads, with JPEGs that [`is_multiscan`] through
-/// [`decode`] instead (libjpeg-exact; the crate's own decoder for the flavours [`decode`]
-/// leaves to it).
-pub fn decode_image(bytes: &[u8]) -> Result<image::DynamicImage, String> {
-    if is_multiscan(bytes)
+/// Decode any image file the `image` crate reads. JPEGs go through [`decode`]
+/// (libjpeg-turbo's pixels, as cv2 and PIL give them) when `exact` or when they are
+/// [`is_multiscan`] (which the crate's decoder gets wrong); baseline JPEGs otherwise through
+/// the crate's faster decoder, as do the flavours [`decode`] leaves to it. A JPEG without
+/// Huffman tables gets the standard ones first ([`with_default_huffman`]). No EXIF
+/// orientation is applied (PIL's `Image.open` applies none either).
+pub fn decode_image(bytes: &[u8], exact: bool) -> Result<image::DynamicImage, String> {
+    let fixed = with_default_huffman(bytes);
+    let bytes = fixed.as_deref().unwrap_or(bytes);
+    if bytes.starts_with(&[0xFF, 0xD8])
+        && (exact || is_multiscan(bytes))
         && let Some((w, h, rgb)) = decode(bytes)?
     {
         return image::RgbImage::from_raw(w as u32, h as u32, rgb)

@@ -171,3 +171,27 @@ fn video_frames_of_multiscan_jpegs_are_decoded_exactly() {
     assert_eq!(got, want, "MJPEG stream");
     std::fs::remove_dir_all(&d).ok();
 }
+
+/// A frame header claiming more pixels than the file's bytes can code (every block costs a
+/// bit) is refused before the decoder allocates for it, on every path: stills, the pose
+/// loader's exact path and the video sources' multi-scan path.
+#[test]
+fn headers_claiming_huge_images_are_refused_before_allocating() {
+    for name in ["base420.jpg", "prog420.jpg", "seq3.jpg"] {
+        let mut b = std::fs::read(dir().join(name)).unwrap();
+        let sof = (2..b.len() - 1)
+            .find(|&i| b[i] == 0xFF && matches!(b[i + 1], 0xC0..=0xC2))
+            .unwrap();
+        // Height and width: 60000 x 60000 (3.6 G pixels) and 9000 x 9000 (81 M pixels, more
+        // than a 4 KB file can hold).
+        for (h, w) in [(60000u16, 60000u16), (9000, 9000)] {
+            b[sof + 5..sof + 7].copy_from_slice(&h.to_be_bytes());
+            b[sof + 7..sof + 9].copy_from_slice(&w.to_be_bytes());
+            let e = yolo::jpeg::decode(&b).unwrap_err();
+            assert!(e.contains(&format!("{w}x{h}")), "{name}: {e}");
+            let e = yolo::jpeg::decode_image(&b, true).unwrap_err();
+            assert!(e.contains("JPEG"), "{name}: {e}");
+            assert!(RgbImage::decode(name, &b).is_err());
+        }
+    }
+}

@@ -207,66 +207,68 @@ struct Comp {
 }
 
 // jidctint.c constants (CONST_BITS = 13).
-const CONST_BITS: i32 = 13;
-const PASS1_BITS: i32 = 2;
-const F_0_298: i32 = 2446;
-const F_0_390: i32 = 3196;
-const F_0_541: i32 = 4433;
-const F_0_765: i32 = 6270;
-const F_0_899: i32 = 7373;
-const F_1_175: i32 = 9633;
-const F_1_501: i32 = 12299;
-const F_1_847: i32 = 15137;
-const F_1_961: i32 = 16069;
-const F_2_053: i32 = 16819;
-const F_2_562: i32 = 20995;
-const F_3_072: i32 = 25172;
+const CONST_BITS: i64 = 13;
+const PASS1_BITS: i64 = 2;
+const F_0_298: i64 = 2446;
+const F_0_390: i64 = 3196;
+const F_0_541: i64 = 4433;
+const F_0_765: i64 = 6270;
+const F_0_899: i64 = 7373;
+const F_1_175: i64 = 9633;
+const F_1_501: i64 = 12299;
+const F_1_847: i64 = 15137;
+const F_1_961: i64 = 16069;
+const F_2_053: i64 = 16819;
+const F_2_562: i64 = 20995;
+const F_3_072: i64 = 25172;
 
 #[inline]
-fn descale(x: i32, n: i32) -> i32 {
+fn descale(x: i64, n: i64) -> i64 {
     (x + (1 << (n - 1))) >> n
 }
 
 /// libjpeg's post-IDCT range limit: index masked to 10 bits, then clamp(x + 128).
 #[inline]
-fn range_limit(x: i32) -> u8 {
+fn range_limit(x: i64) -> u8 {
     let t = ((x & 1023) ^ 512) - 512;
     (t + 128).clamp(0, 255) as u8
 }
 
-/// `jpeg_idct_islow`: dequantise and inverse-DCT one block (natural order) into `out`.
+/// `jpeg_idct_islow`: dequantise and inverse-DCT one block (natural order) into `out`. As
+/// jidctint.c: 64-bit intermediates (`JLONG`), a 32-bit workspace (`int`), so a corrupt
+/// file's huge coefficients wrap where libjpeg's do instead of overflowing.
 fn idct_islow(coef: &[i32; 64], q: &[i32; 64], out: &mut [u8], stride: usize) {
     let mut ws = [0i32; 64];
     for c in 0..8 {
-        let d = |r: usize| coef[r * 8 + c].wrapping_mul(q[r * 8 + c]);
+        let d = |r: usize| coef[r * 8 + c] as i64 * q[r * 8 + c] as i64;
         if (1..8).all(|r| coef[r * 8 + c] == 0) {
-            let dc = d(0) << PASS1_BITS;
+            let dc = (d(0) << PASS1_BITS) as i32;
             for r in 0..8 {
                 ws[r * 8 + c] = dc;
             }
             continue;
         }
         let (z2, z3) = (d(2), d(6));
-        let z1 = (z2 + z3).wrapping_mul(F_0_541);
-        let tmp2 = z1 + z3.wrapping_mul(-F_1_847);
-        let tmp3 = z1 + z2.wrapping_mul(F_0_765);
+        let z1 = (z2 + z3) * (F_0_541);
+        let tmp2 = z1 + z3 * (-F_1_847);
+        let tmp3 = z1 + z2 * (F_0_765);
         let (z2, z3) = (d(0), d(4));
         let tmp0 = (z2 + z3) << CONST_BITS;
         let tmp1 = (z2 - z3) << CONST_BITS;
         let (t10, t13, t11, t12) = (tmp0 + tmp3, tmp0 - tmp3, tmp1 + tmp2, tmp1 - tmp2);
         let (o0, o1, o2, o3) = odd(d(7), d(5), d(3), d(1));
         let n = CONST_BITS - PASS1_BITS;
-        ws[c] = descale(t10 + o3, n);
-        ws[7 * 8 + c] = descale(t10 - o3, n);
-        ws[8 + c] = descale(t11 + o2, n);
-        ws[6 * 8 + c] = descale(t11 - o2, n);
-        ws[2 * 8 + c] = descale(t12 + o1, n);
-        ws[5 * 8 + c] = descale(t12 - o1, n);
-        ws[3 * 8 + c] = descale(t13 + o0, n);
-        ws[4 * 8 + c] = descale(t13 - o0, n);
+        ws[c] = descale(t10 + o3, n) as i32;
+        ws[7 * 8 + c] = descale(t10 - o3, n) as i32;
+        ws[8 + c] = descale(t11 + o2, n) as i32;
+        ws[6 * 8 + c] = descale(t11 - o2, n) as i32;
+        ws[2 * 8 + c] = descale(t12 + o1, n) as i32;
+        ws[5 * 8 + c] = descale(t12 - o1, n) as i32;
+        ws[3 * 8 + c] = descale(t13 + o0, n) as i32;
+        ws[4 * 8 + c] = descale(t13 - o0, n) as i32;
     }
     for r in 0..8 {
-        let w = &ws[r * 8..r * 8 + 8];
+        let w: [i64; 8] = std::array::from_fn(|i| ws[r * 8 + i] as i64);
         let o = &mut out[r * stride..r * stride + 8];
         if w[1..].iter().all(|&x| x == 0) {
             let v = range_limit(descale(w[0], PASS1_BITS + 3));
@@ -274,9 +276,9 @@ fn idct_islow(coef: &[i32; 64], q: &[i32; 64], out: &mut [u8], stride: usize) {
             continue;
         }
         let (z2, z3) = (w[2], w[6]);
-        let z1 = (z2 + z3).wrapping_mul(F_0_541);
-        let tmp2 = z1 + z3.wrapping_mul(-F_1_847);
-        let tmp3 = z1 + z2.wrapping_mul(F_0_765);
+        let z1 = (z2 + z3) * (F_0_541);
+        let tmp2 = z1 + z3 * (-F_1_847);
+        let tmp3 = z1 + z2 * (F_0_765);
         let tmp0 = (w[0] + w[4]) << CONST_BITS;
         let tmp1 = (w[0] - w[4]) << CONST_BITS;
         let (t10, t13, t11, t12) = (tmp0 + tmp3, tmp0 - tmp3, tmp1 + tmp2, tmp1 - tmp2);
@@ -295,20 +297,20 @@ fn idct_islow(coef: &[i32; 64], q: &[i32; 64], out: &mut [u8], stride: usize) {
 
 /// Odd part of the islow IDCT for inputs (x7, x5, x3, x1); returns (tmp0..tmp3).
 #[inline]
-fn odd(t0: i32, t1: i32, t2: i32, t3: i32) -> (i32, i32, i32, i32) {
+fn odd(t0: i64, t1: i64, t2: i64, t3: i64) -> (i64, i64, i64, i64) {
     let z1 = t0 + t3;
     let z2 = t1 + t2;
     let z3 = t0 + t2;
     let z4 = t1 + t3;
-    let z5 = (z3 + z4).wrapping_mul(F_1_175);
-    let t0 = t0.wrapping_mul(F_0_298);
-    let t1 = t1.wrapping_mul(F_2_053);
-    let t2 = t2.wrapping_mul(F_3_072);
-    let t3 = t3.wrapping_mul(F_1_501);
-    let z1 = z1.wrapping_mul(-F_0_899);
-    let z2 = z2.wrapping_mul(-F_2_562);
-    let z3 = z3.wrapping_mul(-F_1_961) + z5;
-    let z4 = z4.wrapping_mul(-F_0_390) + z5;
+    let z5 = (z3 + z4) * (F_1_175);
+    let t0 = t0 * (F_0_298);
+    let t1 = t1 * (F_2_053);
+    let t2 = t2 * (F_3_072);
+    let t3 = t3 * (F_1_501);
+    let z1 = z1 * (-F_0_899);
+    let z2 = z2 * (-F_2_562);
+    let z3 = z3 * (-F_1_961) + z5;
+    let z4 = z4 * (-F_0_390) + z5;
     (t0 + z1 + z3, t1 + z2 + z4, t2 + z2 + z3, t3 + z1 + z4)
 }
 
@@ -491,6 +493,23 @@ pub fn decode(data: &[u8]) -> Result<Option<(usize, usize, Vec<u8>)>, String> {
                 if height == 0 || width == 0 {
                     return Ok(None);
                 }
+                // Every 8x8 block costs at least one bit in the first scan that codes it, so
+                // a file holds at most 512 pixels per byte: a header claiming far more is
+                // corrupt or cut short, and is refused before anything is allocated for it.
+                let pixels = width * height;
+                if pixels > super::image_io::MAX_PIXELS {
+                    return Err(format!(
+                        "JPEG is {width}x{height}, more than {} pixels",
+                        super::image_io::MAX_PIXELS
+                    ));
+                }
+                if pixels / 1024 > data.len() {
+                    return Err(format!(
+                        "corrupt or truncated JPEG: the header claims {width}x{height} pixels, \
+                         more than its {} bytes can hold",
+                        data.len()
+                    ));
+                }
                 if nf != 1 && nf != 3 {
                     return Ok(None);
                 }
@@ -637,7 +656,8 @@ fn decode_block(
     coef.fill(0);
     let s = bits.decode(dc)? as u32;
     *pred = pred.wrapping_add(bits.receive_extend(s)?);
-    coef[0] = *pred;
+    // Coefficients are libjpeg's 16-bit JCOEF (the predictor is an int).
+    coef[0] = *pred as i16 as i32;
     let mut k = 1;
     while k < 64 {
         let rs = bits.decode(ac)?;
@@ -653,7 +673,7 @@ fn decode_block(
         if k > 63 {
             return Err("corrupt JPEG: coefficient index out of range".into());
         }
-        coef[ZIGZAG[k]] = bits.receive_extend(s)?;
+        coef[ZIGZAG[k]] = bits.receive_extend(s)? as i16 as i32;
         k += 1;
     }
     Ok(())

@@ -98,18 +98,7 @@ fn damaged_multiscan_jpegs_fail_clearly() {
         "seq3_rst5b.jpg",
     ] {
         let bytes = std::fs::read(dir().join(name)).unwrap();
-        common::for_mutants(name, &bytes, 700, 400, |label, b| {
-            match RgbImage::decode(label, b) {
-                Ok(img) => {
-                    assert!(img.width > 0 && img.height > 0, "{label}");
-                    true
-                }
-                Err(e) => {
-                    assert!(e.to_string().contains(label), "{label}: {e}");
-                    false
-                }
-            }
-        });
+        common::for_mutants(name, &bytes, 700, 400, common::decodes_or_names);
     }
     let bytes = std::fs::read(dir().join("deep_sa.jpg")).unwrap();
     for cut in (0..bytes.len()).step_by(7) {

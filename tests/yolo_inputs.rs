@@ -291,22 +291,7 @@ fn mutated_jpegs_decode_or_fail_clearly() {
     }
     for (name, bytes, rounds) in sources {
         RgbImage::decode(name, &bytes).expect("the unmutated JPEG decodes");
-        common::for_mutants(
-            name,
-            &bytes,
-            700,
-            rounds,
-            |label, b| match RgbImage::decode(label, b) {
-                Ok(img) => {
-                    assert!(img.width > 0 && img.height > 0, "{label}");
-                    true
-                }
-                Err(e) => {
-                    assert!(e.to_string().contains(label), "{label}: {e}");
-                    false
-                }
-            },
-        );
+        common::for_mutants(name, &bytes, 700, rounds, common::decodes_or_names);
     }
 }
 

@@ -84,3 +84,19 @@ pub fn strip_dht(jpeg: &[u8]) -> Vec<u8> {
         i += 2 + len;
     }
 }
+
+/// The check of the image-decoding mutation tests: a mutant decodes to a non-empty image
+/// (`true`) or fails with an error naming its label (`false`); a panic fails the test.
+#[allow(dead_code)]
+pub fn decodes_or_names(label: &str, bytes: &[u8]) -> bool {
+    match twinchange::yolo::RgbImage::decode(label, bytes) {
+        Ok(img) => {
+            assert!(img.width > 0 && img.height > 0, "{label}");
+            true
+        }
+        Err(e) => {
+            assert!(e.to_string().contains(label), "{label}: {e}");
+            false
+        }
+    }
+}

@@ -83,7 +83,18 @@ struct Bits<'a> {
     marker: bool,
 }
 
-impl Bits<'_> {
+impl<'a> Bits<'a> {
+    /// A reader at the start of entropy-coded data.
+    fn new(data: &'a [u8]) -> Bits<'a> {
+        Bits {
+            data,
+            pos: 0,
+            acc: 0,
+            n: 0,
+            marker: false,
+        }
+    }
+
     fn fill(&mut self, need: u32) -> Result<(), String> {
         while self.n < need {
             let byte = if self.marker {
@@ -769,13 +780,7 @@ fn decode_scan(
             return Err("JPEG scan uses an undefined Huffman table".into());
         }
     }
-    let mut bits = Bits {
-        data,
-        pos: 0,
-        acc: 0,
-        n: 0,
-        marker: false,
-    };
+    let mut bits = Bits::new(data);
     let mut pred = vec![0i32; comps.len()];
     let mut coef = [0i32; 64];
     // Single component: blocks cover its real size only (non-interleaved order).

@@ -25,6 +25,14 @@ pub(super) struct Scan {
     pub al: u32,
 }
 
+/// An AC scan's band of coefficients (`ss..=se`, zigzag order) and its point transform `al`.
+#[derive(Clone, Copy)]
+struct Band {
+    ss: usize,
+    se: usize,
+    al: u32,
+}
+
 struct CompBuf {
     /// Blocks per row and rows of blocks in the buffer (whole MCUs).
     bw: usize,
@@ -114,13 +122,7 @@ impl Coefs {
                 b.bits[k] = al as i32;
             }
         }
-        let mut bits = Bits {
-            data,
-            pos: 0,
-            acc: 0,
-            n: 0,
-            marker: false,
-        };
+        let mut bits = Bits::new(data);
         let geo = self.geo;
         // Non-interleaved (one component): its own blocks in raster order, one per MCU.
         // Interleaved: the frame's MCUs, each component's h x v blocks in turn.
@@ -171,12 +173,14 @@ impl Coefs {
                             if bits.bits(1)? != 0 {
                                 coef[0] |= 1 << al;
                             }
-                        } else if ah == 0 {
-                            let ac = ac_tabs[ta].as_ref().expect("checked above");
-                            ac_first(&mut bits, ac, coef, ss, se, al, &mut eobrun)?;
                         } else {
                             let ac = ac_tabs[ta].as_ref().expect("checked above");
-                            ac_refine(&mut bits, ac, coef, ss, se, al, &mut eobrun)?;
+                            let band = Band { ss, se, al };
+                            if ah == 0 {
+                                ac_first(&mut bits, ac, coef, band, &mut eobrun)?;
+                            } else {
+                                ac_refine(&mut bits, ac, coef, band, &mut eobrun)?;
+                            }
                         }
                     }
                 }
@@ -239,9 +243,7 @@ fn ac_first(
     bits: &mut Bits,
     ac: &Huffman,
     coef: &mut [i16; 64],
-    ss: usize,
-    se: usize,
-    al: u32,
+    Band { ss, se, al }: Band,
     eobrun: &mut u32,
 ) -> Result<(), String> {
     if *eobrun > 0 {
@@ -279,9 +281,7 @@ fn ac_refine(
     bits: &mut Bits,
     ac: &Huffman,
     coef: &mut [i16; 64],
-    ss: usize,
-    se: usize,
-    al: u32,
+    Band { ss, se, al }: Band,
     eobrun: &mut u32,
 ) -> Result<(), String> {
     let p1 = 1i16 << al;

@@ -260,9 +260,9 @@ fn idct_islow(coef: &[i32; 64], q: &[i32; 64], out: &mut [u8], stride: usize) {
             continue;
         }
         let (z2, z3) = (d(2), d(6));
-        let z1 = (z2 + z3) * (F_0_541);
-        let tmp2 = z1 + z3 * (-F_1_847);
-        let tmp3 = z1 + z2 * (F_0_765);
+        let z1 = (z2 + z3) * F_0_541;
+        let tmp2 = z1 + z3 * -F_1_847;
+        let tmp3 = z1 + z2 * F_0_765;
         let (z2, z3) = (d(0), d(4));
         let tmp0 = (z2 + z3) << CONST_BITS;
         let tmp1 = (z2 - z3) << CONST_BITS;
@@ -287,9 +287,9 @@ fn idct_islow(coef: &[i32; 64], q: &[i32; 64], out: &mut [u8], stride: usize) {
             continue;
         }
         let (z2, z3) = (w[2], w[6]);
-        let z1 = (z2 + z3) * (F_0_541);
-        let tmp2 = z1 + z3 * (-F_1_847);
-        let tmp3 = z1 + z2 * (F_0_765);
+        let z1 = (z2 + z3) * F_0_541;
+        let tmp2 = z1 + z3 * -F_1_847;
+        let tmp3 = z1 + z2 * F_0_765;
         let tmp0 = (w[0] + w[4]) << CONST_BITS;
         let tmp1 = (w[0] - w[4]) << CONST_BITS;
         let (t10, t13, t11, t12) = (tmp0 + tmp3, tmp0 - tmp3, tmp1 + tmp2, tmp1 - tmp2);
@@ -313,15 +313,15 @@ fn odd(t0: i64, t1: i64, t2: i64, t3: i64) -> (i64, i64, i64, i64) {
     let z2 = t1 + t2;
     let z3 = t0 + t2;
     let z4 = t1 + t3;
-    let z5 = (z3 + z4) * (F_1_175);
-    let t0 = t0 * (F_0_298);
-    let t1 = t1 * (F_2_053);
-    let t2 = t2 * (F_3_072);
-    let t3 = t3 * (F_1_501);
-    let z1 = z1 * (-F_0_899);
-    let z2 = z2 * (-F_2_562);
-    let z3 = z3 * (-F_1_961) + z5;
-    let z4 = z4 * (-F_0_390) + z5;
+    let z5 = (z3 + z4) * F_1_175;
+    let t0 = t0 * F_0_298;
+    let t1 = t1 * F_2_053;
+    let t2 = t2 * F_3_072;
+    let t3 = t3 * F_1_501;
+    let z1 = z1 * -F_0_899;
+    let z2 = z2 * -F_2_562;
+    let z3 = z3 * -F_1_961 + z5;
+    let z4 = z4 * -F_0_390 + z5;
     (t0 + z1 + z3, t1 + z2 + z4, t2 + z2 + z3, t3 + z1 + z4)
 }
 

@@ -100,15 +100,26 @@ fn damaged_multiscan_jpegs_fail_clearly() {
         let bytes = std::fs::read(dir().join(name)).unwrap();
         common::for_mutants(name, &bytes, 700, 400, common::decodes_or_names);
     }
-    let bytes = std::fs::read(dir().join("deep_sa.jpg")).unwrap();
-    for cut in (0..bytes.len()).step_by(7) {
-        let r = yolo::jpeg::decode(&bytes[..cut]);
-        assert!(
-            r.is_err(),
-            "cut at {cut} of {}: {:?}",
-            bytes.len(),
-            r.map(|_| ())
-        );
+    // Every cut of a file: an error, or (cut between scans, where libjpeg outputs what the
+    // scans coded) the image at its size; the file without only its EOI marker decodes to
+    // the whole file's pixels, as libjpeg's does (a progressive, a baseline and a sequential
+    // multi-scan file).
+    for name in ["deep_sa.jpg", "base420.jpg", "seq3_rst5b.jpg"] {
+        let bytes = std::fs::read(dir().join(name)).unwrap();
+        let whole = yolo::jpeg::decode(&bytes).unwrap().unwrap();
+        let mut images = 0;
+        for cut in 0..bytes.len() - 2 {
+            if let Ok(Some((w, h, _))) = yolo::jpeg::decode(&bytes[..cut]) {
+                assert_eq!((w, h), (whole.0, whole.1), "{name}: cut at {cut}");
+                images += 1;
+            }
+        }
+        eprintln!("{name}: {images} of {} cuts gave an image", bytes.len() - 2);
+        assert!(images < 40, "{name}: {images} cuts gave an image");
+        let no_eoi = yolo::jpeg::decode(&bytes[..bytes.len() - 2])
+            .unwrap()
+            .unwrap();
+        assert_eq!(no_eoi, whole, "{name} without its EOI");
     }
 }
 

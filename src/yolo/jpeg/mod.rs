@@ -19,6 +19,8 @@ const ZIGZAG: [usize; 64] = [
     52, 45, 38, 31, 39, 46, 53, 60, 61, 54, 47, 55, 62, 63,
 ];
 
+const TRUNCATED: &str = "truncated JPEG: the entropy-coded data ends before the image is complete";
+
 #[derive(Clone, Default)]
 struct Huffman {
     maxcode: [i32; 18],
@@ -81,6 +83,9 @@ struct Bits<'a> {
     acc: u64,
     n: u32,
     marker: bool,
+    /// Zero bits appended after the data ran out: lookahead may read them (a file without
+    /// its EOI marker ends right after the last code), decoding may not ([`Bits::complete`]).
+    fake: u32,
 }
 
 impl<'a> Bits<'a> {
@@ -92,6 +97,7 @@ impl<'a> Bits<'a> {
             acc: 0,
             n: 0,
             marker: false,
+            fake: 0,
         }
     }
 
@@ -100,28 +106,41 @@ impl<'a> Bits<'a> {
             let byte = if self.marker {
                 0
             } else {
-                let b = *self.data.get(self.pos).ok_or(
-                    "truncated JPEG: the entropy-coded data ends before the image is complete",
-                )?;
-                if b == 0xFF {
-                    match self.data.get(self.pos + 1) {
-                        Some(0) => {
-                            self.pos += 2;
-                            0xFF
-                        }
-                        Some(_) => {
-                            self.marker = true;
-                            0
-                        }
-                        None => return Err("truncated JPEG".into()),
+                match (self.data.get(self.pos), self.data.get(self.pos + 1)) {
+                    (Some(0xFF), Some(0)) => {
+                        self.pos += 2;
+                        0xFF
                     }
-                } else {
-                    self.pos += 1;
-                    b
+                    (Some(0xFF), Some(_)) => {
+                        self.marker = true;
+                        0
+                    }
+                    (Some(&b), _) if b != 0xFF => {
+                        self.pos += 1;
+                        b
+                    }
+                    _ => {
+                        // Past the end (or a lone 0xFF there): zeros for the lookahead, as
+                        // far as the longest code and its extra bits could reach.
+                        if self.fake >= 32 {
+                            return Err(TRUNCATED.into());
+                        }
+                        self.fake += 8;
+                        0
+                    }
                 }
             };
             self.acc = (self.acc << 8) | byte as u64;
             self.n += 8;
+        }
+        Ok(())
+    }
+
+    /// Whether every bit decoding consumed came from the data (none of the zeros `fill`
+    /// appended past its end): checked when a scan ends.
+    fn complete(&self) -> Result<(), String> {
+        if self.n < self.fake {
+            return Err(TRUNCATED.into());
         }
         Ok(())
     }
@@ -454,7 +473,6 @@ pub fn decode(data: &[u8]) -> Result<Option<(usize, usize, Vec<u8>)>, String> {
     let mut progressive = false;
     // The coefficient buffer of a progressive or multi-scan sequential file.
     let mut multi: Option<multiscan::Coefs> = None;
-    let mut scans = 0usize;
     loop {
         // Find the next marker.
         while pos < data.len() && data[pos] != 0xFF {
@@ -464,13 +482,13 @@ pub fn decode(data: &[u8]) -> Result<Option<(usize, usize, Vec<u8>)>, String> {
             pos += 1;
         }
         let Some(&m) = data.get(pos) else {
-            return Err(if scans > 0 {
-                format!(
-                    "truncated JPEG: the file ends after scan {scans}, before the end of the image"
-                )
-            } else {
-                "truncated JPEG: no image data".into()
-            });
+            // The data ends after a complete scan, without an EOI marker: libjpeg warns
+            // ("Premature end of JPEG file") and outputs what the scans coded, and so do we
+            // (a cut that leaves coefficients approximate meets the smoothing check).
+            return match multi {
+                Some(c) => c.finish(adobe_transform),
+                None => Err("truncated JPEG: no image data".into()),
+            };
         };
         pos += 1;
         match m {
@@ -619,7 +637,6 @@ pub fn decode(data: &[u8]) -> Result<Option<(usize, usize, Vec<u8>)>, String> {
                     comps[ci].ta = ta;
                     named.push((ci, td, ta));
                 }
-                scans += 1;
                 if progressive || ns != comps.len() || multi.is_some() {
                     let geo = Geometry::new(width, height, &comps);
                     let coefs = match &mut multi {
@@ -812,6 +829,7 @@ fn decode_scan(
             }
         }
     }
+    bits.complete()?;
     planes_to_rgb(planes, comps, &geo, adobe_transform)
 }
 

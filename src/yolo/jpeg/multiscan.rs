@@ -186,6 +186,7 @@ impl Coefs {
                 }
             }
         }
+        bits.complete()?;
         Ok(next_marker(data, bits.pos))
     }
 

@@ -993,7 +993,7 @@ pub fn is_multiscan(jpeg: &[u8]) -> bool {
 /// (libjpeg-turbo's pixels, as cv2 and PIL give them) when `exact` or when they are
 /// [`is_multiscan`] (which the crate's decoder gets wrong); baseline JPEGs otherwise through
 /// the crate's faster decoder, as do the flavours [`decode`] leaves to it. A JPEG without
-/// Huffman tables gets the standard ones first ([`with_default_huffman`]). No EXIF
+/// Huffman tables gets the standard ones first (`with_default_huffman`). No EXIF
 /// orientation is applied (PIL's `Image.open` applies none either).
 pub fn decode_image(bytes: &[u8], exact: bool) -> Result<image::DynamicImage, String> {
     let fixed = with_default_huffman(bytes);

@@ -101,6 +101,7 @@ impl<'a> Bits<'a> {
         }
     }
 
+    #[inline]
     fn fill(&mut self, need: u32) -> Result<(), String> {
         while self.n < need {
             let byte = if self.marker {
@@ -145,16 +146,19 @@ impl<'a> Bits<'a> {
         Ok(())
     }
 
+    #[inline]
     fn peek(&mut self, k: u32) -> Result<u32, String> {
         self.fill(k)?;
         Ok(((self.acc >> (self.n - k)) & ((1u64 << k) - 1)) as u32)
     }
 
+    #[inline]
     fn skip(&mut self, k: u32) {
         self.n -= k;
         self.acc &= (1u64 << self.n) - 1;
     }
 
+    #[inline]
     fn bits(&mut self, k: u32) -> Result<i32, String> {
         if k == 0 {
             return Ok(0);
@@ -164,6 +168,7 @@ impl<'a> Bits<'a> {
         Ok(v as i32)
     }
 
+    #[inline]
     fn decode(&mut self, h: &Huffman) -> Result<u8, String> {
         let look = self.peek(9)? as usize;
         let (len, sym) = h.fast[look];
@@ -187,6 +192,7 @@ impl<'a> Bits<'a> {
             .ok_or_else(|| "corrupt JPEG: bad Huffman code".to_string())
     }
 
+    #[inline]
     fn receive_extend(&mut self, s: u32) -> Result<i32, String> {
         if s == 0 {
             return Ok(0);
@@ -396,6 +402,9 @@ fn upsample(
         }
         (2, 2) if dw > 2 => {
             let mut row = vec![0u8; 2 * dw];
+            // Column sums of this row (x3) and its nearer neighbour row, then the
+            // horizontal triangle over them.
+            let mut cs = vec![0i32; dw];
             for oy in 0..out_h {
                 let y = oy / 2;
                 let other = if oy % 2 == 0 {
@@ -403,21 +412,19 @@ fn upsample(
                 } else {
                     row_clamped(y as isize + 1)
                 };
-                let col = |c: usize| p.at(c, y) * 3 + p.at(c, other);
-                let mut this = col(0);
-                let mut next = col(1);
-                row[0] = ((this * 4 + 8) >> 4) as u8;
-                row[1] = ((this * 3 + next + 7) >> 4) as u8;
-                let mut last = this;
-                this = next;
-                for c in 1..dw - 1 {
-                    next = col(c + 1);
-                    row[2 * c] = ((this * 3 + last + 8) >> 4) as u8;
-                    row[2 * c + 1] = ((this * 3 + next + 7) >> 4) as u8;
-                    last = this;
-                    this = next;
+                let cur = &p.data[y * p.stride..y * p.stride + dw];
+                let oth = &p.data[other * p.stride..other * p.stride + dw];
+                for ((d, &a), &b) in cs.iter_mut().zip(cur).zip(oth) {
+                    *d = a as i32 * 3 + b as i32;
                 }
-                let l = dw - 1;
+                row[0] = ((cs[0] * 4 + 8) >> 4) as u8;
+                row[1] = ((cs[0] * 3 + cs[1] + 7) >> 4) as u8;
+                for (w, o) in cs.windows(3).zip(row[2..].chunks_exact_mut(2)) {
+                    let t = w[1] * 3;
+                    o[0] = ((t + w[0] + 8) >> 4) as u8;
+                    o[1] = ((t + w[2] + 7) >> 4) as u8;
+                }
+                let (l, this, last) = (dw - 1, cs[dw - 1], cs[dw - 2]);
                 row[2 * l] = ((this * 3 + last + 8) >> 4) as u8;
                 row[2 * l + 1] = ((this * 4 + 7) >> 4) as u8;
                 out[oy * out_w..(oy + 1) * out_w].copy_from_slice(&row[..out_w]);
@@ -894,13 +901,13 @@ fn planes_to_rgb(
         cb_g[i] = -fix(0.34414) * x + ONE_HALF;
     }
     let clamp = |v: i32| v.clamp(0, 255) as u8;
-    for i in 0..width * height {
-        let y = full[0][i] as i32;
-        let cb = full[1][i] as usize;
-        let cr = full[2][i] as usize;
-        rgb[3 * i] = clamp(y + cr_r[cr]);
-        rgb[3 * i + 1] = clamp(y + ((cb_g[cb] + cr_g[cr]) >> 16));
-        rgb[3 * i + 2] = clamp(y + cb_b[cb]);
+    let n = width * height;
+    let px = rgb.chunks_exact_mut(3).zip(&full[0][..n]);
+    for ((o, &y), (&cb, &cr)) in px.zip(full[1][..n].iter().zip(&full[2][..n])) {
+        let (y, cb, cr) = (y as i32, cb as usize, cr as usize);
+        o[0] = clamp(y + cr_r[cr]);
+        o[1] = clamp(y + ((cb_g[cb] + cr_g[cr]) >> 16));
+        o[2] = clamp(y + cb_b[cb]);
     }
     Ok((width, height, rgb))
 }

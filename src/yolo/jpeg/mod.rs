@@ -645,10 +645,12 @@ pub fn decode(data: &[u8]) -> Result<Option<(usize, usize, Vec<u8>)>, String> {
                     named.push((ci, td, ta));
                 }
                 if progressive || ns != comps.len() || multi.is_some() {
-                    let geo = Geometry::new(width, height, &comps);
                     let coefs = match &mut multi {
                         Some(c) => c,
-                        None => multi.insert(multiscan::Coefs::new(geo, &comps, progressive)?),
+                        None => {
+                            let geo = Geometry::new(width, height, &comps);
+                            multi.insert(multiscan::Coefs::new(geo, &comps, progressive)?)
+                        }
                     };
                     let p = &seg[1 + 2 * ns..];
                     let scan = multiscan::Scan {

@@ -1,5 +1,5 @@
 //! torch parity of every nn op against the goldens of `tools/goldens_nn.py`
-//! (regenerate: `/work/venv/bin/python tools/make_goldens.py nn`).
+//! (regenerate: `.venv/bin/python tools/make_goldens.py nn`).
 //!
 //! Tolerance, unless a test says otherwise: max abs error <= 1e-4 * max|torch output|
 //! (f32 GEMM summation order differs from torch's; 1e-4 relative is ~100 ulp of headroom

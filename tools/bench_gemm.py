@@ -3,7 +3,7 @@
 Rows: square 1024^3 and 2048^3, and GEMMs of real layers (conv as GEMM with m = out
 channels, k = in*kh*kw, n = H*W; linear at batch 1). Run through tools/bench_compare.py:
 
-    /work/venv/bin/python tools/bench_compare.py --threads 1,2 gemm
+    .venv/bin/python tools/bench_compare.py --threads 1,2 gemm
 """
 
 # (case, m, n, k, packed): packed = weights pre-packed as the nn layers do.

@@ -1,6 +1,6 @@
 """YOLOv5 network latency: twinchange vs torch vs onnxruntime, same weights, same threads.
 
-    /work/venv/bin/python tools/bench_compare.py --threads 2 yolo
+    .venv/bin/python tools/bench_compare.py --threads 2 yolo
 
 Rows (input sizes h x w 640x640 and 640x480):
 - yolov5n: the real checkpoint ../shared/data/weights/yolov5n.pt (converted for ours with

@@ -1,7 +1,7 @@
 """JPEG decoder goldens (tests/golden/jpeg/): small progressive and multi-scan files, and what
 cv2.imread (libjpeg-turbo, what ultralytics reads images with) decodes them to.
 
-    JPEGTRAN=/path/to/jpegtran /work/venv/bin/python tools/make_goldens.py jpeg
+    JPEGTRAN=/path/to/jpegtran .venv/bin/python tools/make_goldens.py jpeg
 
 Needs `jpegtran` from libjpeg-turbo (Debian: libjpeg-turbo-progs; without root:
 `apt-get download libjpeg-turbo-progs && dpkg -x libjpeg-turbo-progs_*.deb jt`, then

@@ -1,6 +1,6 @@
 """Goldens for the pose area (ResNet-18, PoseFromShape), written into tests/golden/pose_*.
 
-    /work/venv/bin/python tools/make_goldens.py pose
+    .venv/bin/python tools/make_goldens.py pose
 
 The full-size networks (~25M parameters) are never stored: their weights are seeded random
 values from `tools/prng.py` (one SplitMix64 stream per tensor, seeded by the tensor's name),

@@ -1,6 +1,6 @@
 """YOLOv5 goldens (tests/golden/yolo_parity.safetensors) from the real ultralytics code.
 
-    /work/venv/bin/python tools/make_goldens.py yolo
+    .venv/bin/python tools/make_goldens.py yolo
 
 The torch reference is the `yolov5` PyPI package 7.0.14 (ultralytics YOLOv5 v7.0 packaged;
 pinned in tools/requirements.txt, installed with --no-deps plus the few modules it imports):

@@ -261,3 +261,27 @@ fn from_tensors_checks_lengths() {
         .is_err()
     );
 }
+
+#[test]
+fn to_safetensors_round_trips_every_dtype_and_the_metadata() {
+    let a = Weights::from_bytes("good", good_file()).unwrap();
+    let p = tmp("round_trip.safetensors");
+    let bytes = a.to_safetensors();
+    assert_eq!(u64::from_le_bytes(bytes[..8].try_into().unwrap()) % 8, 0);
+    std::fs::write(&p, &bytes).unwrap();
+    let b = Weights::open(&p).unwrap();
+    assert_eq!(a.metadata(), b.metadata());
+    assert_eq!(a.names(), b.names());
+    for n in a.names() {
+        assert_eq!(a.info(n), b.info(n), "{n}");
+        if a.info(n).unwrap().0 != Dtype::I64 {
+            assert_eq!(a.get_any(n).unwrap(), b.get_any(n).unwrap(), "{n}");
+        }
+    }
+    // Tensors made in memory, no metadata.
+    let t = vec![("x".to_string(), vec![2, 2], vec![1.0, 2.0, 3.0, -4.0])];
+    let m = Weights::from_tensors("mem", t, BTreeMap::new()).unwrap();
+    let back = Weights::from_bytes("back", m.to_safetensors()).unwrap();
+    assert_eq!(back.get("x", &[2, 2]).unwrap(), [1.0, 2.0, 3.0, -4.0]);
+    assert!(back.metadata().is_empty());
+}

@@ -314,3 +314,131 @@ fn jpegs_without_huffman_tables_decode_as_cv2_does() {
     assert_eq!((got.width, got.height), (want.width, want.height));
     assert_eq!(got.data, want.data);
 }
+
+/// `twinchange detect` on seeded yolov5n weights written to a file, in a fresh folder.
+fn detect_cli(dir: &Path, args: &[&std::ffi::OsStr]) -> std::process::Output {
+    let wpath = dir.join("w.safetensors");
+    if !wpath.exists() {
+        let yaml = yolo::random::named_yaml("n", 80).unwrap();
+        let w = yolo::random::random_weights(&yaml, 3).unwrap();
+        std::fs::write(&wpath, w.to_safetensors()).unwrap();
+    }
+    std::process::Command::new(env!("CARGO_BIN_EXE_twinchange"))
+        .args([
+            "--threads",
+            "1",
+            "detect",
+            "--imgsz",
+            "64",
+            "--conf",
+            "0.01",
+            "--weights",
+        ])
+        .arg(&wpath)
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn fresh_dir(tag: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("twinchange-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn json_images(out: &std::process::Output) -> Vec<String> {
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).unwrap();
+            v["image"].as_str().unwrap().to_string()
+        })
+        .collect()
+}
+
+#[test]
+fn detect_takes_folders_in_name_order_and_skips_other_files() {
+    let d = fresh_dir("detect-folder");
+    let imgs = d.join("imgs");
+    std::fs::create_dir_all(imgs.join("sub.png")).unwrap();
+    let pic = |s: u8| {
+        image::RgbImage::from_fn(40, 30, move |x, y| image::Rgb([x as u8 * s, y as u8, 90]))
+    };
+    pic(3).save(imgs.join("b.PNG")).unwrap();
+    pic(5).save(imgs.join("a.jpg")).unwrap();
+    pic(7).save(imgs.join("c.bmp")).unwrap();
+    std::fs::write(imgs.join("notes.txt"), "not an image").unwrap();
+    let out = detect_cli(&d, &[imgs.as_os_str(), "--json".as_ref()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let names: Vec<String> = json_images(&out)
+        .iter()
+        .map(|p| {
+            Path::new(p)
+                .file_name()
+                .unwrap()
+                .to_string_lossy()
+                .into_owned()
+        })
+        .collect();
+    assert_eq!(names, ["a.jpg", "b.PNG", "c.bmp"]);
+    // A folder with no images is named in the error.
+    let empty = d.join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    std::fs::write(empty.join("readme.md"), "x").unwrap();
+    let out = detect_cli(&d, &[empty.as_os_str()]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("empty") && err.contains("no images"), "{err}");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn save_dir_never_overwrites_inputs_or_earlier_copies() {
+    let d = fresh_dir("detect-save");
+    let (x, y) = (d.join("x"), d.join("y"));
+    std::fs::create_dir_all(&x).unwrap();
+    std::fs::create_dir_all(&y).unwrap();
+    let pic = |s: u8| {
+        image::RgbImage::from_fn(48, 32, move |i, j| image::Rgb([i as u8 * s, j as u8, 40]))
+    };
+    pic(2).save(x.join("bus.png")).unwrap();
+    pic(4).save(y.join("bus.png")).unwrap();
+    pic(6).save(y.join("bus.bmp")).unwrap();
+    let originals: Vec<Vec<u8>> = [x.join("bus.png"), y.join("bus.png"), y.join("bus.bmp")]
+        .iter()
+        .map(|p| std::fs::read(p).unwrap())
+        .collect();
+    // The save dir is one of the inputs' own folders.
+    let out = detect_cli(
+        &d,
+        &[
+            x.join("bus.png").as_os_str(),
+            y.as_os_str(),
+            "--save-dir".as_ref(),
+            x.as_os_str(),
+        ],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let now: Vec<Vec<u8>> = [x.join("bus.png"), y.join("bus.png"), y.join("bus.bmp")]
+        .iter()
+        .map(|p| std::fs::read(p).unwrap())
+        .collect();
+    assert!(now == originals, "an input image was overwritten");
+    // Three copies, none lost: bus.png is an input, so they are bus_2, bus_3, bus_4.
+    for k in 2..=4 {
+        let p = x.join(format!("bus_{k}.png"));
+        let img = image::open(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        assert_eq!((img.width(), img.height()), (48, 32));
+    }
+    assert!(!x.join("bus_5.png").exists());
+    let _ = std::fs::remove_dir_all(&d);
+}

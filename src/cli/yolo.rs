@@ -11,7 +11,8 @@ pub struct DetectArgs {
     /// Converted weights (`tools/export_weights.py yolov5 IN.pt OUT.safetensors`).
     #[arg(long)]
     pub weights: PathBuf,
-    /// Images (JPEG, PNG, BMP).
+    /// Images (JPEG, PNG, BMP), or folders: every file of a folder with one of those
+    /// extensions, in name order (as detect.py takes a folder; not recursive).
     #[arg(required = true)]
     pub images: Vec<PathBuf>,
     /// Inference size: one value (square) or two (h w), rounded up to the model stride.
@@ -41,7 +42,9 @@ pub struct DetectArgs {
     /// One JSON line per image: {image, width, height, detections: [{class_id, class, conf, xyxy}]}.
     #[arg(long)]
     pub json: bool,
-    /// Write a copy of each image with labelled boxes into this folder.
+    /// Write a copy of each image with labelled boxes into this folder, under the image's
+    /// name (`.jpg` for JPEGs, `.png` otherwise). A name that would overwrite one of the
+    /// input images or a copy written earlier in the same run gets `_2`, `_3`, ... instead.
     #[arg(long)]
     pub save_dir: Option<PathBuf>,
 }
@@ -86,12 +89,17 @@ pub fn detect(args: DetectArgs) -> Result<()> {
             )));
         }
     }
-    if let Some(d) = &args.save_dir {
-        std::fs::create_dir_all(d).map_err(|e| Error::io(d, e))?;
-    }
+    let images = expand_sources(&args.images)?;
+    let mut names = match &args.save_dir {
+        Some(d) => {
+            std::fs::create_dir_all(d).map_err(|e| Error::io(d, e))?;
+            Some(SaveNames::new(d, &images)?)
+        }
+        None => None,
+    };
     let mut failed = 0usize;
-    for path in &args.images {
-        match detect_one(&mut det, path, &opt, &args) {
+    for path in &images {
+        match detect_one(&mut det, path, &opt, &args, names.as_mut()) {
             Ok(()) => {}
             Err(e) => {
                 failed += 1;
@@ -102,10 +110,98 @@ pub fn detect(args: DetectArgs) -> Result<()> {
     if failed > 0 {
         return Err(Error::invalid(format!(
             "{failed} of {} images could not be processed",
-            args.images.len()
+            images.len()
         )));
     }
     Ok(())
+}
+
+/// Extensions a folder's images are taken by (case-insensitive).
+const IMAGE_EXTS: [&str; 4] = ["jpg", "jpeg", "png", "bmp"];
+
+/// The images to run: files as given (a missing one fails on its own, later), folders
+/// replaced by their image files in name order.
+fn expand_sources(paths: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    for p in paths {
+        if !p.is_dir() {
+            out.push(p.clone());
+            continue;
+        }
+        let mut found = Vec::new();
+        for entry in std::fs::read_dir(p).map_err(|e| Error::io(p, e))? {
+            let path = entry.map_err(|e| Error::io(p, e))?.path();
+            let is_image = path
+                .extension()
+                .and_then(|e| e.to_str())
+                .is_some_and(|e| IMAGE_EXTS.iter().any(|x| e.eq_ignore_ascii_case(x)));
+            if is_image && path.is_file() {
+                found.push(path);
+            }
+        }
+        if found.is_empty() {
+            return Err(Error::invalid(format!(
+                "{}: no images in this folder (files ending .jpg, .jpeg, .png or .bmp)",
+                p.display()
+            )));
+        }
+        found.sort();
+        out.extend(found);
+    }
+    Ok(out)
+}
+
+/// Names of the annotated copies in `--save-dir`: never one of the run's input files (a
+/// save dir that is also the images' folder must not overwrite the originals) and never a
+/// copy this run already wrote (two inputs with the same name from different folders).
+struct SaveNames {
+    dir: PathBuf,
+    inputs: std::collections::HashSet<PathBuf>,
+    written: std::collections::HashSet<PathBuf>,
+}
+
+impl SaveNames {
+    fn new(dir: &Path, images: &[PathBuf]) -> Result<SaveNames> {
+        Ok(SaveNames {
+            dir: std::fs::canonicalize(dir).map_err(|e| Error::io(dir, e))?,
+            inputs: images
+                .iter()
+                .filter_map(|p| std::fs::canonicalize(p).ok())
+                .collect(),
+            written: Default::default(),
+        })
+    }
+
+    /// The path for the copy of `input` (reserved: later calls get other names).
+    fn next(&mut self, input: &Path) -> PathBuf {
+        let name = input
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "image".into());
+        let stem = Path::new(&name)
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or(name.clone());
+        let ext = match Path::new(&name).extension().and_then(|e| e.to_str()) {
+            Some(e) if e.eq_ignore_ascii_case("jpg") || e.eq_ignore_ascii_case("jpeg") => "jpg",
+            _ => "png",
+        };
+        let mut k = 1;
+        loop {
+            let file = if k == 1 {
+                format!("{stem}.{ext}")
+            } else {
+                format!("{stem}_{k}.{ext}")
+            };
+            let p = self.dir.join(file);
+            let is_input = std::fs::canonicalize(&p).is_ok_and(|c| self.inputs.contains(&c));
+            if !is_input && !self.written.contains(&p) {
+                self.written.insert(p.clone());
+                return p;
+            }
+            k += 1;
+        }
+    }
 }
 
 fn detect_one(
@@ -113,6 +209,7 @@ fn detect_one(
     path: &Path,
     opt: &DetectOptions,
     args: &DetectArgs,
+    names: Option<&mut SaveNames>,
 ) -> Result<()> {
     let img = RgbImage::open(path)?;
     let dets = det.detect(&img, opt)?;
@@ -142,7 +239,7 @@ fn detect_one(
             );
         }
     }
-    if let Some(dir) = &args.save_dir {
+    if let Some(names) = names {
         let mut out = img;
         for d in &dets {
             let label = format!("{} {:.2}", d.class, d.conf);
@@ -153,19 +250,7 @@ fn detect_one(
                 yolo::draw::class_color(d.class_id),
             );
         }
-        let name = path
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_else(|| "image".into());
-        let stem = Path::new(&name)
-            .file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or(name.clone());
-        let ext = match Path::new(&name).extension().and_then(|e| e.to_str()) {
-            Some(e) if e.eq_ignore_ascii_case("jpg") || e.eq_ignore_ascii_case("jpeg") => "jpg",
-            _ => "png",
-        };
-        out.save(dir.join(format!("{stem}.{ext}")))?;
+        out.save(names.next(path))?;
     }
     Ok(())
 }

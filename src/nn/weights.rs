@@ -402,6 +402,47 @@ impl Weights {
         })
     }
 
+    /// The file as safetensors bytes (header with the metadata, then the tensors in name
+    /// order, as stored): what [`Weights::open`] reads back. For writing weights made in
+    /// memory ([`Weights::from_tensors`], seeded models) to disk.
+    pub fn to_safetensors(&self) -> Vec<u8> {
+        let bytes = self.storage.bytes();
+        let mut header = serde_json::Map::new();
+        if !self.metadata.is_empty() {
+            let meta: serde_json::Map<String, serde_json::Value> = self
+                .metadata
+                .iter()
+                .map(|(k, v)| (k.clone(), serde_json::Value::String(v.clone())))
+                .collect();
+            header.insert("__metadata__".into(), serde_json::Value::Object(meta));
+        }
+        let mut off = 0usize;
+        for (name, e) in &self.entries {
+            let n = e.end - e.start;
+            header.insert(
+                name.clone(),
+                serde_json::json!({
+                    "dtype": e.dtype.name(),
+                    "shape": e.shape,
+                    "data_offsets": [off, off + n],
+                }),
+            );
+            off += n;
+        }
+        let mut h = serde_json::Value::Object(header).to_string().into_bytes();
+        // Pad the header with spaces to an 8-byte multiple, as the reference writer does.
+        while !h.len().is_multiple_of(8) {
+            h.push(b' ');
+        }
+        let mut out = Vec::with_capacity(8 + h.len() + off);
+        out.extend_from_slice(&(h.len() as u64).to_le_bytes());
+        out.extend_from_slice(&h);
+        for e in self.entries.values() {
+            out.extend_from_slice(&bytes[e.start..e.end]);
+        }
+        out
+    }
+
     /// The name used in errors (the path, or the label given).
     pub fn label(&self) -> &str {
         &self.label

@@ -394,6 +394,12 @@ fn detect_takes_folders_in_name_order_and_skips_other_files() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("empty") && err.contains("no images"), "{err}");
+    // A bad --imgsz is one error before any image, not one per image.
+    let out = detect_cli(&d, &[imgs.as_os_str(), "--imgsz".as_ref(), "0".as_ref()]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.matches("error").count(), 1, "{err}");
+    assert!(err.contains("image size 0"), "{err}");
     let _ = std::fs::remove_dir_all(&d);
 }
 

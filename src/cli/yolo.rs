@@ -81,6 +81,8 @@ pub fn detect(args: DetectArgs) -> Result<()> {
         },
     };
     let mut det = Detector::open(&args.weights)?;
+    // A bad --imgsz is one error, not one per image.
+    yolo::letterbox::check_img_size(opt.imgsz, det.model().max_stride())?;
     if let Some(cl) = &args.classes {
         let nc = det.names().len();
         if let Some(bad) = cl.iter().find(|&&c| c >= nc) {

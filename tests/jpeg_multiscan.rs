@@ -1,4 +1,5 @@
-//! Progressive and multi-scan sequential JPEGs: the pixels cv2.imread (libjpeg-turbo) gives,
+//! Progressive, multi-scan sequential and CMYK / YCCK JPEGs: the pixels cv2.imread
+//! (libjpeg-turbo) gives, and PIL's,
 //! from the fixtures and goldens of tools/goldens_jpeg.py (tests/golden/jpeg/), and no panic
 //! on damaged ones.
 
@@ -60,9 +61,42 @@ fn multiscan_jpegs_decode_to_cv2_pixels() {
             img.data, rgb,
             "{name}: RgbImage::decode takes the same path"
         );
+        // PIL's pixels: the same except for CMYK, which PIL converts its own way; the pose
+        // loader's path (`decode_image` exact) gives them.
+        let pil = yolo::jpeg::decode_as(&bytes, yolo::jpeg::Cmyk::Pil)
+            .unwrap()
+            .unwrap();
+        assert_eq!(
+            fnv1a64(&pil.2),
+            want["pil_fnv1a64"].as_str().unwrap(),
+            "{name}: pixels differ from PIL's convert(\"RGB\")"
+        );
+        let img = yolo::jpeg::decode_image(&bytes, true).unwrap().to_rgb8();
+        assert_eq!(
+            img.as_raw(),
+            &pil.2,
+            "{name}: decode_image (exact) is PIL's"
+        );
         exact += 1;
     }
     assert_eq!(exact, g.len() - 1);
+}
+
+/// CMYK and YCCK files (Adobe transform 0 / 2, no Adobe marker, 4:4:4 / 4:2:0, progressive):
+/// exact with cv2 and with PIL above; here, that the two conversions do differ on them (so
+/// the goldens test both) and on nothing else.
+#[test]
+fn cmyk_jpegs_convert_as_cv2_or_as_pil() {
+    let g = golden();
+    let cmyk: Vec<&String> = g
+        .keys()
+        .filter(|n| n.contains("cmyk") || n.contains("ycck"))
+        .collect();
+    assert_eq!(cmyk.len(), 5, "{cmyk:?}");
+    for (name, want) in &g {
+        let differ = want["fnv1a64"] != want["pil_fnv1a64"];
+        assert_eq!(differ, cmyk.contains(&name), "{name}");
+    }
 }
 
 /// jpegtran's re-codings keep the DCT coefficients: each decodes to exactly the pixels of
@@ -96,6 +130,8 @@ fn damaged_multiscan_jpegs_fail_clearly() {
         "deep_sa.jpg",
         "prog420_rst2b.jpg",
         "seq3_rst5b.jpg",
+        "cmyk_prog.jpg",
+        "ycck444.jpg",
     ] {
         let bytes = std::fs::read(dir().join(name)).unwrap();
         common::for_mutants(name, &bytes, 700, 400, common::decodes_or_names);

@@ -17,8 +17,14 @@ and without restarts), and one progressive file that leaves the luma AC one bit 
 block-smooths that one, which twinchange hands to its fallback decoder). Pillow's own
 progressive encoder (different tables) adds one not made by transcoding.
 
-cv2.json, per file: width, height, FNV-1a 64 of cv2's pixels as RGB bytes, `lossless_of` (the
-baseline file it was transcoded from, or null) and `exact` (false: libjpeg smooths it).
+Four-component files: Pillow's CMYK baseline (Adobe marker, transform 0) at 4:4:4 and 4:2:0,
+the 4:4:4 one with its Adobe transform byte set to 2 (the same samples read as YCCK, which
+libjpeg converts to CMYK), with the Adobe marker removed, and re-coded progressive by jpegtran.
+
+cv2.json, per file: width, height, FNV-1a 64 of cv2's pixels as RGB bytes, `pil_fnv1a64` (the
+same of PIL's `Image.open(f).convert("RGB")`: equal to cv2's except for CMYK, which the two
+convert differently), `lossless_of` (the baseline file it was transcoded from, or null) and
+`exact` (false: libjpeg smooths it).
 """
 import json
 import os
@@ -89,6 +95,23 @@ def make(outdir):
     src.save(path("pil_prog420.jpg"), quality=70, progressive=True, subsampling=2)
     made["pil_prog420.jpg"] = None
 
+    cmyk = src.convert("CMYK")
+    cmyk.save(path("cmyk444.jpg"), quality=85, subsampling=0)
+    cmyk.save(path("cmyk420.jpg"), quality=85, subsampling=2)
+    made["cmyk444.jpg"] = made["cmyk420.jpg"] = None
+    with open(path("cmyk444.jpg"), "rb") as f:
+        b = f.read()
+    at = b.find(b"\xff\xee")
+    assert at > 0 and b[at + 4:at + 9] == b"Adobe", "Pillow wrote no Adobe marker"
+    ycck = bytearray(b)
+    ycck[at + 15] = 2  # APP14: FF EE, length (2), "Adobe", version (2), flags0 (2), flags1 (2), transform
+    with open(path("ycck444.jpg"), "wb") as f:
+        f.write(ycck)
+    seglen = int.from_bytes(b[at + 2:at + 4], "big")
+    with open(path("cmyk_noadobe.jpg"), "wb") as f:
+        f.write(b[:at] + b[at + 2 + seglen:])
+    made["ycck444.jpg"] = made["cmyk_noadobe.jpg"] = None
+
     def tran(out, base, *args):
         with open(path(out), "wb") as f:
             subprocess.run([jt, "-copy", "none", *args, path(base)], stdout=f, check=True)
@@ -99,6 +122,7 @@ def make(outdir):
     tran("prog422.jpg", "base422.jpg", "-progressive")
     tran("prog444.jpg", "base444.jpg", "-progressive")
     tran("prog_gray.jpg", "base_gray.jpg", "-progressive")
+    tran("cmyk_prog.jpg", "cmyk420.jpg", "-progressive")
     scripts = os.path.join(d, "scans.tmp")
     for name, text in SCRIPTS.items():
         with open(scripts, "w") as f:
@@ -113,7 +137,9 @@ def make(outdir):
     for name in sorted(made):
         bgr = cv2.imread(path(name), cv2.IMREAD_COLOR)
         rgb = np.ascontiguousarray(bgr[:, :, ::-1])
+        pil = np.ascontiguousarray(np.asarray(Image.open(path(name)).convert("RGB")))
         gold[name] = {
+            "pil_fnv1a64": fnv1a64(pil.tobytes()),
             "width": int(rgb.shape[1]),
             "height": int(rgb.shape[0]),
             "fnv1a64": fnv1a64(rgb.tobytes()),

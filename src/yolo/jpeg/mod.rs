@@ -7,7 +7,10 @@
 //! progressive and multi-scan sequential files go through a coefficient buffer
 //! (`multiscan.rs`).
 //!
-//! Other JPEG flavours (arithmetic, lossless, hierarchical, 12-bit, CMYK, non-integral
+//! Four-component files (CMYK, and YCCK by the Adobe marker) decode to libjpeg's CMYK samples,
+//! made RGB as OpenCV or as Pillow does ([`Cmyk`]).
+//!
+//! Other JPEG flavours (arithmetic, lossless, hierarchical, 12-bit, non-integral
 //! sampling, and progressive files libjpeg would smooth) return `Ok(None)` and the caller
 //! decodes them with the `image` crate.
 
@@ -463,9 +466,38 @@ fn be16(d: &[u8], i: usize) -> Result<usize, String> {
     }
 }
 
-/// Decode `data` into (width, height, RGB). `Ok(None)`: a JPEG flavour this decoder leaves
-/// to the `image` crate. `Err`: a corrupt or truncated file.
+/// How a four-component (CMYK or YCCK) JPEG becomes RGB. libjpeg hands both readers the same
+/// CMYK samples (YCCK converted by its `ycck_cmyk_convert`), stored inverted as Adobe writes
+/// them; the readers then differ.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Cmyk {
+    /// OpenCV's `icvCvt_CMYK2BGR_8u_C4C3R` (what `cv2.imread` and so ultralytics see):
+    /// `R = k - ((255 - c) * k >> 8)` on the stored samples, whatever the markers say.
+    #[default]
+    Cv2,
+    /// Pillow's `Image.open(..).convert("RGB")`: the samples un-inverted (its "CMYK;I" raw
+    /// mode, Adobe marker or not), then `cmyk2rgb`: `R = 255 - K - MULDIV255(C, 255 - K)`
+    /// (what PoseFromShape's PIL loader sees).
+    Pil,
+}
+
+/// What the colour conversion needs to know besides the samples.
+#[derive(Clone, Copy, Debug)]
+struct Colour {
+    /// The Adobe APP14 marker's transform flag, if the file has one.
+    adobe_transform: Option<u8>,
+    cmyk: Cmyk,
+}
+
+/// Decode `data` into (width, height, RGB), four-component files as cv2 converts them
+/// ([`decode_as`]). `Ok(None)`: a JPEG flavour this decoder leaves to the `image` crate.
+/// `Err`: a corrupt or truncated file.
 pub fn decode(data: &[u8]) -> Result<Option<(usize, usize, Vec<u8>)>, String> {
+    decode_as(data, Cmyk::Cv2)
+}
+
+/// As [`decode`], CMYK / YCCK files converted to RGB as `cmyk` says.
+pub fn decode_as(data: &[u8], cmyk: Cmyk) -> Result<Option<(usize, usize, Vec<u8>)>, String> {
     if data.len() < 4 || data[0] != 0xFF || data[1] != 0xD8 {
         return Err("not a JPEG file".into());
     }
@@ -493,7 +525,10 @@ pub fn decode(data: &[u8]) -> Result<Option<(usize, usize, Vec<u8>)>, String> {
             // ("Premature end of JPEG file") and outputs what the scans coded, and so do we
             // (a cut that leaves coefficients approximate meets the smoothing check).
             return match multi {
-                Some(c) => c.finish(adobe_transform),
+                Some(c) => c.finish(Colour {
+                    adobe_transform,
+                    cmyk,
+                }),
                 None => Err("truncated JPEG: no image data".into()),
             };
         };
@@ -502,7 +537,10 @@ pub fn decode(data: &[u8]) -> Result<Option<(usize, usize, Vec<u8>)>, String> {
             0xD8 | 0x01 | 0xD0..=0xD7 => continue,
             0xD9 => {
                 return match multi {
-                    Some(c) => c.finish(adobe_transform),
+                    Some(c) => c.finish(Colour {
+                        adobe_transform,
+                        cmyk,
+                    }),
                     None => Err("JPEG without image data".into()),
                 };
             }
@@ -546,7 +584,7 @@ pub fn decode(data: &[u8]) -> Result<Option<(usize, usize, Vec<u8>)>, String> {
                         data.len()
                     ));
                 }
-                if nf != 1 && nf != 3 {
+                if nf != 1 && nf != 3 && nf != 4 {
                     return Ok(None);
                 }
                 if seg.len() < 6 + 3 * nf {
@@ -672,7 +710,10 @@ pub fn decode(data: &[u8]) -> Result<Option<(usize, usize, Vec<u8>)>, String> {
                     &dc_tabs,
                     &ac_tabs,
                     restart,
-                    adobe_transform,
+                    Colour {
+                        adobe_transform,
+                        cmyk,
+                    },
                 )
                 .map(Some);
             }
@@ -795,7 +836,7 @@ fn decode_scan(
     dc_tabs: &[Option<Huffman>; 4],
     ac_tabs: &[Option<Huffman>; 4],
     restart: usize,
-    adobe_transform: Option<u8>,
+    colour: Colour,
 ) -> Result<(usize, usize, Vec<u8>), String> {
     let geo = Geometry::new(width, height, comps);
     let single = geo.single;
@@ -839,7 +880,7 @@ fn decode_scan(
         }
     }
     bits.complete()?;
-    planes_to_rgb(planes, comps, &geo, adobe_transform)
+    planes_to_rgb(planes, comps, &geo, colour)
 }
 
 /// Upsample the decoded sample planes and convert them to RGB as libjpeg-turbo does.
@@ -847,8 +888,9 @@ fn planes_to_rgb(
     planes: Vec<Plane>,
     comps: &[Comp],
     geo: &Geometry,
-    adobe_transform: Option<u8>,
+    colour: Colour,
 ) -> Result<(usize, usize, Vec<u8>), String> {
+    let adobe_transform = colour.adobe_transform;
     let (width, height, hmax, vmax) = (geo.width, geo.height, geo.hmax, geo.vmax);
     let mut rgb = vec![0u8; width * height * 3];
     if geo.single {
@@ -875,6 +917,9 @@ fn planes_to_rgb(
         )?);
     }
     drop(planes);
+    if comps.len() == 4 {
+        return Ok((width, height, cmyk_to_rgb(&full, width * height, colour)));
+    }
     let is_rgb = adobe_transform == Some(0)
         || (adobe_transform.is_none()
             && comps[0].id == b'R'
@@ -888,20 +933,12 @@ fn planes_to_rgb(
         }
         return Ok((width, height, rgb));
     }
-    // jdcolor.c build_ycc_rgb_table (SCALEBITS 16).
-    const ONE_HALF: i32 = 1 << 15;
-    let fix = |x: f64| (x * 65536.0 + 0.5) as i32;
-    let mut cr_r = [0i32; 256];
-    let mut cb_b = [0i32; 256];
-    let mut cr_g = [0i32; 256];
-    let mut cb_g = [0i32; 256];
-    for i in 0..256 {
-        let x = i as i32 - 128;
-        cr_r[i] = (fix(1.40200) * x + ONE_HALF) >> 16;
-        cb_b[i] = (fix(1.77200) * x + ONE_HALF) >> 16;
-        cr_g[i] = -fix(0.71414) * x;
-        cb_g[i] = -fix(0.34414) * x + ONE_HALF;
-    }
+    let YccTables {
+        cr_r,
+        cb_b,
+        cr_g,
+        cb_g,
+    } = YccTables::new();
     let clamp = |v: i32| v.clamp(0, 255) as u8;
     let n = width * height;
     let px = rgb.chunks_exact_mut(3).zip(&full[0][..n]);
@@ -912,6 +949,74 @@ fn planes_to_rgb(
         o[2] = clamp(y + cb_b[cb]);
     }
     Ok((width, height, rgb))
+}
+
+/// jdcolor.c `build_ycc_rgb_table` (SCALEBITS 16): R = Y + cr_r[Cr], B = Y + cb_b[Cb],
+/// G = Y + ((cb_g[Cb] + cr_g[Cr]) >> 16) (`cb_g` carries the rounding half).
+struct YccTables {
+    cr_r: [i32; 256],
+    cb_b: [i32; 256],
+    cr_g: [i32; 256],
+    cb_g: [i32; 256],
+}
+
+impl YccTables {
+    fn new() -> YccTables {
+        const ONE_HALF: i32 = 1 << 15;
+        let fix = |x: f64| (x * 65536.0 + 0.5) as i32;
+        let mut t = YccTables {
+            cr_r: [0; 256],
+            cb_b: [0; 256],
+            cr_g: [0; 256],
+            cb_g: [0; 256],
+        };
+        for i in 0..256 {
+            let x = i as i32 - 128;
+            t.cr_r[i] = (fix(1.40200) * x + ONE_HALF) >> 16;
+            t.cb_b[i] = (fix(1.77200) * x + ONE_HALF) >> 16;
+            t.cr_g[i] = -fix(0.71414) * x;
+            t.cb_g[i] = -fix(0.34414) * x + ONE_HALF;
+        }
+        t
+    }
+}
+
+/// The four upsampled planes of a CMYK or YCCK file as RGB. The colour space is libjpeg's
+/// (`jdapimin.c` `default_decompress_parms`): YCCK where an Adobe marker's transform is not
+/// 0, CMYK otherwise; YCCK becomes CMYK by `ycck_cmyk_convert` (255 - the YCbCr -> RGB
+/// result, K passed through), and CMYK becomes RGB as `colour.cmyk` says.
+fn cmyk_to_rgb(full: &[Vec<u8>], n: usize, colour: Colour) -> Vec<u8> {
+    let ycck = colour.adobe_transform.is_some_and(|t| t != 0);
+    let t = ycck.then(YccTables::new);
+    let mut rgb = vec![0u8; n * 3];
+    for (i, o) in rgb.chunks_exact_mut(3).enumerate() {
+        let (a, b, c, k) = (full[0][i], full[1][i], full[2][i], full[3][i] as i32);
+        let cmy = match &t {
+            Some(t) => {
+                let (y, cb, cr) = (a as i32, b as usize, c as usize);
+                let inv = |v: i32| (255 - v.clamp(0, 255)) as u8;
+                [
+                    inv(y + t.cr_r[cr]),
+                    inv(y + ((t.cb_g[cb] + t.cr_g[cr]) >> 16)),
+                    inv(y + t.cb_b[cb]),
+                ]
+            }
+            None => [a, b, c],
+        };
+        for (d, &v) in o.iter_mut().zip(&cmy) {
+            let v = v as i32;
+            *d = match colour.cmyk {
+                Cmyk::Cv2 => (k - (((255 - v) * k) >> 8)) as u8,
+                Cmyk::Pil => {
+                    // Un-inverted ("CMYK;I") with or without an Adobe marker: nk = 255 - K.
+                    let (v, nk) = (255 - v, k);
+                    let t = v * nk + 128;
+                    (nk - (((t >> 8) + t) >> 8)).clamp(0, 255) as u8
+                }
+            };
+        }
+    }
+    rgb
 }
 
 /// (class and id, code counts per length, symbols) of the four tables of ITU-T T.81 Annex
@@ -1001,7 +1106,9 @@ pub fn is_multiscan(jpeg: &[u8]) -> bool {
 /// Decode any image file the `image` crate reads. JPEGs go through [`decode`]
 /// (libjpeg-turbo's pixels, as cv2 and PIL give them) when `exact` or when they are
 /// [`is_multiscan`] (which the crate's decoder gets wrong); baseline JPEGs otherwise through
-/// the crate's faster decoder, as do the flavours [`decode`] leaves to it. A JPEG without
+/// the crate's faster decoder, as do the flavours [`decode`] leaves to it. CMYK / YCCK files
+/// become RGB as PIL makes them when `exact` (its callers follow PIL), as cv2 does otherwise
+/// ([`Cmyk`]). A JPEG without
 /// Huffman tables gets the standard ones first (`with_default_huffman`). No EXIF
 /// orientation is applied (PIL's `Image.open` applies none either).
 pub fn decode_image(bytes: &[u8], exact: bool) -> Result<image::DynamicImage, String> {
@@ -1009,7 +1116,7 @@ pub fn decode_image(bytes: &[u8], exact: bool) -> Result<image::DynamicImage, St
     let bytes = fixed.as_deref().unwrap_or(bytes);
     if bytes.starts_with(&[0xFF, 0xD8])
         && (exact || is_multiscan(bytes))
-        && let Some((w, h, rgb)) = decode(bytes)?
+        && let Some((w, h, rgb)) = decode_as(bytes, if exact { Cmyk::Pil } else { Cmyk::Cv2 })?
     {
         return image::RgbImage::from_raw(w as u32, h as u32, rgb)
             .map(image::DynamicImage::ImageRgb8)

@@ -191,10 +191,7 @@ impl Coefs {
     }
 
     /// The image, after its last scan. `Ok(None)`: libjpeg would smooth its blocks.
-    pub fn finish(
-        self,
-        adobe_transform: Option<u8>,
-    ) -> Result<Option<(usize, usize, Vec<u8>)>, String> {
+    pub fn finish(self, colour: super::Colour) -> Result<Option<(usize, usize, Vec<u8>)>, String> {
         if self.progressive && self.smoothing() {
             return Ok(None);
         }
@@ -218,7 +215,7 @@ impl Coefs {
             }
         }
         drop(self.bufs);
-        planes_to_rgb(planes, &self.comps, &geo, adobe_transform).map(Some)
+        planes_to_rgb(planes, &self.comps, &geo, colour).map(Some)
     }
 
     /// jdcoefct.c `smoothing_ok`: every component latched with nonzero first quantisers,

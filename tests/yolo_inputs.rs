@@ -448,3 +448,69 @@ fn save_dir_never_overwrites_inputs_or_earlier_copies() {
     assert!(!x.join("bus_5.png").exists());
     let _ = std::fs::remove_dir_all(&d);
 }
+
+fn fnv1a64(b: &[u8]) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &x in b {
+        h = (h ^ x as u64).wrapping_mul(0x100_0000_01b3);
+    }
+    format!("{h:016x}")
+}
+
+/// WebP (lossy at two qualities, lossless, with alpha, 1x1 and 2x3) decodes to cv2.imread's
+/// pixels and, through the pose loader's path, to PIL's (the goldens of
+/// tools/goldens_webp.py); damaged files fail naming the file, and a folder of them is a
+/// detect source.
+#[test]
+fn webp_decodes_as_cv2_and_pil() {
+    let dir = Path::new(ROOT).join("tests/golden/webp");
+    let text = std::fs::read_to_string(dir.join("cv2.json")).unwrap();
+    let g: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&text).unwrap();
+    assert_eq!(g.len(), 6);
+    for (name, want) in &g {
+        let bytes = std::fs::read(dir.join(name)).unwrap();
+        let img = RgbImage::decode(name, &bytes).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(
+            (img.width as u64, img.height as u64),
+            (
+                want["width"].as_u64().unwrap(),
+                want["height"].as_u64().unwrap()
+            ),
+            "{name}"
+        );
+        assert_eq!(
+            fnv1a64(&img.data),
+            want["fnv1a64"].as_str().unwrap(),
+            "{name}: cv2"
+        );
+        let pil = yolo::jpeg::decode_image(&bytes, true).unwrap().to_rgb8();
+        assert_eq!(
+            fnv1a64(pil.as_raw()),
+            want["pil_fnv1a64"].as_str().unwrap(),
+            "{name}: PIL"
+        );
+    }
+    for name in ["lossy_q80.webp", "alpha.webp", "lossless.webp"] {
+        let bytes = std::fs::read(dir.join(name)).unwrap();
+        common::for_mutants(name, &bytes, 64, 300, common::decodes_or_names);
+        // Every cut is refused, as libwebp refuses it (image-webp alone would decode a lossy
+        // file missing its last bytes), also where the pose loader and video folders read.
+        for cut in 0..bytes.len() {
+            let e = RgbImage::decode("cut.webp", &bytes[..cut]).unwrap_err();
+            assert!(e.to_string().contains("cut.webp"), "{e}");
+            assert!(
+                yolo::jpeg::decode_image(&bytes[..cut], true).is_err(),
+                "{name} cut {cut}"
+            );
+        }
+    }
+    let d = fresh_dir("detect-webp");
+    let out = detect_cli(&d, &[dir.as_os_str(), "--json".as_ref()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(json_images(&out).len(), 6);
+    let _ = std::fs::remove_dir_all(&d);
+}

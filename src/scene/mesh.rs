@@ -74,7 +74,7 @@ impl Texture {
         })
     }
 
-    /// Load a PNG/JPEG/BMP file.
+    /// Load a PNG/JPEG/BMP/WebP file.
     pub fn load(path: &Path) -> Result<Texture> {
         let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
         let img = crate::yolo::jpeg::decode_image(&bytes, false)

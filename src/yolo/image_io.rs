@@ -18,6 +18,22 @@ pub struct RgbImage {
 pub const MAX_SIDE: usize = 65535;
 pub const MAX_PIXELS: usize = 400_000_000;
 
+/// Why a WebP file is truncated, if it is: shorter than its RIFF header says. libwebp (and so
+/// cv2.imread and PIL) refuses such a file, while `image-webp` decodes a lossy file missing
+/// its last bytes as if they were zeros. `None` for a whole file (or not a WebP).
+pub(crate) fn webp_truncation(bytes: &[u8]) -> Option<String> {
+    if bytes.len() < 12 || &bytes[..4] != b"RIFF" || &bytes[8..12] != b"WEBP" {
+        return None;
+    }
+    let n = u32::from_le_bytes([bytes[4], bytes[5], bytes[6], bytes[7]]) as u64 + 8;
+    (n > bytes.len() as u64).then(|| {
+        format!(
+            "truncated WebP: its RIFF header says {n} bytes, the file has {}",
+            bytes.len()
+        )
+    })
+}
+
 impl RgbImage {
     pub fn new(width: usize, height: usize, data: Vec<u8>) -> Result<RgbImage> {
         let n = width
@@ -34,7 +50,8 @@ impl RgbImage {
         })
     }
 
-    /// Load a JPEG, PNG (8/16-bit, gray, gray+alpha, RGB, RGBA, palette) or BMP file.
+    /// Load a JPEG, PNG (8/16-bit, gray, gray+alpha, RGB, RGBA, palette), BMP or WebP (lossy
+    /// or lossless, alpha dropped; `image-webp` gives libwebp's pixels, as cv2) file.
     pub fn open(path: impl AsRef<Path>) -> Result<RgbImage> {
         let path = path.as_ref();
         let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
@@ -50,17 +67,23 @@ impl RgbImage {
         let fmt = image::guess_format(bytes).map_err(|_| {
             Error::format(
                 label,
-                "not a recognised image file (expected JPEG, PNG or BMP)",
+                "not a recognised image file (expected JPEG, PNG, BMP or WebP)",
             )
         })?;
         if !matches!(
             fmt,
-            image::ImageFormat::Jpeg | image::ImageFormat::Png | image::ImageFormat::Bmp
+            image::ImageFormat::Jpeg
+                | image::ImageFormat::Png
+                | image::ImageFormat::Bmp
+                | image::ImageFormat::WebP
         ) {
             return Err(Error::format(
                 label,
-                format!("{fmt:?} images are not supported (JPEG, PNG, BMP)"),
+                format!("{fmt:?} images are not supported (JPEG, PNG, BMP, WebP)"),
             ));
+        }
+        if let Some(e) = webp_truncation(bytes) {
+            return Err(Error::format(label, e));
         }
         let mut reader = ImageReader::with_format(std::io::Cursor::new(bytes), fmt);
         let mut limits = image::Limits::default();

@@ -1122,6 +1122,9 @@ pub fn decode_image(bytes: &[u8], exact: bool) -> Result<image::DynamicImage, St
             .map(image::DynamicImage::ImageRgb8)
             .ok_or_else(|| "JPEG size mismatch".to_string());
     }
+    if let Some(e) = super::image_io::webp_truncation(bytes) {
+        return Err(e);
+    }
     image::load_from_memory(bytes).map_err(|e| e.to_string())
 }
 

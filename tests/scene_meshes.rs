@@ -431,3 +431,54 @@ fn mtl_short_colour_lines_and_mutants_never_panic() {
         }
     });
 }
+
+/// Textures and MTL files named the way other machines' exporters write them: Windows
+/// separators, names with spaces, MTL options before the name, another case than on disk,
+/// and an absolute path from the exporting machine whose file now lies beside the OBJ.
+#[test]
+fn exported_asset_paths_resolve() {
+    let dir = tmp("exported_paths");
+    std::fs::create_dir_all(dir.join("Textures")).unwrap();
+    std::fs::create_dir_all(dir.join("mats")).unwrap();
+    let png = |p: std::path::PathBuf| {
+        image::RgbImage::from_pixel(4, 4, image::Rgb([200, 20, 30]))
+            .save(p)
+            .unwrap()
+    };
+    png(dir.join("Textures").join("Duck Skin.PNG"));
+    png(dir.join("beside.png"));
+    let tri = "v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nusemtl t\nf 1/1 2/2 3/3\n";
+    for (case, map) in [
+        (
+            "options_spaces_backslash_case",
+            "-bm 1 -o 0 0 textures\\duck skin.png",
+        ),
+        (
+            "options_s_two_values",
+            "-s 1 1 -clamp on Textures/Duck Skin.PNG",
+        ),
+        (
+            "windows_absolute",
+            "C:\\Users\\artist\\Desktop\\assets\\BESIDE.png",
+        ),
+        ("unix_absolute_elsewhere", "/home/artist/assets/beside.png"),
+    ] {
+        write(
+            &dir,
+            "mats/m.mtl",
+            format!("newmtl t\nKd 1 1 1\nmap_Kd {map}\n").as_bytes(),
+        );
+        let obj = format!("mtllib mats\\M.mtl\n{tri}");
+        let m = load(&write(&dir, &format!("{case}.obj"), obj.as_bytes())).unwrap();
+        assert!(m.is_textured(), "{case}: map_Kd {map}");
+    }
+    // A name that matches nothing still falls back to the diffuse colour.
+    write(
+        &dir,
+        "mats/m.mtl",
+        b"newmtl t\nKd 0.5 0.5 0.5\nmap_Kd -bm 1 nowhere\\none.png\n",
+    );
+    let obj = format!("mtllib mats/m.mtl\n{tri}");
+    let m = load(&write(&dir, "missing.obj", obj.as_bytes())).unwrap();
+    assert!(!m.is_textured());
+}

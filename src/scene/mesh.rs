@@ -13,7 +13,7 @@
 
 use crate::{Error, Result};
 use glam::{Affine3A, Vec2, Vec3};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 /// Reflectance used when a file gives no material: Blender's default material
@@ -477,6 +477,79 @@ fn tobj_error(path: &Path, e: tobj::LoadError) -> Error {
 
 /// An MTL file through tobj, refusing first the colour lines (`Ka`, `Kd`, `Ks`, `Ke`) with
 /// fewer than three values, which tobj 4.0 panics on instead of reporting.
+/// The file an MTL `map_Kd` (or OBJ `mtllib`) line names, found the way files exported on
+/// other machines need: MTL options (`-bm 1`, `-o u v w`, ...) skipped, a name with spaces
+/// kept whole, `\` taken as a separator (Windows exporters), and where the path does not exist
+/// as written, its components matched without regard to case, then the bare file name beside
+/// the OBJ (an absolute path from the exporting machine, or a moved texture folder). Returns
+/// the path as written (joined to `dir`) when nothing matches, for the error message.
+pub fn resolve_asset(dir: &Path, spec: &str) -> PathBuf {
+    // Options of the MTL spec and how many values each takes (-o, -s, -t: up to three).
+    let mut words = spec.split_whitespace().peekable();
+    while let Some(&w) = words.peek() {
+        let n = match w {
+            "-blendu" | "-blendv" | "-bm" | "-boost" | "-cc" | "-clamp" | "-imfchan"
+            | "-texres" | "-type" => 1,
+            "-mm" => 2,
+            "-o" | "-s" | "-t" => 3,
+            _ => break,
+        };
+        words.next();
+        for _ in 0..n {
+            let numeric = words.peek().is_some_and(|v| v.parse::<f64>().is_ok());
+            if n == 3 && !numeric {
+                break;
+            }
+            words.next();
+        }
+    }
+    let name = words.collect::<Vec<_>>().join(" ").replace('\\', "/");
+    let written = dir.join(&name);
+    if written.is_file() {
+        return written;
+    }
+    // Component by component, each matched exactly or else without regard to case.
+    let find_in = |d: &Path, part: &str| -> Option<PathBuf> {
+        let exact = d.join(part);
+        if exact.exists() {
+            return Some(exact);
+        }
+        std::fs::read_dir(d).ok()?.flatten().find_map(|e| {
+            let f = e.file_name();
+            f.to_str()
+                .is_some_and(|f| f.eq_ignore_ascii_case(part))
+                .then(|| e.path())
+        })
+    };
+    let parts: Vec<&str> = name
+        .split('/')
+        .filter(|p| !p.is_empty() && *p != ".")
+        .collect();
+    let mut at = Some(if name.starts_with('/') {
+        PathBuf::from("/")
+    } else {
+        dir.to_path_buf()
+    });
+    for part in &parts {
+        at = at.and_then(|d| {
+            if *part == ".." {
+                Some(d.join(".."))
+            } else {
+                find_in(&d, part)
+            }
+        });
+    }
+    if let Some(p) = at.filter(|p| p.is_file()) {
+        return p;
+    }
+    // The bare file name beside the OBJ.
+    parts
+        .last()
+        .and_then(|f| find_in(dir, f))
+        .filter(|p| p.is_file())
+        .unwrap_or(written)
+}
+
 fn load_mtl_checked(path: &Path) -> tobj::MTLLoadResult {
     let bytes = std::fs::read(path).map_err(|_| tobj::LoadError::OpenFileFailed)?;
     let text = std::str::from_utf8(&bytes).map_err(|_| tobj::LoadError::ReadError)?;
@@ -504,7 +577,8 @@ pub fn load_obj(path: &Path) -> Result<Mesh> {
     let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
     let mut reader = std::io::BufReader::new(file);
     let (models, materials) = tobj::load_obj_buf(&mut reader, &opts, |mtl| {
-        load_mtl_checked(&path.parent().unwrap_or(Path::new(".")).join(mtl))
+        let dir = path.parent().unwrap_or(Path::new("."));
+        load_mtl_checked(&resolve_asset(dir, &mtl.to_string_lossy()))
     })
     .map_err(|e| tobj_error(path, e))?;
     let dir = path.parent().unwrap_or(Path::new("."));
@@ -529,9 +603,7 @@ pub fn load_obj(path: &Path) -> Result<Mesh> {
     for m in &materials {
         let texture = match m.diffuse_texture.as_deref().map(str::trim) {
             Some(name) if !name.is_empty() => {
-                // MTL options such as "-bm 1 file.png": the file name is the last word.
-                let file = name.split_whitespace().last().unwrap_or(name);
-                let tpath = dir.join(file);
+                let tpath = resolve_asset(dir, name);
                 match Texture::load(&tpath) {
                     Ok(t) => Some(Arc::new(t)),
                     Err(e) => {

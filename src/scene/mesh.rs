@@ -475,8 +475,6 @@ fn tobj_error(path: &Path, e: tobj::LoadError) -> Error {
     }
 }
 
-/// An MTL file through tobj, refusing first the colour lines (`Ka`, `Kd`, `Ks`, `Ke`) with
-/// fewer than three values, which tobj 4.0 panics on instead of reporting.
 /// The file an MTL `map_Kd` (or OBJ `mtllib`) line names, found the way files exported on
 /// other machines need: MTL options (`-bm 1`, `-o u v w`, ...) skipped, a name with spaces
 /// kept whole, `\` taken as a separator (Windows exporters), and where the path does not exist
@@ -550,6 +548,8 @@ pub fn resolve_asset(dir: &Path, spec: &str) -> PathBuf {
         .unwrap_or(written)
 }
 
+/// An MTL file through tobj, refusing first the colour lines (`Ka`, `Kd`, `Ks`, `Ke`) with
+/// fewer than three values, which tobj 4.0 panics on instead of reporting.
 fn load_mtl_checked(path: &Path) -> tobj::MTLLoadResult {
     let bytes = std::fs::read(path).map_err(|_| tobj::LoadError::OpenFileFailed)?;
     let text = std::str::from_utf8(&bytes).map_err(|_| tobj::LoadError::ReadError)?;
@@ -576,12 +576,11 @@ pub fn load_obj(path: &Path) -> Result<Mesh> {
     };
     let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
     let mut reader = std::io::BufReader::new(file);
+    let dir = path.parent().unwrap_or(Path::new("."));
     let (models, materials) = tobj::load_obj_buf(&mut reader, &opts, |mtl| {
-        let dir = path.parent().unwrap_or(Path::new("."));
         load_mtl_checked(&resolve_asset(dir, &mtl.to_string_lossy()))
     })
     .map_err(|e| tobj_error(path, e))?;
-    let dir = path.parent().unwrap_or(Path::new("."));
     let materials = match materials {
         Ok(m) => m,
         Err(e) => {

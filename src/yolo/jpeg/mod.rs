@@ -469,11 +469,10 @@ fn be16(d: &[u8], i: usize) -> Result<usize, String> {
 /// How a four-component (CMYK or YCCK) JPEG becomes RGB. libjpeg hands both readers the same
 /// CMYK samples (YCCK converted by its `ycck_cmyk_convert`), stored inverted as Adobe writes
 /// them; the readers then differ.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Cmyk {
     /// OpenCV's `icvCvt_CMYK2BGR_8u_C4C3R` (what `cv2.imread` and so ultralytics see):
     /// `R = k - ((255 - c) * k >> 8)` on the stored samples, whatever the markers say.
-    #[default]
     Cv2,
     /// Pillow's `Image.open(..).convert("RGB")`: the samples un-inverted (its "CMYK;I" raw
     /// mode, Adobe marker or not), then `cmyk2rgb`: `R = 255 - K - MULDIV255(C, 255 - K)`
@@ -933,20 +932,11 @@ fn planes_to_rgb(
         }
         return Ok((width, height, rgb));
     }
-    let YccTables {
-        cr_r,
-        cb_b,
-        cr_g,
-        cb_g,
-    } = YccTables::new();
-    let clamp = |v: i32| v.clamp(0, 255) as u8;
+    let t = YccTables::new();
     let n = width * height;
     let px = rgb.chunks_exact_mut(3).zip(&full[0][..n]);
     for ((o, &y), (&cb, &cr)) in px.zip(full[1][..n].iter().zip(&full[2][..n])) {
-        let (y, cb, cr) = (y as i32, cb as usize, cr as usize);
-        o[0] = clamp(y + cr_r[cr]);
-        o[1] = clamp(y + ((cb_g[cb] + cr_g[cr]) >> 16));
-        o[2] = clamp(y + cb_b[cb]);
+        o.copy_from_slice(&t.rgb(y, cb, cr));
     }
     Ok((width, height, rgb))
 }
@@ -979,6 +969,18 @@ impl YccTables {
         }
         t
     }
+
+    /// One pixel, clamped as libjpeg's range limit does.
+    #[inline(always)]
+    fn rgb(&self, y: u8, cb: u8, cr: u8) -> [u8; 3] {
+        let (y, cb, cr) = (y as i32, cb as usize, cr as usize);
+        let clamp = |v: i32| v.clamp(0, 255) as u8;
+        [
+            clamp(y + self.cr_r[cr]),
+            clamp(y + ((self.cb_g[cb] + self.cr_g[cr]) >> 16)),
+            clamp(y + self.cb_b[cb]),
+        ]
+    }
 }
 
 /// The four upsampled planes of a CMYK or YCCK file as RGB. The colour space is libjpeg's
@@ -992,15 +994,7 @@ fn cmyk_to_rgb(full: &[Vec<u8>], n: usize, colour: Colour) -> Vec<u8> {
     for (i, o) in rgb.chunks_exact_mut(3).enumerate() {
         let (a, b, c, k) = (full[0][i], full[1][i], full[2][i], full[3][i] as i32);
         let cmy = match &t {
-            Some(t) => {
-                let (y, cb, cr) = (a as i32, b as usize, c as usize);
-                let inv = |v: i32| (255 - v.clamp(0, 255)) as u8;
-                [
-                    inv(y + t.cr_r[cr]),
-                    inv(y + ((t.cb_g[cb] + t.cr_g[cr]) >> 16)),
-                    inv(y + t.cb_b[cb]),
-                ]
-            }
+            Some(t) => t.rgb(a, b, c).map(|v| 255 - v),
             None => [a, b, c],
         };
         for (d, &v) in o.iter_mut().zip(&cmy) {
@@ -1108,9 +1102,9 @@ pub fn is_multiscan(jpeg: &[u8]) -> bool {
 /// [`is_multiscan`] (which the crate's decoder gets wrong); baseline JPEGs otherwise through
 /// the crate's faster decoder, as do the flavours [`decode`] leaves to it. CMYK / YCCK files
 /// become RGB as PIL makes them when `exact` (its callers follow PIL), as cv2 does otherwise
-/// ([`Cmyk`]). A JPEG without
-/// Huffman tables gets the standard ones first (`with_default_huffman`). No EXIF
-/// orientation is applied (PIL's `Image.open` applies none either).
+/// ([`Cmyk`]). A JPEG without Huffman tables gets the standard ones first
+/// (`with_default_huffman`); a WebP shorter than its RIFF header is refused, as libwebp
+/// refuses it. No EXIF orientation is applied (PIL's `Image.open` applies none either).
 pub fn decode_image(bytes: &[u8], exact: bool) -> Result<image::DynamicImage, String> {
     let fixed = with_default_huffman(bytes);
     let bytes = fixed.as_deref().unwrap_or(bytes);

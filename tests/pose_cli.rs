@@ -147,3 +147,80 @@ fn pose_json_line() {
     assert!((p.inplane - v["inplane"].as_f64().unwrap()).abs() < 1e-9);
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// A PointCloud checkpoint takes a PLY point cloud (vertices, no faces), as PoseFromShape
+/// reads `compressed.ply`: the CLI gives the pose the library gives from those vertices.
+#[test]
+fn pose_point_cloud_from_ply() {
+    use twinchange::pose::pointcloud::prepare_points;
+    let d = std::env::temp_dir().join(format!("twinchange-pose-ply-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    let wpath = d.join("pc.safetensors");
+    let specs = posefromshape_specs_width(ShapeEncoderKind::PointCloud, 64, 32, 1, 8);
+    write_seeded(&wpath, &specs, Default::default()).unwrap();
+    let frame = image::RgbImage::from_fn(96, 80, |x, y| {
+        image::Rgb([(x * 3) as u8, (y * 2) as u8, ((x + y) % 256) as u8])
+    });
+    frame.save(d.join("frame.png")).unwrap();
+    let cloud = std::path::PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/golden/ply/cloud.ply"
+    ));
+    let out = Command::new(env!("CARGO_BIN_EXE_twinchange"))
+        .args(["--threads", "1", "pose", "--weights"])
+        .arg(&wpath)
+        .arg("--mesh")
+        .arg(&cloud)
+        .args(["--points", "200", "--image"])
+        .arg(d.join("frame.png"))
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(String::from_utf8(out.stdout).unwrap().trim()).unwrap();
+    let net = PoseFromShape::open(&wpath).unwrap();
+    let mut ws = PoseWorkspace::new();
+    let pts: Vec<[f32; 3]> =
+        twinchange::scene::mesh::Mesh::load_points(&cloud, &Default::default())
+            .unwrap()
+            .iter()
+            .map(|p| p.to_array())
+            .collect();
+    assert_eq!(pts.len(), 300);
+    let sf = net
+        .shape_features_from_points(&prepare_points(&pts, 200, 0).unwrap(), &mut ws)
+        .unwrap();
+    let p = net.estimate(&frame, None, &sf, &mut ws, 3).unwrap();
+    assert!((p.azimuth - v["azimuth"].as_f64().unwrap()).abs() < 1e-9);
+    assert!((p.elevation - v["elevation"].as_f64().unwrap()).abs() < 1e-9);
+    assert!((p.inplane - v["inplane"].as_f64().unwrap()).abs() < 1e-9);
+    // The same cloud as a MultiView checkpoint's mesh: refused, saying it is a point cloud.
+    let mv = d.join("mv.safetensors");
+    write_seeded(
+        &mv,
+        &posefromshape_specs_width(ShapeEncoderKind::MultiView, 64, 32, 12, 8),
+        Default::default(),
+    )
+    .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_twinchange"))
+        .args(["--threads", "1", "pose", "--weights"])
+        .arg(&mv)
+        .arg("--mesh")
+        .arg(&cloud)
+        .arg("--image")
+        .arg(d.join("frame.png"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("cloud.ply") && err.contains("point cloud"),
+        "{err}"
+    );
+}

@@ -23,9 +23,9 @@ pub struct PoseArgs {
     /// `crop/`); the 12 reference views are picked from it. MultiView checkpoints.
     #[arg(long)]
     views: Option<PathBuf>,
-    /// The object's CAD model (OBJ or STL). MultiView checkpoints without --views: its 12
+    /// The object's CAD model (OBJ, STL or PLY). MultiView checkpoints without --views: its 12
     /// reference views are rendered with the built-in renderer (reference grid settings,
-    /// model centred and scaled to size 1); PointCloud checkpoints: its vertices are the points.
+    /// model centred and scaled to size 1); PointCloud checkpoints: its vertices are the points (a PLY point cloud without faces too).
     #[arg(long)]
     mesh: Option<PathBuf>,
     /// Up axis of the mesh file (z: as is; y: converted as Blender imports it).
@@ -82,16 +82,14 @@ fn load_mesh_vertices(
     path: &std::path::Path,
     up: twinchange::scene::mesh::Up,
 ) -> Result<Vec<[f32; 3]>> {
-    let mesh = load_mesh(path, up)?;
-    let v: Vec<[f32; 3]> = mesh
-        .parts
-        .iter()
-        .flat_map(|p| p.positions.iter().map(|q| [q.x, q.y, q.z]))
-        .collect();
-    if v.is_empty() {
+    let pts = twinchange::scene::mesh::Mesh::load_points(
+        path,
+        &twinchange::scene::mesh::LoadOptions { up },
+    )?;
+    if pts.is_empty() {
         return Err(Error::format(path.display(), "the mesh has no vertices"));
     }
-    Ok(v)
+    Ok(pts.iter().map(|q| q.to_array()).collect())
 }
 
 pub fn pose(args: PoseArgs) -> Result<()> {
@@ -116,7 +114,7 @@ pub fn pose(args: PoseArgs) -> Result<()> {
                 (None, None) => {
                     return Err(Error::invalid(
                         "this MultiView checkpoint needs --views DIR (the rendered views of the object) or --mesh \
-                         OBJ/STL (rendered here)",
+                         OBJ/STL/PLY (rendered here)",
                     ));
                 }
             };
@@ -129,7 +127,7 @@ pub fn pose(args: PoseArgs) -> Result<()> {
         ShapeEncoderKind::PointCloud => {
             let mesh = args.mesh.as_ref().ok_or_else(|| {
                 Error::invalid(
-                    "this PointCloud checkpoint needs --mesh OBJ/STL (the object's CAD model)",
+                    "this PointCloud checkpoint needs --mesh OBJ/STL/PLY (the object's CAD model or point cloud)",
                 )
             })?;
             let pts = prepare_points(&load_mesh_vertices(mesh, args.up)?, args.points, 0)?;

@@ -13,7 +13,7 @@ use twinchange::{Error, Result};
 
 #[derive(clap::Args)]
 pub struct ViewsArgs {
-    /// Mesh file (OBJ with MTL/textures, or STL).
+    /// Mesh file (OBJ with MTL/textures, STL, or PLY).
     #[arg(long, visible_alias = "mesh")]
     obj: PathBuf,
     /// Output folder (created); files are rendering_EEE_AAA.png (RGBA).

@@ -1,5 +1,6 @@
 //! Triangle meshes: OBJ (via `tobj`, with MTL diffuse colours and diffuse texture maps),
-//! binary/ASCII STL ([`super::stl`]), bounds, normalisation and axis conversion.
+//! binary/ASCII STL ([`super::stl`]), PLY ([`super::ply`]), bounds, normalisation and axis
+//! conversion.
 //!
 //! Coordinates are taken as the file stores them, with +Z up (as the PoseFromShape render
 //! scripts import ObjectNet3D/Pascal3D models with `axis_forward='-Y', axis_up='Z'`).
@@ -352,6 +353,39 @@ pub fn vertex_normals(positions: &[Vec3], triangles: &[[u32; 3]]) -> Vec<Vec3> {
         .collect()
 }
 
+/// The file formats [`Mesh::load`] reads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum MeshFormat {
+    Obj,
+    Stl,
+    Ply,
+}
+
+impl MeshFormat {
+    /// By extension, else by content.
+    fn of(path: &Path) -> Result<MeshFormat> {
+        let ext = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(|e| e.to_ascii_lowercase());
+        Ok(match ext.as_deref() {
+            Some("stl") => MeshFormat::Stl,
+            Some("obj") => MeshFormat::Obj,
+            Some("ply") => MeshFormat::Ply,
+            _ => {
+                let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+                if super::ply::looks_like_ply(&bytes) {
+                    MeshFormat::Ply
+                } else if super::stl::looks_like_stl(&bytes) {
+                    MeshFormat::Stl
+                } else {
+                    MeshFormat::Obj
+                }
+            }
+        })
+    }
+}
+
 /// Options for [`Mesh::load`].
 #[derive(Clone, Copy, Debug, Default)]
 pub struct LoadOptions {
@@ -359,30 +393,40 @@ pub struct LoadOptions {
 }
 
 impl Mesh {
-    /// Load an OBJ or STL file (chosen by extension; files without a known extension are
-    /// sniffed: STL when they start with `solid` or have the exact binary STL size).
+    /// Load an OBJ, STL or PLY file (chosen by extension; files without a known extension
+    /// are sniffed: PLY when the first line is `ply`, STL when they start with `solid` or
+    /// have the exact binary STL size, else OBJ).
     pub fn load(path: impl AsRef<Path>, opts: &LoadOptions) -> Result<Mesh> {
         let path = path.as_ref();
-        let ext = path
-            .extension()
-            .and_then(|e| e.to_str())
-            .map(|e| e.to_ascii_lowercase());
-        let mut mesh = match ext.as_deref() {
-            Some("stl") => super::stl::load_stl(path)?,
-            Some("obj") => load_obj(path)?,
-            _ => {
-                let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-                if super::stl::looks_like_stl(&bytes) {
-                    super::stl::parse_stl(&bytes, &path.display().to_string())?
-                } else {
-                    load_obj(path)?
-                }
-            }
+        let mut mesh = match MeshFormat::of(path)? {
+            MeshFormat::Stl => super::stl::load_stl(path)?,
+            MeshFormat::Ply => super::ply::load_ply(path)?,
+            MeshFormat::Obj => load_obj(path)?,
         };
         if opts.up == Up::Y {
             mesh.convert_y_up();
         }
         Ok(mesh)
+    }
+
+    /// The vertices of a mesh file as points (a PointCloud pose checkpoint's input): every
+    /// vertex of a PLY file, faces or not (as PoseFromShape's `read_pointcloud` takes
+    /// them), else the positions of [`Mesh::load`]'s parts; `opts.up` applied.
+    pub fn load_points(path: impl AsRef<Path>, opts: &LoadOptions) -> Result<Vec<Vec3>> {
+        let path = path.as_ref();
+        let mut pts = match MeshFormat::of(path)? {
+            MeshFormat::Ply => super::ply::load_ply_points(path)?,
+            _ => {
+                let mesh = Mesh::load(path, &LoadOptions::default())?;
+                mesh.parts.into_iter().flat_map(|p| p.positions).collect()
+            }
+        };
+        if opts.up == Up::Y {
+            for p in &mut pts {
+                *p = Vec3::new(p.x, -p.z, p.y);
+            }
+        }
+        Ok(pts)
     }
 
     /// Number of triangles over all parts.

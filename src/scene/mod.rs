@@ -1,7 +1,7 @@
-//! Meshes (OBJ/MTL/texture, STL), a software rasteriser, the PoseFromShape view grid, and
+//! Meshes (OBJ/MTL/texture, STL, PLY), a software rasteriser, the PoseFromShape view grid, and
 //! scene/animation files.
 //!
-//! - [`mesh`]: [`Mesh`] loading (OBJ via tobj, STL), bounds, normalisation, axes.
+//! - [`mesh`]: [`Mesh`] loading (OBJ via tobj, STL, PLY), bounds, normalisation, axes.
 //! - [`camera`]: pinhole [`Camera`] (OpenCV conventions), look-at.
 //! - [`raster`]: [`Renderer`]: z-buffer, Lambert + point lights, textures, SSAA, masks, depth.
 //! - [`grid`]: the reference 216-view grid and the 12 pose-network views, crop + pad-resize.
@@ -15,6 +15,7 @@ pub mod animation;
 pub mod camera;
 pub mod grid;
 pub mod mesh;
+pub mod ply;
 pub mod procedural;
 pub mod raster;
 pub mod scene_file;

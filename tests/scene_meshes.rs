@@ -482,3 +482,41 @@ fn exported_asset_paths_resolve() {
     let m = load(&write(&dir, "missing.obj", obj.as_bytes())).unwrap();
     assert!(!m.is_textured());
 }
+
+/// An OBJ's points (a PointCloud pose checkpoint's input) are its `v` lines in order, as
+/// pymesh reads them, not the per-corner copies tobj makes for a textured mesh's seams; an
+/// OBJ of vertices only is a point cloud.
+#[test]
+fn obj_points_are_its_v_lines() {
+    let dir = tmp("objpoints");
+    let p = dir.join("cloud.obj");
+    std::fs::write(
+        &p,
+        "# points\nv 1 2 3\nv 4.5 -5 6 1.0\r\nvn 0 0 1\nv 7 8 9 0.5 0.5 0.5\n",
+    )
+    .unwrap();
+    let pts = Mesh::load_points(&p, &LoadOptions::default()).unwrap();
+    assert_eq!(
+        pts.iter().map(|v| v.to_array()).collect::<Vec<_>>(),
+        vec![[1.0, 2.0, 3.0], [4.5, -5.0, 6.0], [7.0, 8.0, 9.0]]
+    );
+    assert!(load(&p).is_err());
+    std::fs::write(&p, "v 1 2\n").unwrap();
+    let e = Mesh::load_points(&p, &LoadOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("cloud.obj") && e.contains("line 1"), "{e}");
+    let Some(data) = data_dir() else { return };
+    let duck = data.join("meshes/duck/duck.obj");
+    let text = std::fs::read_to_string(&duck).unwrap();
+    let v_lines = text.lines().filter(|l| l.starts_with("v ")).count();
+    let pts = Mesh::load_points(&duck, &LoadOptions::default()).unwrap();
+    assert_eq!(pts.len(), v_lines);
+    let mesh = load(&duck).unwrap();
+    // The textured duck's faces split vertices along its UV seams.
+    assert!(
+        mesh.vertex_count() > v_lines,
+        "{} vs {v_lines}",
+        mesh.vertex_count()
+    );
+}

@@ -409,14 +409,17 @@ impl Mesh {
         Ok(mesh)
     }
 
-    /// The vertices of a mesh file as points (a PointCloud pose checkpoint's input): every
-    /// vertex of a PLY file, faces or not (as PoseFromShape's `read_pointcloud` takes
-    /// them), else the positions of [`Mesh::load`]'s parts; `opts.up` applied.
+    /// The vertices of a mesh file as points (a PointCloud pose checkpoint's input), as
+    /// PoseFromShape's `read_pointcloud` takes them (`pymesh.load_mesh(path).vertices`):
+    /// every vertex a PLY or OBJ file lists, in file order, faces or not (an OBJ's `v`
+    /// lines, not the per-corner copies a textured OBJ's faces make); an STL's triangle
+    /// corners. `opts.up` applied.
     pub fn load_points(path: impl AsRef<Path>, opts: &LoadOptions) -> Result<Vec<Vec3>> {
         let path = path.as_ref();
         let mut pts = match MeshFormat::of(path)? {
             MeshFormat::Ply => super::ply::load_ply_points(path)?,
-            _ => {
+            MeshFormat::Obj => obj_vertices(path)?,
+            MeshFormat::Stl => {
                 let mesh = Mesh::load(path, &LoadOptions::default())?;
                 mesh.parts.into_iter().flat_map(|p| p.positions).collect()
             }
@@ -604,6 +607,39 @@ fn load_mtl_checked(path: &Path) -> tobj::MTLLoadResult {
         }
     }
     tobj::load_mtl_buf(&mut std::io::BufReader::new(text.as_bytes()))
+}
+
+/// The `v x y z` lines of an OBJ file, in order (a trailing `w` or colour ignored).
+fn obj_vertices(path: &Path) -> Result<Vec<Vec3>> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let text = String::from_utf8_lossy(&bytes);
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let mut w = line.split_whitespace();
+        if w.next() != Some("v") {
+            continue;
+        }
+        let mut xyz = [0f32; 3];
+        for c in &mut xyz {
+            let t = w.next().ok_or_else(|| {
+                Error::format(
+                    path.display(),
+                    format!("line {}: a vertex needs x y z", i + 1),
+                )
+            })?;
+            *c = t.parse().map_err(|_| {
+                Error::format(
+                    path.display(),
+                    format!("line {}: bad coordinate {t:?}", i + 1),
+                )
+            })?;
+        }
+        out.push(Vec3::from_array(xyz));
+    }
+    if out.is_empty() {
+        return Err(Error::format(path.display(), "no vertices ('v' lines)"));
+    }
+    Ok(out)
 }
 
 /// Load a Wavefront OBJ with its MTL materials and diffuse textures.

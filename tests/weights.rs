@@ -117,6 +117,21 @@ fn rejects_files_that_are_not_safetensors() {
     assert!(e.contains("too short"), "{e}");
     let e = open_err("text.safetensors", b"[package]\nname = \"x\"\n");
     assert!(e.contains("not a safetensors file"), "{e}");
+    // A PyTorch checkpoint given where the converted weights belong: named as such, with
+    // the command that converts it (a bare pickle here; the zip form just below).
+    let e = open_err("old.pt", b"\x80\x02}q\x00(X\x05\x00\x00\x00modelq\x01");
+    assert!(
+        e.contains("PyTorch checkpoint") && e.contains("export_weights.py"),
+        "{e}"
+    );
+    let pt = std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../shared/data/weights/yolov5n.pt"
+    ));
+    if pt.is_file() {
+        let e = twinchange::nn::Weights::open(pt).err().unwrap().to_string();
+        assert!(e.contains("PyTorch checkpoint") && e.contains("zip"), "{e}");
+    }
     let e = open_err("notjson.safetensors", &raw("abcd", b""));
     assert!(e.contains("not a safetensors file"), "{e}");
     let e = open_err("badjson.safetensors", &raw("{\"a\":", b""));

@@ -223,6 +223,15 @@ impl Weights {
                 ),
             ));
         }
+        if let Some(kind) = torch_checkpoint_kind(bytes) {
+            return Err(werr(
+                &label,
+                format!(
+                    "this is a PyTorch checkpoint ({kind}), not safetensors: convert it once with \
+                     `python3 tools/export_weights.py yolov5|posefromshape|resnet18 IN.pt OUT.safetensors`"
+                ),
+            ));
+        }
         let hlen = u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes"));
         if hlen > MAX_HEADER {
             return Err(werr(
@@ -619,6 +628,21 @@ impl<'a> Scope<'a> {
     pub fn info(&self, name: &str) -> Option<(Dtype, &'a [usize])> {
         self.w.info(&self.full(name))
     }
+}
+
+/// What kind of `torch.save` file `bytes` start like, if any: the zip archive of
+/// PyTorch >= 1.6 (with its `data.pkl`), or a bare pickle (older checkpoints).
+fn torch_checkpoint_kind(bytes: &[u8]) -> Option<&'static str> {
+    if bytes.starts_with(b"PK\x03\x04") {
+        let head = &bytes[..bytes.len().min(4096)];
+        if head.windows(8).any(|w| w == b"data.pkl") {
+            return Some("a torch.save zip archive");
+        }
+        return None;
+    }
+    // Pickle protocol 2-5: PROTO opcode, then the version.
+    (bytes.len() >= 2 && bytes[0] == 0x80 && (2..=5).contains(&bytes[1]))
+        .then_some("a pickle, as torch.save wrote before PyTorch 1.6")
 }
 
 #[cfg(test)]

@@ -215,6 +215,12 @@ def load_checkpoint(path):
         if head[:1] == b"\x80":
             raise ValueError("legacy (pre torch 1.6, non-zip) checkpoint format is not supported; "
                              "re-save it with torch.save(..., _use_new_zipfile_serialization=True)")
+        if len(head) == 8 and int.from_bytes(head, "little") < 100_000_000:
+            with open(path, "rb") as f:
+                f.seek(8)
+                if f.read(1) == b"{":
+                    raise ValueError("this is already a safetensors file (converted weights): "
+                                     "give it to twinchange as it is")
         raise ValueError("not a PyTorch checkpoint (expected a zip archive with data.pkl)")
     zf = zipfile.ZipFile(path)
     pkls = [n for n in zf.namelist() if n.endswith("data.pkl") and n.count("/") == 1]

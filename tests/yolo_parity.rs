@@ -323,3 +323,60 @@ fn random_v5_focus_spp_nc3_matches_torch() {
 fn random_p6_four_levels_nc4_matches_torch() {
     check_random("n6");
 }
+
+/// `detect --save-txt --save-conf` writes the label file detect.py writes for bus.jpg
+/// (tests/golden/yolo_bus_labels.txt, from the `yolov5` package's own `detect.run`):
+/// the same lines in the same order (lowest confidence first), the box numbers as printed
+/// by Python's `%g`, the confidence within the 0.005. Images without detections
+/// get no file; without --save-conf the lines end after the height.
+#[test]
+fn save_txt_writes_detect_py_labels() {
+    let Some(w) = converted_yolov5n() else { return };
+    let data = data_dir().unwrap();
+    let dir = std::env::temp_dir().join(format!("twinchange-labels-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    // A gray image with nothing in it, beside bus.jpg.
+    let blank = dir.join("blank.png");
+    image::RgbImage::from_pixel(64, 48, image::Rgb([114, 114, 114]))
+        .save(&blank)
+        .unwrap();
+    let run = |extra: &[&str]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_twinchange"))
+            .args(["detect", "--weights"])
+            .arg(&w)
+            .arg(data.join("images/bus.jpg"))
+            .arg(&blank)
+            .arg("--save-dir")
+            .arg(dir.join("out"))
+            .arg("--save-txt")
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    run(&["--save-conf"]);
+    let got = std::fs::read_to_string(dir.join("out/labels/bus.txt")).unwrap();
+    let want =
+        std::fs::read_to_string(Path::new(ROOT).join("tests/golden/yolo_bus_labels.txt")).unwrap();
+    assert!(!dir.join("out/labels/blank.txt").exists());
+    let (gl, wl): (Vec<&str>, Vec<&str>) = (got.lines().collect(), want.lines().collect());
+    assert_eq!(gl.len(), wl.len(), "{got}\nvs\n{want}");
+    for (g, w) in gl.iter().zip(&wl) {
+        let (g, w): (Vec<&str>, Vec<&str>) = (g.split(' ').collect(), w.split(' ').collect());
+        assert_eq!(g.len(), 6);
+        assert_eq!(g[..5], w[..5], "{got}\nvs\n{want}");
+        let (gc, wc): (f64, f64) = (g[5].parse().unwrap(), w[5].parse().unwrap());
+        assert!((gc - wc).abs() <= 0.005, "{gc} vs {wc}");
+    }
+    run(&[]);
+    let plain = std::fs::read_to_string(dir.join("out/labels/bus.txt")).unwrap();
+    for (p, w) in plain.lines().zip(&wl) {
+        let w: Vec<&str> = w.split(' ').collect();
+        assert_eq!(p, w[..5].join(" "));
+    }
+}

@@ -47,6 +47,15 @@ pub struct DetectArgs {
     /// input images or a copy written earlier in the same run gets `_2`, `_3`, ... instead.
     #[arg(long)]
     pub save_dir: Option<PathBuf>,
+    /// Also write YOLO label files, as detect.py's --save-txt: `SAVE_DIR/labels/NAME.txt`
+    /// (NAME the annotated copy's), a line `class x_center y_center width height` per box,
+    /// normalised by the image size, lowest confidence first; none for an image without
+    /// detections. Needs --save-dir.
+    #[arg(long, requires = "save_dir")]
+    pub save_txt: bool,
+    /// With --save-txt: the confidence at the end of each line.
+    #[arg(long, requires = "save_txt")]
+    pub save_conf: bool,
 }
 
 fn imgsz_of(v: &[usize]) -> Result<[usize; 2]> {
@@ -95,6 +104,10 @@ pub fn detect(args: DetectArgs) -> Result<()> {
     let mut names = match &args.save_dir {
         Some(d) => {
             std::fs::create_dir_all(d).map_err(|e| Error::io(d, e))?;
+            if args.save_txt {
+                let l = d.join("labels");
+                std::fs::create_dir_all(&l).map_err(|e| Error::io(&l, e))?;
+            }
             Some(SaveNames::new(d, &images)?)
         }
         None => None,
@@ -214,6 +227,7 @@ fn detect_one(
     names: Option<&mut SaveNames>,
 ) -> Result<()> {
     let img = RgbImage::open(path)?;
+    let (img_w, img_h) = (img.width, img.height);
     let dets = det.detect(&img, opt)?;
     if args.json {
         let r = ImageResult {
@@ -252,9 +266,112 @@ fn detect_one(
                 yolo::draw::class_color(d.class_id),
             );
         }
-        out.save(names.next(path))?;
+        let copy = names.next(path);
+        if args.save_txt && !dets.is_empty() {
+            let stem = copy.file_stem().unwrap_or_default();
+            let txt = names.dir.join("labels").join(stem).with_extension("txt");
+            let text = yolo_labels(&dets, img_w, img_h, args.save_conf);
+            std::fs::write(&txt, text).map_err(|e| Error::io(&txt, e))?;
+        }
+        out.save(copy)?;
     }
     Ok(())
+}
+
+/// detect.py's `--save-txt` lines for `dets` on a `w x h` image: in reverse order (its
+/// `reversed(det)`), `xyxy2xywh` in f32 divided by `(w, h, w, h)`, each value as Python's
+/// `'%g'`; the class id as a float (`0`), the confidence last with `save_conf`.
+fn yolo_labels(dets: &[yolo::Detection], w: usize, h: usize, save_conf: bool) -> String {
+    let mut out = String::new();
+    for d in dets.iter().rev() {
+        let [x1, y1, x2, y2] = d.xyxy;
+        let xywh = [
+            (x1 + x2) / 2.0 / w as f32,
+            (y1 + y2) / 2.0 / h as f32,
+            (x2 - x1) / w as f32,
+            (y2 - y1) / h as f32,
+        ];
+        let mut line = vec![py_g(d.class_id as f64)];
+        line.extend(xywh.iter().map(|&v| py_g(v as f64)));
+        if save_conf {
+            line.push(py_g(d.conf as f64));
+        }
+        out.push_str(&line.join(" "));
+        out.push('\n');
+    }
+    out
+}
+
+/// Python's `'%g' % v`: six significant digits, trailing zeros dropped, exponent form
+/// below 1e-4 and from 1e6 on (`1e-05`, `1.5e+06`).
+fn py_g(v: f64) -> String {
+    if !v.is_finite() {
+        return if v.is_nan() {
+            "nan".into()
+        } else if v > 0.0 {
+            "inf".into()
+        } else {
+            "-inf".into()
+        };
+    }
+    if v == 0.0 {
+        return if v.is_sign_negative() { "-0" } else { "0" }.into();
+    }
+    let trim = |s: &str| -> String {
+        if s.contains('.') {
+            s.trim_end_matches('0').trim_end_matches('.').to_string()
+        } else {
+            s.to_string()
+        }
+    };
+    // The exponent after rounding to six digits decides the form.
+    let e = format!("{v:.5e}");
+    let (mant, exp) = e.split_once('e').expect("exponent form");
+    let x: i32 = exp.parse().expect("exponent");
+    if (-4..6).contains(&x) {
+        let prec = (5 - x) as usize;
+        trim(&format!("{v:.prec$}"))
+    } else {
+        let sign = if x < 0 { '-' } else { '+' };
+        format!("{}e{sign}{:02}", trim(mant), x.abs())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::py_g;
+
+    /// Python 3.11's `'%g' % v` for each value.
+    #[test]
+    fn py_g_is_pythons() {
+        let cases: &[(f64, &str)] = &[
+            (0.0, "0"),
+            (5.0, "5"),
+            (0.5117283463478088, "0.511728"),
+            (0.04444444552063942, "0.0444444"),
+            (0.9666666388511658, "0.966667"),
+            (0.0001, "0.0001"),
+            (0.00009999, "9.999e-05"),
+            (0.000012345678, "1.23457e-05"),
+            (123456.4, "123456"),
+            (999999.4, "999999"),
+            (999999.5, "1e+06"),
+            (1234567.0, "1.23457e+06"),
+            (1e22, "1e+22"),
+            (-0.25, "-0.25"),
+            (0.1 + 0.2, "0.3"),
+            (2.5, "2.5"),
+            (0.125, "0.125"),
+            (0.0000005, "5e-07"),
+            (79.0, "79"),
+            (0.8757601380348206, "0.87576"),
+            (1.0, "1"),
+            (100.0, "100"),
+        ];
+        for &(v, want) in cases {
+            assert_eq!(py_g(v), want, "{v:e}");
+        }
+    }
 }
 
 #[derive(clap::Args)]

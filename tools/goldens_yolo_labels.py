@@ -1,0 +1,53 @@
+"""detect.py's --save-txt label file for bus.jpg (tests/golden/yolo_bus_labels.txt): the
+`yolov5` package's own `detect.run` (7.0.14) with `save_txt=True, save_conf=True` on
+../shared/data/weights/yolov5n.pt, run offline.
+
+    .venv/bin/python tools/make_goldens.py yolo_labels
+
+Offline: the package's download helpers (GitHub and Hugging Face hub lookups) are replaced
+by "the file is here", and `torch.load` gets `weights_only=False`, which the pickled
+checkpoint needs under torch >= 2.6. Nothing else of detect.py is touched.
+"""
+import functools
+import os
+import shutil
+import sys
+import tempfile
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+DATA = os.path.join(HERE, "..", "..", "shared", "data")
+
+
+def detect_labels(weights, source, save_conf=True):
+    """The text of detect.py's label file for one image."""
+    import torch
+
+    torch.load = functools.partial(torch.load, weights_only=False)
+    import yolov5.models.common as common
+    import yolov5.models.experimental as experimental
+    import yolov5.utils.downloads as downloads
+
+    downloads.attempt_download = lambda f, *a, **k: str(f)
+    experimental.attempt_download = downloads.attempt_download
+    common.attempt_download_from_hub = lambda *a, **k: None
+    argv, sys.argv = sys.argv, ["detect"]
+    from yolov5 import detect
+
+    out = tempfile.mkdtemp()
+    try:
+        detect.run(weights=weights, source=source, save_txt=True, save_conf=save_conf,
+                   project=out, name="exp", device="cpu", nosave=True)
+        stem = os.path.splitext(os.path.basename(source))[0]
+        with open(os.path.join(out, "exp", "labels", stem + ".txt")) as f:
+            return f.read()
+    finally:
+        sys.argv = argv
+        shutil.rmtree(out)
+
+
+def make(outdir):
+    text = detect_labels(os.path.join(DATA, "weights", "yolov5n.pt"),
+                         os.path.join(DATA, "images", "bus.jpg"))
+    with open(os.path.join(outdir, "yolo_bus_labels.txt"), "w") as f:
+        f.write(text)
+    print(text, end="")

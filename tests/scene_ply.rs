@@ -260,6 +260,16 @@ fn bad_files_are_named() {
     let ok = format!("{TRI_HEAD}0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n");
     let d = parse_ply(&ascii(&ok), "t.ply").unwrap();
     assert_eq!(d.triangles, vec![[0, 1, 2]]);
+    // A comment in Latin-1 (not UTF-8) is only a comment.
+    let latin = [
+        b"ply\nformat ascii 1.0\ncomment cr\xe9\xe9 par un scanner\n" as &[u8],
+        &ok.as_bytes()["ply\nformat ascii 1.0\n".len()..],
+    ]
+    .concat();
+    assert_eq!(
+        parse_ply(&latin, "l.ply").unwrap().triangles,
+        vec![[0, 1, 2]]
+    );
     let cases: Vec<(String, &str)> = vec![
         ("plyx\nformat ascii 1.0\nend_header\n".into(), "not a PLY file"),
         ("ply\nformat ascii 1.0\nelement vertex 3\n".into(), "no 'end_header'"),

@@ -154,9 +154,10 @@ fn parse_header(bytes: &[u8], what: &str) -> Result<Header> {
         let raw = &bytes[pos..end];
         pos = (end + 1).min(bytes.len().max(end + 1));
         lineno += 1;
-        let line = std::str::from_utf8(raw)
-            .map_err(|_| Error::format(what, format!("PLY header line {lineno} is not text")))?;
-        let line = line.strip_suffix('\r').unwrap_or(line);
+        // Lossy: a comment in another encoding (Latin-1 exporters) must not sink the file;
+        // the keywords are ASCII.
+        let line = String::from_utf8_lossy(raw);
+        let line = line.strip_suffix('\r').unwrap_or(&line);
         let err = |msg: String| Error::format(what, format!("PLY header line {lineno}: {msg}"));
         let mut words = line.split_ascii_whitespace();
         let Some(key) = words.next() else {

@@ -132,6 +132,15 @@ fn rejects_files_that_are_not_safetensors() {
         let e = twinchange::nn::Weights::open(pt).err().unwrap().to_string();
         assert!(e.contains("PyTorch checkpoint") && e.contains("zip"), "{e}");
     }
+    // The start of a torch.onnx.export file (ir_version 9, producer "pytorch").
+    let e = open_err(
+        "m.onnx",
+        b"\x08\t\x12\x07pytorch\x1a\x062.15.0:\xc0\x05\n\x89\x01\n\x05input",
+    );
+    assert!(
+        e.contains("ONNX model") && e.contains("export_weights.py"),
+        "{e}"
+    );
     let e = open_err("notjson.safetensors", &raw("abcd", b""));
     assert!(e.contains("not a safetensors file"), "{e}");
     let e = open_err("badjson.safetensors", &raw("{\"a\":", b""));

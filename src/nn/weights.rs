@@ -232,6 +232,13 @@ impl Weights {
                 ),
             ));
         }
+        if looks_like_onnx(bytes) {
+            return Err(werr(
+                &label,
+                "this is an ONNX model, not safetensors: convert the PyTorch checkpoint it was \
+                 exported from with `python3 tools/export_weights.py yolov5|posefromshape|resnet18 IN.pt OUT.safetensors`",
+            ));
+        }
         let hlen = u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes"));
         if hlen > MAX_HEADER {
             return Err(werr(
@@ -628,6 +635,18 @@ impl<'a> Scope<'a> {
     pub fn info(&self, name: &str) -> Option<(Dtype, &'a [usize])> {
         self.w.info(&self.full(name))
     }
+}
+
+/// An ONNX `ModelProto`: field 1 (`ir_version`, a small varint) first, and the producer
+/// or an `onnx` domain named within the first bytes.
+fn looks_like_onnx(bytes: &[u8]) -> bool {
+    let head = &bytes[..bytes.len().min(256)];
+    bytes.len() > 2
+        && bytes[0] == 0x08
+        && bytes[1] < 0x80
+        && [&b"pytorch"[..], b"onnx", b"tf2onnx", b"skl2onnx"]
+            .iter()
+            .any(|p| head.windows(p.len()).any(|w| w == *p))
 }
 
 /// What kind of `torch.save` file `bytes` start like, if any: the zip archive of

@@ -514,3 +514,85 @@ fn webp_decodes_as_cv2_and_pil() {
     assert_eq!(json_images(&out).len(), 6);
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// TIFF as cv2.imread reads it (tests/golden/tiff, from `tools/goldens_tiff.py`): 8/16-bit
+/// gray and RGB(A), bilevel, palettes, CMYK, planar, multi-page, WhiteIsZero, every lossless
+/// compression; JPEG-compressed, float and 2/4-bit gray files refused with the reason.
+#[test]
+fn tiff_decodes_as_cv2() {
+    let dir = Path::new(ROOT).join("tests/golden/tiff");
+    let text = std::fs::read_to_string(dir.join("cv2.json")).unwrap();
+    let g: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&text).unwrap();
+    assert_eq!(g.len(), 34);
+    let mut bad = Vec::new();
+    for (name, want) in &g {
+        let bytes = std::fs::read(dir.join(name)).unwrap();
+        let got = RgbImage::decode(name, &bytes);
+        if let Some(why) = want.get("refused") {
+            let e = got.expect_err(name).to_string();
+            assert!(
+                e.starts_with(name.as_str()) && e.contains("not supported"),
+                "{name}: {e} ({why})"
+            );
+            continue;
+        }
+        let img = got.unwrap_or_else(|e| panic!("{e}"));
+        let dims = (img.width as u64, img.height as u64);
+        let wdims = (
+            want["width"].as_u64().unwrap(),
+            want["height"].as_u64().unwrap(),
+        );
+        if dims != wdims || fnv1a64(&img.data) != want["fnv1a64"].as_str().unwrap() {
+            bad.push(name.clone());
+        }
+        // Video folders and textures read the same pixels; the PIL-following pose loader
+        // refuses TIFF with the reason.
+        let d = yolo::jpeg::decode_image(&bytes, false).unwrap().to_rgb8();
+        assert_eq!(d.as_raw(), &img.data, "{name}");
+        let e = yolo::jpeg::decode_image(&bytes, true).unwrap_err();
+        assert!(e.contains("PIL"), "{e}");
+    }
+    assert!(bad.is_empty(), "differ from cv2: {bad:?}");
+    // `detect` takes .tif files from a folder.
+    let dir2 = fresh_dir("tiff-folder");
+    for name in ["pil_rgb_tiff_lzw.tif", "cv_gray16.tif"] {
+        std::fs::copy(dir.join(name), dir2.join(name.replace(".tif", ".TIFF"))).unwrap();
+    }
+    let out = detect_cli(&dir2, &["--json".as_ref(), dir2.as_os_str()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(json_images(&out).len(), 2);
+    for name in [
+        "pil_rgb_tiff_lzw.tif",
+        "own_palette4.tif",
+        "cv_rgb16.tif",
+        "pil_bilevel.tif",
+    ] {
+        let bytes = std::fs::read(dir.join(name)).unwrap();
+        common::for_mutants(name, &bytes, 256, 1000, common::decodes_or_names);
+    }
+}
+
+/// A TIFF header claiming a huge image in a small file is refused before any allocation.
+#[test]
+fn tiff_claiming_more_pixels_than_it_codes_is_refused() {
+    let mut b = std::fs::read(Path::new(ROOT).join("tests/golden/tiff/own_orient2.tif")).unwrap();
+    // own_orient2.tif is write_tiff's layout: ImageWidth and ImageLength are the first two
+    // IFD entries (LONG values at bytes 18 and 30).
+    b[18..22].copy_from_slice(&20000u32.to_le_bytes());
+    b[30..34].copy_from_slice(&20000u32.to_le_bytes());
+    let e = RgbImage::decode("big.tif", &b).unwrap_err().to_string();
+    // The `tiff` crate sees the strip sizes disagree; with sizes to match it would be the
+    // pixel-count check.
+    assert!(
+        e.contains("big.tif") && e.contains("inconsistent sizes"),
+        "{e}"
+    );
+    let e = twinchange::yolo::tiff::decode_tiff("big.tif", &b)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("big.tif"), "{e}");
+}

@@ -11,7 +11,7 @@ pub struct DetectArgs {
     /// Converted weights (`tools/export_weights.py yolov5 IN.pt OUT.safetensors`).
     #[arg(long)]
     pub weights: PathBuf,
-    /// Images (JPEG, PNG, BMP, WebP), or folders: every file of a folder with one of those
+    /// Images (JPEG, PNG, BMP, WebP, TIFF), or folders: every file of a folder with one of those
     /// extensions, in name order (as detect.py takes a folder; not recursive).
     #[arg(required = true)]
     pub images: Vec<PathBuf>,
@@ -132,7 +132,7 @@ pub fn detect(args: DetectArgs) -> Result<()> {
 }
 
 /// Extensions a folder's images are taken by (case-insensitive).
-const IMAGE_EXTS: [&str; 5] = ["jpg", "jpeg", "png", "bmp", "webp"];
+const IMAGE_EXTS: [&str; 7] = ["jpg", "jpeg", "png", "bmp", "webp", "tif", "tiff"];
 
 /// The images to run: files as given (a missing one fails on its own, later), folders
 /// replaced by their image files in name order.
@@ -156,7 +156,7 @@ fn expand_sources(paths: &[PathBuf]) -> Result<Vec<PathBuf>> {
         }
         if found.is_empty() {
             return Err(Error::invalid(format!(
-                "{}: no images in this folder (files ending .jpg, .jpeg, .png, .bmp or .webp)",
+                "{}: no images in this folder (files ending .jpg, .jpeg, .png, .bmp, .webp, .tif or .tiff)",
                 p.display()
             )));
         }

@@ -4,9 +4,9 @@ use super::{Frame, FrameSource, SizeGuard};
 use crate::{Error, Result};
 use std::path::{Path, PathBuf};
 
-const EXTENSIONS: [&str; 6] = ["png", "jpg", "jpeg", "bmp", "webp", "pgm"];
+const EXTENSIONS: [&str; 8] = ["png", "jpg", "jpeg", "bmp", "webp", "tif", "tiff", "pgm"];
 
-/// Every PNG/JPEG/BMP/WebP/PGM file of a folder (not recursive), sorted by file name, decoded to
+/// Every PNG/JPEG/BMP/WebP/TIFF/PGM file of a folder (not recursive), sorted by file name, decoded to
 /// 8-bit gray (ITU-R 601 luma, as `image`'s `to_luma8`).
 pub struct ImageFolder {
     dir: PathBuf,
@@ -38,7 +38,7 @@ impl ImageFolder {
         if files.is_empty() {
             return Err(Error::format(
                 dir.display(),
-                "folder has no image files (.png, .jpg, .jpeg, .bmp, .pgm)",
+                "folder has no image files (.png, .jpg, .jpeg, .bmp, .webp, .tif, .tiff, .pgm)",
             ));
         }
         Ok(Self {

@@ -50,8 +50,9 @@ impl RgbImage {
         })
     }
 
-    /// Load a JPEG, PNG (8/16-bit, gray, gray+alpha, RGB, RGBA, palette), BMP or WebP (lossy
-    /// or lossless, alpha dropped; `image-webp` gives libwebp's pixels, as cv2) file.
+    /// Load a JPEG, PNG (8/16-bit, gray, gray+alpha, RGB, RGBA, palette), BMP, WebP (lossy
+    /// or lossless, alpha dropped; `image-webp` gives libwebp's pixels, as cv2) or TIFF (see
+    /// [`super::tiff`]) file.
     pub fn open(path: impl AsRef<Path>) -> Result<RgbImage> {
         let path = path.as_ref();
         let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
@@ -64,10 +65,13 @@ impl RgbImage {
         // ones, as libjpeg-turbo (and so cv2.imread) supplies them.
         let fixed = super::jpeg::with_default_huffman(bytes);
         let bytes = fixed.as_deref().unwrap_or(bytes);
+        if super::tiff::is_tiff(bytes) {
+            return super::tiff::decode_tiff(label, bytes);
+        }
         let fmt = image::guess_format(bytes).map_err(|_| {
             Error::format(
                 label,
-                "not a recognised image file (expected JPEG, PNG, BMP or WebP)",
+                "not a recognised image file (expected JPEG, PNG, BMP, WebP or TIFF)",
             )
         })?;
         if !matches!(
@@ -79,7 +83,7 @@ impl RgbImage {
         ) {
             return Err(Error::format(
                 label,
-                format!("{fmt:?} images are not supported (JPEG, PNG, BMP, WebP)"),
+                format!("{fmt:?} images are not supported (JPEG, PNG, BMP, WebP, TIFF)"),
             ));
         }
         if let Some(e) = webp_truncation(bytes) {

@@ -20,6 +20,7 @@ pub mod model;
 pub mod nms;
 pub mod random;
 pub mod spec;
+pub mod tiff;
 
 pub use image_io::RgbImage;
 pub use letterbox::LetterboxInfo;

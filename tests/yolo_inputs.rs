@@ -558,13 +558,20 @@ fn tiff_decodes_as_cv2() {
     for name in ["pil_rgb_tiff_lzw.tif", "cv_gray16.tif"] {
         std::fs::copy(dir.join(name), dir2.join(name.replace(".tif", ".TIFF"))).unwrap();
     }
+    // ... and .mpo (multi-picture JPEG: two JPEGs back to back; the first is the image).
+    let jpg = std::fs::read(Path::new(ROOT).join("tests/golden/jpeg/prog420.jpg")).unwrap();
+    std::fs::write(dir2.join("pair.mpo"), [&jpg[..], &jpg[..]].concat()).unwrap();
     let out = detect_cli(&dir2, &["--json".as_ref(), dir2.as_os_str()]);
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    assert_eq!(json_images(&out).len(), 2);
+    assert_eq!(json_images(&out).len(), 3);
+    assert_eq!(
+        RgbImage::decode("pair.mpo", &[&jpg[..], &jpg[..]].concat()).unwrap(),
+        RgbImage::decode("one.jpg", &jpg).unwrap()
+    );
     for name in [
         "pil_rgb_tiff_lzw.tif",
         "own_palette4.tif",

@@ -132,7 +132,9 @@ pub fn detect(args: DetectArgs) -> Result<()> {
 }
 
 /// Extensions a folder's images are taken by (case-insensitive).
-const IMAGE_EXTS: [&str; 7] = ["jpg", "jpeg", "png", "bmp", "webp", "tif", "tiff"];
+/// (detect.py's IMG_FORMATS that OpenCV decodes; `.mpo`, multi-picture JPEG, reads its first
+/// picture.)
+const IMAGE_EXTS: [&str; 8] = ["jpg", "jpeg", "png", "bmp", "webp", "tif", "tiff", "mpo"];
 
 /// The images to run: files as given (a missing one fails on its own, later), folders
 /// replaced by their image files in name order.
@@ -156,7 +158,7 @@ fn expand_sources(paths: &[PathBuf]) -> Result<Vec<PathBuf>> {
         }
         if found.is_empty() {
             return Err(Error::invalid(format!(
-                "{}: no images in this folder (files ending .jpg, .jpeg, .png, .bmp, .webp, .tif or .tiff)",
+                "{}: no images in this folder (files ending .jpg, .jpeg, .png, .bmp, .webp, .tif, .tiff or .mpo)",
                 p.display()
             )));
         }

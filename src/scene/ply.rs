@@ -406,13 +406,32 @@ pub fn parse_ply(bytes: &[u8], what: &str) -> Result<PlyData> {
     Ok(out)
 }
 
-fn skip_element(el: &Element, body: &mut Body, what: &str) -> Result<()> {
+/// What a record walk does with each value of an element ([`walk`]).
+trait Visit {
+    /// Whether list property `k`'s items are wanted (else a binary list is skipped whole).
+    fn wants_list(&self, _k: usize) -> bool {
+        false
+    }
+    /// Scalar property `k` of the current record.
+    fn scalar(&mut self, _k: usize, _v: f64) {}
+    /// One item of wanted list property `k` of record `rec`.
+    fn item(&mut self, _k: usize, _rec: u64, _v: f64) -> Result<()> {
+        Ok(())
+    }
+    /// Record `rec` is complete.
+    fn record(&mut self, _rec: u64) -> Result<()> {
+        Ok(())
+    }
+}
+
+/// Read every record of `el` from `body`, handing its values to `v`.
+fn walk(el: &Element, body: &mut Body, what: &str, v: &mut impl Visit) -> Result<()> {
     if el.props.is_empty() {
         // No bytes per record, whatever the count claims.
         return Ok(());
     }
     for rec in 0..el.count {
-        for p in &el.props {
+        for (k, p) in el.props.iter().enumerate() {
             let at = At {
                 el: &el.name,
                 rec,
@@ -420,11 +439,13 @@ fn skip_element(el: &Element, body: &mut Body, what: &str) -> Result<()> {
             };
             match p.kind {
                 Kind::Scalar(t) => {
-                    body.value(t, &at, what)?;
+                    let x = body.value(t, &at, what)?;
+                    v.scalar(k, x);
                 }
                 Kind::List(ct, it) => {
                     let n = list_len(body, ct, &at, what)?;
-                    if let Body::Binary { data, pos, .. } = body {
+                    let wanted = v.wants_list(k);
+                    if let (false, Body::Binary { data, pos, .. }) = (wanted, &mut *body) {
                         // Skipped whole (no per-item decode).
                         let end = n.checked_mul(it.size()).and_then(|b| pos.checked_add(b));
                         match end.filter(|&e| e <= data.len()) {
@@ -441,14 +462,27 @@ fn skip_element(el: &Element, body: &mut Body, what: &str) -> Result<()> {
                         }
                     } else {
                         for _ in 0..n {
-                            body.value(it, &at, what)?;
+                            let x = body.value(it, &at, what)?;
+                            if wanted {
+                                v.item(k, rec, x)?;
+                            }
                         }
                     }
                 }
             }
         }
+        v.record(rec)?;
     }
     Ok(())
+}
+
+/// An element read past.
+struct Skip;
+
+impl Visit for Skip {}
+
+fn skip_element(el: &Element, body: &mut Body, what: &str) -> Result<()> {
+    walk(el, body, what, &mut Skip)
 }
 
 fn list_len(body: &mut Body, ct: Scalar, at: &At, what: &str) -> Result<usize> {
@@ -463,6 +497,34 @@ fn list_len(body: &mut Body, ct: Scalar, at: &At, what: &str) -> Result<usize> {
         ));
     }
     Ok(n as usize)
+}
+
+/// The vertex element's positions, normals and texture coordinates.
+struct Vertices<'a> {
+    out: &'a mut PlyData,
+    vals: Vec<f64>,
+    xyz: [usize; 3],
+    normal: Option<[usize; 3]>,
+    uv: Option<[usize; 2]>,
+}
+
+impl Visit for Vertices<'_> {
+    fn scalar(&mut self, k: usize, v: f64) {
+        self.vals[k] = v;
+    }
+
+    fn record(&mut self, _rec: u64) -> Result<()> {
+        let vals = &self.vals;
+        let v3 = |[a, b, c]: [usize; 3]| Vec3::new(vals[a] as f32, vals[b] as f32, vals[c] as f32);
+        self.out.positions.push(v3(self.xyz));
+        if let Some(n) = self.normal {
+            self.out.normals.push(v3(n));
+        }
+        if let Some([a, b]) = self.uv {
+            self.out.uvs.push(Vec2::new(vals[a] as f32, vals[b] as f32));
+        }
+        Ok(())
+    }
 }
 
 fn read_vertices(
@@ -507,34 +569,66 @@ fn read_vertices(
     if uv.is_some() {
         out.uvs.reserve(cap);
     }
-    let mut vals = vec![0f64; el.props.len()];
-    for rec in 0..el.count {
-        for (k, p) in el.props.iter().enumerate() {
-            let at = At {
-                el: &el.name,
-                rec,
-                prop: &p.name,
-            };
-            match p.kind {
-                Kind::Scalar(t) => vals[k] = body.value(t, &at, what)?,
-                Kind::List(ct, it) => {
-                    let n = list_len(body, ct, &at, what)?;
-                    for _ in 0..n {
-                        body.value(it, &at, what)?;
-                    }
+    let mut v = Vertices {
+        out,
+        vals: vec![0f64; el.props.len()],
+        xyz: [x, y, z],
+        normal,
+        uv,
+    };
+    walk(el, body, what, &mut v)
+}
+
+/// The face element's polygons (fanned into triangles) and per-corner texture coordinates.
+struct Faces<'a> {
+    out: &'a mut PlyData,
+    idx: usize,
+    tc: Option<usize>,
+    poly: Vec<u32>,
+    uvs: Vec<f64>,
+    what: &'a str,
+}
+
+impl Visit for Faces<'_> {
+    fn wants_list(&self, k: usize) -> bool {
+        k == self.idx || Some(k) == self.tc
+    }
+
+    fn item(&mut self, k: usize, rec: u64, v: f64) -> Result<()> {
+        if k == self.idx {
+            // Checked against the vertex count once every element is read (the file may
+            // declare its faces first).
+            if !(v >= 0.0 && v <= u32::MAX as f64) || v.fract() != 0.0 {
+                return Err(Error::format(
+                    self.what,
+                    format!("face {rec} has a bad vertex index {v}"),
+                ));
+            }
+            self.poly.push(v as u32);
+        } else {
+            self.uvs.push(v);
+        }
+        Ok(())
+    }
+
+    fn record(&mut self, _rec: u64) -> Result<()> {
+        let (poly, uvs) = (&self.poly, &self.uvs);
+        if poly.len() < 3 {
+            self.out.short_faces += 1;
+        } else {
+            let corner_uvs = self.tc.is_some() && uvs.len() == 2 * poly.len();
+            for j in 1..poly.len() - 1 {
+                self.out.triangles.push([poly[0], poly[j], poly[j + 1]]);
+                if corner_uvs {
+                    let uv = |c: usize| Vec2::new(uvs[2 * c] as f32, uvs[2 * c + 1] as f32);
+                    self.out.corner_uvs.push([uv(0), uv(j), uv(j + 1)]);
                 }
             }
         }
-        let v3 = |[a, b, c]: [usize; 3]| Vec3::new(vals[a] as f32, vals[b] as f32, vals[c] as f32);
-        out.positions.push(v3([x, y, z]));
-        if let Some(n) = normal {
-            out.normals.push(v3(n));
-        }
-        if let Some([a, b]) = uv {
-            out.uvs.push(Vec2::new(vals[a] as f32, vals[b] as f32));
-        }
+        self.poly.clear();
+        self.uvs.clear();
+        Ok(())
     }
-    Ok(())
 }
 
 fn read_faces(
@@ -552,58 +646,18 @@ fn read_faces(
         .ok_or_else(|| Error::format(what, "PLY 'face' element without a 'vertex_indices' list"))?;
     let tc = list(&["texcoord"]);
     out.triangles.reserve(cap);
-    let mut poly: Vec<u32> = Vec::new();
-    let mut uvs: Vec<f64> = Vec::new();
-    for rec in 0..el.count {
-        poly.clear();
-        uvs.clear();
-        for (k, p) in el.props.iter().enumerate() {
-            let at = At {
-                el: &el.name,
-                rec,
-                prop: &p.name,
-            };
-            match p.kind {
-                Kind::Scalar(t) => {
-                    body.value(t, &at, what)?;
-                }
-                Kind::List(ct, it) => {
-                    let n = list_len(body, ct, &at, what)?;
-                    for _ in 0..n {
-                        let v = body.value(it, &at, what)?;
-                        if k == idx {
-                            // Checked against the vertex count once every element is read
-                            // (the file may declare its faces first).
-                            if !(v >= 0.0 && v <= u32::MAX as f64) || v.fract() != 0.0 {
-                                return Err(Error::format(
-                                    what,
-                                    format!("face {rec} has a bad vertex index {v}"),
-                                ));
-                            }
-                            poly.push(v as u32);
-                        } else if Some(k) == tc {
-                            uvs.push(v);
-                        }
-                    }
-                }
-            }
-        }
-        if poly.len() < 3 {
-            out.short_faces += 1;
-            continue;
-        }
-        let corner_uvs = tc.is_some() && uvs.len() == 2 * poly.len();
-        for j in 1..poly.len() - 1 {
-            out.triangles.push([poly[0], poly[j], poly[j + 1]]);
-            if corner_uvs {
-                let uv = |c: usize| Vec2::new(uvs[2 * c] as f32, uvs[2 * c + 1] as f32);
-                out.corner_uvs.push([uv(0), uv(j), uv(j + 1)]);
-            }
-        }
-    }
+    let mut f = Faces {
+        out,
+        idx,
+        tc,
+        poly: Vec::new(),
+        uvs: Vec::new(),
+        what,
+    };
+    walk(el, body, what, &mut f)?;
     // Per-corner UVs only when every face had them (else they cannot line up).
-    if out.corner_uvs.len() != out.triangles.len() {
-        out.corner_uvs.clear();
+    if f.out.corner_uvs.len() != f.out.triangles.len() {
+        f.out.corner_uvs.clear();
     }
     Ok(())
 }

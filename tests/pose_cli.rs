@@ -7,6 +7,33 @@ use twinchange::pose::seeded::{posefromshape_specs_width, write_seeded};
 use twinchange::pose::views::{load_views_dir, view_file_name};
 use twinchange::pose::{PoseFromShape, PoseWorkspace, ShapeEncoderKind};
 
+/// `twinchange pose --weights W --mesh M --image I --json EXTRA...` (one thread): its JSON
+/// line, after asserting that it succeeded.
+fn pose_json(
+    weights: &std::path::Path,
+    mesh: &std::path::Path,
+    image: &std::path::Path,
+    extra: &[&str],
+) -> serde_json::Value {
+    let out = Command::new(env!("CARGO_BIN_EXE_twinchange"))
+        .args(["--threads", "1", "pose", "--weights"])
+        .arg(weights)
+        .arg("--mesh")
+        .arg(mesh)
+        .arg("--image")
+        .arg(image)
+        .arg("--json")
+        .args(extra)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_str(String::from_utf8(out.stdout).unwrap().trim()).unwrap()
+}
+
 #[test]
 fn pose_json_line() {
     let d = std::env::temp_dir().join(format!("twinchange-pose-cli-{}", std::process::id()));
@@ -107,23 +134,7 @@ fn pose_json_line() {
          f 2 3 7\nf 2 7 6\nf 3 4 8\nf 3 8 7\nf 4 1 5\nf 4 5 8\n",
     )
     .unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_twinchange"))
-        .args(["--threads", "1", "pose", "--weights"])
-        .arg(&wpath)
-        .arg("--mesh")
-        .arg(&obj)
-        .arg("--image")
-        .arg(d.join("frame.png"))
-        .arg("--json")
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value =
-        serde_json::from_str(String::from_utf8(out.stdout).unwrap().trim()).unwrap();
+    let v = pose_json(&wpath, &obj, &d.join("frame.png"), &[]);
     let mut mesh = twinchange::scene::mesh::Mesh::load(&obj, &Default::default()).unwrap();
     mesh.normalize();
     let rendered: Vec<image::RgbImage> = twinchange::scene::grid::render_pose_views(
@@ -167,23 +178,7 @@ fn pose_point_cloud_from_ply() {
         env!("CARGO_MANIFEST_DIR"),
         "/tests/golden/ply/cloud.ply"
     ));
-    let out = Command::new(env!("CARGO_BIN_EXE_twinchange"))
-        .args(["--threads", "1", "pose", "--weights"])
-        .arg(&wpath)
-        .arg("--mesh")
-        .arg(&cloud)
-        .args(["--points", "200", "--image"])
-        .arg(d.join("frame.png"))
-        .arg("--json")
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value =
-        serde_json::from_str(String::from_utf8(out.stdout).unwrap().trim()).unwrap();
+    let v = pose_json(&wpath, &cloud, &d.join("frame.png"), &["--points", "200"]);
     let net = PoseFromShape::open(&wpath).unwrap();
     let mut ws = PoseWorkspace::new();
     let pts: Vec<[f32; 3]> =

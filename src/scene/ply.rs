@@ -104,10 +104,12 @@ impl Element {
             .sum()
     }
 
-    fn prop(&self, names: &[&str]) -> Option<usize> {
+    /// The first of `names` that is a property of this element and a list (or not).
+    fn prop(&self, names: &[&str], list: bool) -> Option<usize> {
         names
             .iter()
             .find_map(|n| self.props.iter().position(|p| p.name == *n))
+            .filter(|&i| matches!(self.props[i].kind, Kind::List(..)) == list)
     }
 }
 
@@ -534,10 +536,7 @@ fn read_vertices(
     out: &mut PlyData,
     what: &str,
 ) -> Result<()> {
-    let scalar = |names: &[&str]| {
-        el.prop(names)
-            .filter(|&i| matches!(el.props[i].kind, Kind::Scalar(_)))
-    };
+    let scalar = |names: &[&str]| el.prop(names, false);
     let (Some(x), Some(y), Some(z)) = (scalar(&["x"]), scalar(&["y"]), scalar(&["z"])) else {
         return Err(Error::format(
             what,
@@ -638,10 +637,7 @@ fn read_faces(
     out: &mut PlyData,
     what: &str,
 ) -> Result<()> {
-    let list = |names: &[&str]| {
-        el.prop(names)
-            .filter(|&i| matches!(el.props[i].kind, Kind::List(..)))
-    };
+    let list = |names: &[&str]| el.prop(names, true);
     let idx = list(&["vertex_indices", "vertex_index"])
         .ok_or_else(|| Error::format(what, "PLY 'face' element without a 'vertex_indices' list"))?;
     let tc = list(&["texcoord"]);

@@ -524,7 +524,7 @@ fn tiff_decodes_as_cv2() {
     let text = std::fs::read_to_string(dir.join("cv2.json")).unwrap();
     let g: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&text).unwrap();
     assert_eq!(g.len(), 34);
-    let mut bad = Vec::new();
+    let (mut bad, mut pil_read) = (Vec::new(), 0);
     for (name, want) in &g {
         let bytes = std::fs::read(dir.join(name)).unwrap();
         let got = RgbImage::decode(name, &bytes);
@@ -549,10 +549,30 @@ fn tiff_decodes_as_cv2() {
         // refuses TIFF with the reason.
         let d = yolo::jpeg::decode_image(&bytes, false).unwrap().to_rgb8();
         assert_eq!(d.as_raw(), &img.data, "{name}");
-        let e = yolo::jpeg::decode_image(&bytes, true).unwrap_err();
-        assert!(e.contains("PIL"), "{e}");
+        // The pose loader (PIL's pixels) takes the kinds where PIL and cv2 agree, and
+        // refuses the others with the reason.
+        let pil = want["pil_fnv1a64"].as_str();
+        match yolo::jpeg::decode_image(&bytes, true) {
+            Ok(p) => {
+                assert_eq!(
+                    Some(fnv1a64(p.to_rgb8().as_raw()).as_str()),
+                    pil,
+                    "{name}: PIL"
+                );
+                pil_read += 1;
+            }
+            Err(e) => {
+                assert!(e.contains("PIL"), "{e}");
+                assert_ne!(
+                    pil,
+                    want["fnv1a64"].as_str(),
+                    "{name}: PIL would agree ({e})"
+                );
+            }
+        }
     }
     assert!(bad.is_empty(), "differ from cv2: {bad:?}");
+    assert_eq!(pil_read, 18);
     // `detect` takes .tif files from a folder.
     let dir2 = fresh_dir("tiff-folder");
     for name in ["pil_rgb_tiff_lzw.tif", "cv_gray16.tif"] {

@@ -10,7 +10,8 @@ TIFF writer for the tags the others cannot set (WhiteIsZero, planar RGB, 4-bit g
 unassociated 16-bit alpha, an 8-bit-range colour map, an orientation tag, WhiteIsZero
 bilevel as fax files are).
 
-cv2.json, per file: width, height and the FNV-1a 64 of cv2's pixels as RGB bytes, or
+cv2.json, per file: width, height and the FNV-1a 64 of cv2's pixels as RGB bytes (and
+`pil_fnv1a64`, Pillow's `Image.open(f).convert("RGB")`, null where Pillow fails), or
 `"refused": why` for the files the engine refuses on purpose (JPEG-compressed, float,
 colour-mapped TIFFs, 2- and 4-bit gray, transposed orientations), with `cv2` saying whether cv2 reads it. (What cv2
 does with palettes was checked all the same: 16-bit map entries `>> 8`, a map whose entries
@@ -200,6 +201,11 @@ def make(outdir):
         assert got is not None, name
         got = np.ascontiguousarray(got[:, :, ::-1])
         gold[name] = {"width": got.shape[1], "height": got.shape[0], "fnv1a64": fnv1a64(got.tobytes())}
+        try:
+            pil = np.ascontiguousarray(np.asarray(Image.open(p(name)).convert("RGB")))
+            gold[name]["pil_fnv1a64"] = fnv1a64(pil.tobytes())
+        except Exception:  # noqa: BLE001 - Pillow cannot open some kinds; cv2 can
+            gold[name]["pil_fnv1a64"] = None
     with open(p("cv2.json"), "w") as f:
         json.dump(gold, f, indent=1, sort_keys=True)
         f.write("\n")

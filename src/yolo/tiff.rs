@@ -50,6 +50,14 @@ pub fn decode_tiff(label: &str, bytes: &[u8]) -> Result<RgbImage> {
 
 /// [`decode_tiff`] with the error as text (for callers that name the file themselves).
 pub fn decode(bytes: &[u8]) -> std::result::Result<RgbImage, String> {
+    decode_as(bytes, false)
+}
+
+/// [`decode`]; with `pil`, only the kinds whose pixels Pillow's `Image.open(f).convert("RGB")`
+/// gives the same (8-bit and bilevel samples, alpha other than unassociated; Pillow converts
+/// 16-bit, CMYK and unassociated-alpha files otherwise than libtiff), the rest refused, for
+/// the loaders that follow PIL.
+pub fn decode_as(bytes: &[u8], pil: bool) -> std::result::Result<RgbImage, String> {
     let mut dec = Decoder::new(std::io::Cursor::new(bytes)).map_err(terr)?;
     let mut limits = Limits::default();
     limits.decoding_buffer_size = 3 << 30;
@@ -104,6 +112,25 @@ pub fn decode(bytes: &[u8]) -> std::result::Result<RgbImage, String> {
         return Err(refuse("colour-mapped (palette)"));
     }
     let ct = dec.colortype().map_err(terr)?;
+    let pil_same = match ct {
+        ColorType::Gray(1 | 8) | ColorType::RGB(8) | ColorType::Multiband { bit_depth: 8, .. } => {
+            true
+        }
+        ColorType::RGBA(8) => !unassociated,
+        _ => false,
+    };
+    if pil && !pil_same {
+        return Err(format!(
+            "{ct:?}{} TIFF is not read here: this loader follows PIL, which converts 16-bit, CMYK \
+             and unassociated-alpha TIFFs otherwise than OpenCV (not implemented); save the \
+             image as PNG",
+            if unassociated {
+                " unassociated-alpha"
+            } else {
+                ""
+            }
+        ));
+    }
     let planar = tag(&mut dec, Tag::PlanarConfiguration)?.is_some_and(|v| v.first() == Some(&2));
     let mut img = DecodingResult::U8(Vec::new());
     let layout = dec.read_image_to_buffer(&mut img).map_err(terr)?;

@@ -1104,8 +1104,8 @@ pub fn is_multiscan(jpeg: &[u8]) -> bool {
 /// become RGB as PIL makes them when `exact` (its callers follow PIL), as cv2 does otherwise
 /// ([`Cmyk`]). A JPEG without Huffman tables gets the standard ones first
 /// (`with_default_huffman`); a WebP shorter than its RIFF header is refused, as libwebp
-/// refuses it. TIFFs as cv2 reads them ([`super::tiff`]) when not `exact`, refused when
-/// `exact`. No EXIF orientation is applied (PIL's `Image.open` applies none either).
+/// refuses it. TIFFs as cv2 reads them ([`super::tiff`]); when `exact` only the kinds PIL
+/// reads the same. No EXIF orientation is applied (PIL's `Image.open` applies none either).
 pub fn decode_image(bytes: &[u8], exact: bool) -> Result<image::DynamicImage, String> {
     let fixed = with_default_huffman(bytes);
     let bytes = fixed.as_deref().unwrap_or(bytes);
@@ -1121,16 +1121,8 @@ pub fn decode_image(bytes: &[u8], exact: bool) -> Result<image::DynamicImage, St
         return Err(e);
     }
     if super::tiff::is_tiff(bytes) {
-        if exact {
-            // Pillow converts 16-bit, unassociated-alpha and CMYK TIFFs otherwise than
-            // OpenCV; the PIL-following loaders take the other formats.
-            return Err(
-                "TIFF is not read here (this loader follows PIL, whose TIFF conversions are not \
-                        implemented): save the image as PNG"
-                    .into(),
-            );
-        }
-        let img = super::tiff::decode(bytes)?;
+        // With `exact`, only the kinds Pillow converts as libtiff does.
+        let img = super::tiff::decode_as(bytes, exact)?;
         return image::RgbImage::from_raw(img.width as u32, img.height as u32, img.data)
             .map(image::DynamicImage::ImageRgb8)
             .ok_or_else(|| "TIFF size mismatch".to_string());

@@ -142,15 +142,11 @@ pub fn decode_as(bytes: &[u8], pil: bool) -> std::result::Result<RgbImage, Strin
         // Plane-major `[spp][h][w]` to chunky `[h][w][spp]` (whole-byte samples only).
         img = interleave(img, n).ok_or_else(|| refuse("planar sub-byte"))?;
     }
+    // Signed 8-bit samples as their bytes (libtiff's RGBA interface reads them so).
+    if let DecodingResult::I8(v) = img {
+        img = DecodingResult::U8(v.into_iter().map(|x| x as u8).collect());
+    }
     let mut out = Vec::with_capacity(3 * n);
-    // Samples as bytes (8-bit, signed 8-bit as its bytes) or words.
-    let bytes8 = |r: &DecodingResult| -> Option<Vec<u8>> {
-        match r {
-            DecodingResult::U8(v) => Some(v.clone()),
-            DecodingResult::I8(v) => Some(v.iter().map(|&x| x as u8).collect()),
-            _ => None,
-        }
-    };
     let need = |len: usize, spp: usize| -> std::result::Result<(), String> {
         if len < n * spp {
             return Err(format!(
@@ -162,12 +158,12 @@ pub fn decode_as(bytes: &[u8], pil: bool) -> std::result::Result<RgbImage, Strin
     let red16 = |v: u16| ((v as u32 + 128) / 257) as u8;
     let premul = |c: u8, a: u8| ((c as u32 * a as u32 + 127) / 255) as u8;
     match (ct, &img) {
-        (ColorType::Gray(8), _) | (ColorType::Multiband { bit_depth: 8, .. }, _) => {
+        (ColorType::Gray(8), DecodingResult::U8(v))
+        | (ColorType::Multiband { bit_depth: 8, .. }, DecodingResult::U8(v)) => {
             let spp = match ct {
                 ColorType::Multiband { num_samples, .. } => num_samples as usize,
                 _ => 1,
             };
-            let v = bytes8(&img).ok_or_else(|| refuse("this sample type in"))?;
             need(v.len(), spp)?;
             for p in v.chunks_exact(spp).take(n) {
                 out.extend_from_slice(&[p[0]; 3]);
@@ -196,13 +192,13 @@ pub fn decode_as(bytes: &[u8], pil: bool) -> std::result::Result<RgbImage, Strin
                 }
             }
         }
-        (ColorType::RGB(8), _) | (ColorType::RGBA(8), _) => {
+        (ColorType::RGB(8), DecodingResult::U8(v))
+        | (ColorType::RGBA(8), DecodingResult::U8(v)) => {
             let spp = if matches!(ct, ColorType::RGB(_)) {
                 3
             } else {
                 4
             };
-            let v = bytes8(&img).ok_or_else(|| refuse("this sample type in"))?;
             need(v.len(), spp)?;
             for p in v.chunks_exact(spp).take(n) {
                 if spp == 4 && unassociated {

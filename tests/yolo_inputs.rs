@@ -612,14 +612,19 @@ fn tiff_claiming_more_pixels_than_it_codes_is_refused() {
     b[18..22].copy_from_slice(&20000u32.to_le_bytes());
     b[30..34].copy_from_slice(&20000u32.to_le_bytes());
     let e = RgbImage::decode("big.tif", &b).unwrap_err().to_string();
-    // The `tiff` crate sees the strip sizes disagree; with sizes to match it would be the
-    // pixel-count check.
+    // Uncompressed, the `tiff` crate sees the strip sizes disagree.
     assert!(
         e.contains("big.tif") && e.contains("inconsistent sizes"),
         "{e}"
     );
-    let e = twinchange::yolo::tiff::decode_tiff("big.tif", &b)
-        .unwrap_err()
-        .to_string();
-    assert!(e.contains("big.tif"), "{e}");
+    // LZW-compressed (Compression, the fourth entry: SHORT value at byte 54) in one strip
+    // (RowsPerStrip, the ninth: LONG at byte 114), any strip size could hold it: the
+    // pixel-count check refuses it.
+    b[54..56].copy_from_slice(&5u16.to_le_bytes());
+    b[114..118].copy_from_slice(&20000u32.to_le_bytes());
+    let e = RgbImage::decode("big.tif", &b).unwrap_err().to_string();
+    assert!(
+        e.contains("big.tif") && e.contains("claims 20000x20000 pixels"),
+        "{e}"
+    );
 }

@@ -338,6 +338,12 @@ impl Part {
     }
 }
 
+/// `(x, y, z) -> (x, -z, y)`, a +Y-up file's axes as +Z-up ([`Up::Y`]); its columns are the
+/// images of the file's x, y, z axes.
+fn y_up_to_z_up() -> glam::Mat3 {
+    glam::Mat3::from_cols(Vec3::X, Vec3::Z, -Vec3::Y)
+}
+
 /// Area-weighted vertex normals; vertices used by no triangle get +Z.
 pub fn vertex_normals(positions: &[Vec3], triangles: &[[u32; 3]]) -> Vec<Vec3> {
     let mut acc = vec![Vec3::ZERO; positions.len()];
@@ -425,8 +431,9 @@ impl Mesh {
             }
         };
         if opts.up == Up::Y {
+            let m = y_up_to_z_up();
             for p in &mut pts {
-                *p = Vec3::new(p.x, -p.z, p.y);
+                *p = m * *p;
             }
         }
         Ok(pts)
@@ -469,9 +476,7 @@ impl Mesh {
 
     /// Convert a +Y-up mesh to +Z-up: `(x, y, z) -> (x, -z, y)`.
     pub fn convert_y_up(&mut self) {
-        // Columns are the images of the file's x, y, z axes.
-        let m = Affine3A::from_mat3(glam::Mat3::from_cols(Vec3::X, Vec3::Z, -Vec3::Y));
-        self.transform(&m);
+        self.transform(&Affine3A::from_mat3(y_up_to_z_up()));
     }
 
     /// The reference normalisation: scale uniformly about the origin so that the largest

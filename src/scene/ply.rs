@@ -154,7 +154,7 @@ fn parse_header(bytes: &[u8], what: &str) -> Result<Header> {
             .position(|&b| b == b'\n')
             .map_or(bytes.len(), |i| pos + i);
         let raw = &bytes[pos..end];
-        pos = (end + 1).min(bytes.len().max(end + 1));
+        pos = end + 1;
         lineno += 1;
         // Lossy: a comment in another encoding (Latin-1 exporters) must not sink the file;
         // the keywords are ASCII.
@@ -359,7 +359,7 @@ pub fn parse_ply(bytes: &[u8], what: &str) -> Result<PlyData> {
     let mut seen_vertex = false;
     for el in &h.elements {
         // Nothing is allocated for more records than the bytes left can hold (binary: the
-        // shortest record; ASCII: one character and a separator per value).
+        // shortest record; ASCII: at least one byte per value).
         let left = match &body {
             Body::Binary { data, pos, .. } => data.len() - *pos,
             Body::Ascii { .. } => rest.len(),
@@ -663,7 +663,8 @@ pub fn load_ply(path: &Path) -> Result<Mesh> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let what = path.display().to_string();
     let data = parse_ply(&bytes, &what)?;
-    let texture = data.texture_file.as_deref().and_then(|name| {
+    let has_uvs = !data.uvs.is_empty() || !data.corner_uvs.is_empty();
+    let texture = data.texture_file.as_deref().filter(|_| has_uvs).and_then(|name| {
         let dir = path.parent().unwrap_or(Path::new("."));
         match Texture::load(&resolve_asset(dir, name)) {
             Ok(t) => Some(Arc::new(t)),
@@ -682,8 +683,9 @@ pub fn load_ply(path: &Path) -> Result<Mesh> {
     build_mesh(data, &name, texture, &what)
 }
 
-/// A mesh from parsed PLY data (`what` names the source in errors).
-pub fn build_mesh(
+/// A mesh from parsed PLY data (`what` names the source in errors); `texture` is used
+/// where the data has texture coordinates.
+fn build_mesh(
     data: PlyData,
     name: &str,
     texture: Option<Arc<Texture>>,

@@ -3,7 +3,7 @@
 //!
 //! | source | what |
 //! | --- | --- |
-//! | [`ImageFolder`] | a folder of PNG/JPEG/BMP/WebP images, sorted by file name |
+//! | [`ImageFolder`] | a folder of PNG/JPEG/BMP/WebP/TIFF/PGM images, sorted by file name |
 //! | [`Y4mReader`] | YUV4MPEG2 (`ffmpeg -f yuv4mpegpipe`), file or stdin; C420*/C422/C444/C411/mono, 8 to 16 bits |
 //! | [`RawReader`] | raw I420 (`libcamera-vid --codec yuv420`) or gray frames of a given size |
 //! | [`MjpegReader`] | concatenated JPEGs (MJPEG), split on the JPEG marker structure |

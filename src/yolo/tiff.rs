@@ -157,27 +157,37 @@ pub fn decode_as(bytes: &[u8], pil: bool) -> std::result::Result<RgbImage, Strin
     };
     let red16 = |v: u16| ((v as u32 + 128) / 257) as u8;
     let premul = |c: u8, a: u8| ((c as u32 * a as u32 + 127) / 255) as u8;
+    // 16-bit samples to 8 bits as libtiff's RGBA interface reduces them: gray by its high
+    // byte (`put16bitbwtile`), RGB(A) and its alpha by `Bitdepth16To8`.
+    if let DecodingResult::U16(v) = img {
+        let gray = matches!(
+            ct,
+            ColorType::Gray(16) | ColorType::Multiband { bit_depth: 16, .. }
+        );
+        img = DecodingResult::U8(
+            v.into_iter()
+                .map(|s| if gray { (s >> 8) as u8 } else { red16(s) })
+                .collect(),
+        );
+    }
+    let spp = match ct {
+        ColorType::Multiband { num_samples, .. } => num_samples as usize,
+        ColorType::RGB(_) => 3,
+        ColorType::RGBA(_) | ColorType::CMYK(_) => 4,
+        ColorType::CMYKA(_) => 5,
+        _ => 1,
+    };
     match (ct, &img) {
-        (ColorType::Gray(8), DecodingResult::U8(v))
-        | (ColorType::Multiband { bit_depth: 8, .. }, DecodingResult::U8(v)) => {
-            let spp = match ct {
-                ColorType::Multiband { num_samples, .. } => num_samples as usize,
-                _ => 1,
-            };
+        (ColorType::Gray(8 | 16), DecodingResult::U8(v))
+        | (
+            ColorType::Multiband {
+                bit_depth: 8 | 16, ..
+            },
+            DecodingResult::U8(v),
+        ) => {
             need(v.len(), spp)?;
             for p in v.chunks_exact(spp).take(n) {
                 out.extend_from_slice(&[p[0]; 3]);
-            }
-        }
-        (ColorType::Gray(16), DecodingResult::U16(v))
-        | (ColorType::Multiband { bit_depth: 16, .. }, DecodingResult::U16(v)) => {
-            let spp = match ct {
-                ColorType::Multiband { num_samples, .. } => num_samples as usize,
-                _ => 1,
-            };
-            need(v.len(), spp)?;
-            for p in v.chunks_exact(spp).take(n) {
-                out.extend_from_slice(&[(p[0] >> 8) as u8; 3]);
             }
         }
         (ColorType::Gray(1), DecodingResult::U8(v)) => {
@@ -192,51 +202,19 @@ pub fn decode_as(bytes: &[u8], pil: bool) -> std::result::Result<RgbImage, Strin
                 }
             }
         }
-        (ColorType::RGB(8), DecodingResult::U8(v))
-        | (ColorType::RGBA(8), DecodingResult::U8(v)) => {
-            let spp = if matches!(ct, ColorType::RGB(_)) {
-                3
-            } else {
-                4
-            };
+        (ColorType::RGB(8 | 16), DecodingResult::U8(v))
+        | (ColorType::RGBA(8 | 16), DecodingResult::U8(v)) => {
             need(v.len(), spp)?;
             for p in v.chunks_exact(spp).take(n) {
                 if spp == 4 && unassociated {
-                    out.extend_from_slice(&[
-                        premul(p[0], p[3]),
-                        premul(p[1], p[3]),
-                        premul(p[2], p[3]),
-                    ]);
+                    out.extend(p[..3].iter().map(|&c| premul(c, p[3])));
                 } else {
                     out.extend_from_slice(&p[..3]);
                 }
             }
         }
-        (ColorType::RGB(16), DecodingResult::U16(v))
-        | (ColorType::RGBA(16), DecodingResult::U16(v)) => {
-            let spp = if matches!(ct, ColorType::RGB(_)) {
-                3
-            } else {
-                4
-            };
-            need(v.len(), spp)?;
-            for p in v.chunks_exact(spp).take(n) {
-                let c = [red16(p[0]), red16(p[1]), red16(p[2])];
-                if spp == 4 && unassociated {
-                    let a = red16(p[3]);
-                    out.extend(c.map(|c| premul(c, a)));
-                } else {
-                    out.extend_from_slice(&c);
-                }
-            }
-        }
         (ColorType::CMYK(8), DecodingResult::U8(v))
         | (ColorType::CMYKA(8), DecodingResult::U8(v)) => {
-            let spp = if matches!(ct, ColorType::CMYK(_)) {
-                4
-            } else {
-                5
-            };
             need(v.len(), spp)?;
             for p in v.chunks_exact(spp).take(n) {
                 let k = 255 - p[3] as u32;

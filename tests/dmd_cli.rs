@@ -55,7 +55,11 @@ fn motion_json_events_masks_and_eval() {
     let end = &lines[1];
     let name = end["frame_name"].as_str().unwrap();
     assert_eq!(name, format!("in{:06}", end["frame"].as_u64().unwrap() + 1));
-    assert!(events.join(format!("{name}.png")).is_file());
+    // Stored as it came: the input frame's own file.
+    assert_eq!(
+        std::fs::read(events.join(format!("{name}.png"))).unwrap(),
+        std::fs::read(clip.join("input").join(format!("{name}.png"))).unwrap()
+    );
     assert_eq!(lines[2]["frames"], 150);
     assert!(lines[2]["kept_bytes"].as_u64().unwrap() > 0);
     // One mask per frame, at the input's resolution, named after the input frame.

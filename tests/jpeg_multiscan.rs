@@ -12,14 +12,6 @@ fn dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/golden/jpeg")
 }
 
-fn fnv1a64(b: &[u8]) -> String {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &x in b {
-        h = (h ^ x as u64).wrapping_mul(0x100_0000_01b3);
-    }
-    format!("{h:016x}")
-}
-
 fn golden() -> serde_json::Map<String, serde_json::Value> {
     let text = std::fs::read_to_string(dir().join("cv2.json")).unwrap();
     serde_json::from_str(&text).unwrap()
@@ -52,7 +44,7 @@ fn multiscan_jpegs_decode_to_cv2_pixels() {
         let (gw, gh, rgb) = ours.unwrap_or_else(|| panic!("{name}: left to the fallback"));
         assert_eq!((gw, gh), (w, h), "{name}");
         assert_eq!(
-            fnv1a64(&rgb),
+            common::fnv1a64(&rgb),
             want["fnv1a64"].as_str().unwrap(),
             "{name}: pixels differ from cv2.imread"
         );
@@ -67,7 +59,7 @@ fn multiscan_jpegs_decode_to_cv2_pixels() {
             .unwrap()
             .unwrap();
         assert_eq!(
-            fnv1a64(&pil.2),
+            common::fnv1a64(&pil.2),
             want["pil_fnv1a64"].as_str().unwrap(),
             "{name}: pixels differ from PIL's convert(\"RGB\")"
         );

@@ -546,3 +546,156 @@ fn mjpeg_frames_without_huffman_tables_decode() {
     assert_eq!(folder, stream(&j));
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// A kept frame is stored as it came: the JPEGs of an MJPEG stream or AVI (a repeat is the
+/// frame before and took no bytes; a frame without Huffman tables is stored with the standard
+/// ones, so it decodes anywhere to the same pixels), the files of a folder (PGM aside: gray),
+/// gray raw frames as gray PNGs of their luma.
+#[test]
+fn kept_frames_are_the_frames_as_they_came() {
+    let j = five_jpegs();
+    let got: Vec<_> = frames(AviReader::new(Cursor::new(sample_avi(&j)), "cam.avi", 25.0).unwrap())
+        .map(|f| f.unwrap())
+        .collect();
+    for (f, k) in got.iter().zip([0, 1, 2, 2, 3, 4]) {
+        let (file, ext) = f.kept_file().unwrap();
+        assert_eq!((&file[..], ext), (&j[k][..], "jpg"), "frame {}", f.index);
+    }
+    assert_eq!(got[2].input_bytes, j[2].len());
+    assert_eq!(got[3].input_bytes, 0);
+    let bare: Vec<Vec<u8>> = j.iter().map(|f| common::strip_dht(f)).collect();
+    for (f, want) in frames(MjpegReader::new(
+        Cursor::new(bare.concat()),
+        "cam.mjpeg",
+        25.0,
+    ))
+    .map(|f| f.unwrap())
+    .zip(&j)
+    {
+        assert_eq!(f.input_bytes, bare[f.index].len());
+        let (file, ext) = f.kept_file().unwrap();
+        assert_eq!(ext, "jpg");
+        assert!(file.windows(2).any(|w| w == [0xFF, 0xC4]));
+        let decode = |b: &[u8]| image::load_from_memory(b).unwrap().to_luma8().into_raw();
+        assert_eq!(decode(&file), decode(want), "frame {}", f.index);
+    }
+    // A folder: an RGB PNG, a JPEG, a PGM and a PPM.
+    let d = tmpdir("kept");
+    let rgb = image::RgbImage::from_fn(24, 16, |x, y| {
+        image::Rgb([(x * 10) as u8, (y * 15) as u8, 200])
+    });
+    rgb.save(d.join("a.png")).unwrap();
+    image::DynamicImage::ImageRgb8(rgb.clone())
+        .save(d.join("b.JPG"))
+        .unwrap();
+    gray(24, 16, 7).save(d.join("c.pgm")).unwrap();
+    rgb.save(d.join("d.ppm")).unwrap();
+    let got: Vec<_> = frames(ImageFolder::open(&d, 25.0).unwrap())
+        .map(|f| f.unwrap())
+        .collect();
+    assert_eq!(got.len(), 4);
+    for (f, name) in got.iter().zip(["a.png", "b.JPG", "c.pgm", "d.ppm"]) {
+        let bytes = std::fs::read(d.join(name)).unwrap();
+        let (file, ext) = f.kept_file().unwrap();
+        assert_eq!(
+            (&file[..], ext),
+            (&bytes[..], name[2..].to_ascii_lowercase().as_str())
+        );
+        assert_eq!(f.input_bytes, bytes.len());
+    }
+    assert_eq!(got[2].data, gray(24, 16, 7).into_raw());
+    assert_eq!(got[3].data, got[0].data);
+    let _ = std::fs::remove_dir_all(&d);
+    // Gray raw frames.
+    let raw: Vec<u8> = (0..2 * 6 * 4).map(|i| (i * 5) as u8).collect();
+    let f = RawReader::new(Cursor::new(raw), "g", 6, 4, RawFormat::Gray, 30.0)
+        .unwrap()
+        .next_frame()
+        .unwrap()
+        .unwrap();
+    let (file, ext) = f.kept_file().unwrap();
+    assert_eq!(ext, "png");
+    assert_eq!(
+        image::load_from_memory(&file)
+            .unwrap()
+            .to_luma8()
+            .into_raw(),
+        f.data
+    );
+    assert_eq!(f.input_bytes, 24);
+}
+
+/// A kept frame of a YUV stream (raw I420, y4m) is stored as an RGB PNG with the pixels of
+/// OpenCV's `cvtColor(frame, COLOR_YUV2RGB_I420)` (the goldens of tools/goldens_yuv.py: a
+/// converted picture and random planes that reach both clamps); a y4m header's
+/// `XCOLORRANGE=FULL` switches to full-range (JPEG) levels.
+#[test]
+fn yuv_frames_are_kept_as_cv2_converts_them() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/yuv");
+    let gold: serde_json::Map<String, serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("cv2.json")).unwrap()).unwrap();
+    assert_eq!(gold.len(), 3);
+    for (name, want) in &gold {
+        let (w, h) = (
+            want["width"].as_u64().unwrap() as usize,
+            want["height"].as_u64().unwrap() as usize,
+        );
+        let bytes = std::fs::read(dir.join(name)).unwrap();
+        let f = if name.ends_with(".y4m") {
+            Y4mReader::new(Cursor::new(bytes.clone()), name.as_str())
+                .unwrap()
+                .next_frame()
+        } else {
+            RawReader::new(
+                Cursor::new(bytes.clone()),
+                name.as_str(),
+                w,
+                h,
+                RawFormat::I420,
+                30.0,
+            )
+            .unwrap()
+            .next_frame()
+        }
+        .unwrap()
+        .unwrap();
+        assert_eq!(f.input_bytes, w * h * 3 / 2, "{name}");
+        let (file, ext) = f.kept_file().unwrap();
+        assert_eq!(ext, "png");
+        let img = image::load_from_memory(&file).unwrap();
+        assert_eq!(img.color(), image::ColorType::Rgb8);
+        assert_eq!((img.width() as usize, img.height() as usize), (w, h));
+        assert_eq!(
+            common::fnv1a64(img.to_rgb8().as_raw()),
+            want["fnv1a64"].as_str().unwrap(),
+            "{name}"
+        );
+        if name.ends_with(".y4m") {
+            // Full range: Y' passes through where the chroma is neutral, so the picture is
+            // brighter than the limited-range one wherever it is dark.
+            let planes = &bytes[bytes.len() - w * h * 3 / 2..];
+            let mut full = format!("YUV4MPEG2 W{w} H{h} F30:1 C420jpeg XCOLORRANGE=FULL\nFRAME\n")
+                .into_bytes();
+            full.extend_from_slice(planes);
+            let g = Y4mReader::new(Cursor::new(full), "full.y4m")
+                .unwrap()
+                .next_frame()
+                .unwrap()
+                .unwrap();
+            let fimg = image::load_from_memory(&g.kept_file().unwrap().0)
+                .unwrap()
+                .to_rgb8();
+            assert_ne!(fimg.as_raw(), img.to_rgb8().as_raw());
+            assert_eq!(g.data, f.data);
+        }
+    }
+    // Mono y4m frames are gray.
+    let mono = y4m("YUV4MPEG2 W4 H2 F25:1 Cmono", 4, 2, 1, 8);
+    let g = Y4mReader::new(Cursor::new(mono), "m")
+        .unwrap()
+        .next_frame()
+        .unwrap()
+        .unwrap();
+    assert!(g.original.is_none());
+    assert_eq!(g.input_bytes, 8);
+}

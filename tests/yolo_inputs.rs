@@ -449,14 +449,6 @@ fn save_dir_never_overwrites_inputs_or_earlier_copies() {
     let _ = std::fs::remove_dir_all(&d);
 }
 
-fn fnv1a64(b: &[u8]) -> String {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &x in b {
-        h = (h ^ x as u64).wrapping_mul(0x100_0000_01b3);
-    }
-    format!("{h:016x}")
-}
-
 /// WebP (lossy at two qualities, lossless, with alpha, 1x1 and 2x3) decodes to cv2.imread's
 /// pixels and, through the pose loader's path, to PIL's (the goldens of
 /// tools/goldens_webp.py); damaged files fail naming the file, and a folder of them is a
@@ -479,13 +471,13 @@ fn webp_decodes_as_cv2_and_pil() {
             "{name}"
         );
         assert_eq!(
-            fnv1a64(&img.data),
+            common::fnv1a64(&img.data),
             want["fnv1a64"].as_str().unwrap(),
             "{name}: cv2"
         );
         let pil = yolo::jpeg::decode_image(&bytes, true).unwrap().to_rgb8();
         assert_eq!(
-            fnv1a64(pil.as_raw()),
+            common::fnv1a64(pil.as_raw()),
             want["pil_fnv1a64"].as_str().unwrap(),
             "{name}: PIL"
         );
@@ -542,7 +534,7 @@ fn tiff_decodes_as_cv2() {
             want["width"].as_u64().unwrap(),
             want["height"].as_u64().unwrap(),
         );
-        if dims != wdims || fnv1a64(&img.data) != want["fnv1a64"].as_str().unwrap() {
+        if dims != wdims || common::fnv1a64(&img.data) != want["fnv1a64"].as_str().unwrap() {
             bad.push(name.clone());
         }
         // Video folders and textures read the same pixels; the PIL-following pose loader
@@ -555,7 +547,7 @@ fn tiff_decodes_as_cv2() {
         match yolo::jpeg::decode_image(&bytes, true) {
             Ok(p) => {
                 assert_eq!(
-                    Some(fnv1a64(p.to_rgb8().as_raw()).as_str()),
+                    Some(common::fnv1a64(p.to_rgb8().as_raw()).as_str()),
                     pil,
                     "{name}: PIL"
                 );

@@ -33,7 +33,10 @@ pub struct MotionArgs {
     /// Write the DMD background of every frame as a PNG named after the frame.
     #[arg(long, value_name = "DIR")]
     pub save_background: Option<PathBuf>,
-    /// Write each end-of-motion frame (the still frame showing the final state) as a PNG.
+    /// Write each end-of-motion frame (the still frame showing the final state) in colour as
+    /// the input had it, named after the frame: the frame's own file for image folders, MJPEG
+    /// and AVI (`.jpg`, `.png`, ...; as it came), an RGB PNG for YUV input (y4m, raw I420:
+    /// BT.601, as OpenCV's COLOR_YUV2RGB_I420), a gray PNG for gray input.
     #[arg(long, value_name = "DIR")]
     pub save_events: Option<PathBuf>,
     /// Write the built-in synthetic clip in the CDnet layout (DIR/input/in000001.png,
@@ -291,12 +294,12 @@ pub fn motion(args: MotionArgs) -> Result<()> {
      -> Result<()> {
         let mut saved = None;
         if let MotionEvent::MotionEnd { .. } = ev {
-            let png = png_bytes(&frame.data, frame.width, frame.height)?;
-            kept.0 += png.len() as u64;
+            let (file, ext) = frame.kept_file()?;
+            kept.0 += file.len() as u64;
             kept.1 += 1;
             if let Some(d) = &args.save_events {
-                let p = d.join(format!("{}.png", frame.name));
-                std::fs::write(&p, &png).map_err(|e| Error::io(&p, e))?;
+                let p = d.join(format!("{}.{ext}", frame.name));
+                std::fs::write(&p, &file).map_err(|e| Error::io(&p, e))?;
                 saved = Some(p.display().to_string());
             }
         }
@@ -368,7 +371,7 @@ pub fn motion(args: MotionArgs) -> Result<()> {
             }
             let ev = rep.event.clone();
             frames += 1;
-            stream_bytes += frame.data.len() as u64;
+            stream_bytes += frame.input_bytes as u64;
             if let Some(dir) = &args.save_masks {
                 if args.soft_masks {
                     d.soft_mask_full(&mut buf);
@@ -435,7 +438,7 @@ pub fn motion(args: MotionArgs) -> Result<()> {
     } else {
         writeln!(
             out,
-            "{frames} frames, {events} events; kept {kept_frames} frames = {kept_bytes} bytes (PNG) of {stream_bytes} bytes of gray video ({pct:.3}%); {:.0} frames/s",
+            "{frames} frames, {events} events; kept {kept_frames} frames = {kept_bytes} bytes of {stream_bytes} bytes of input ({pct:.3}%); {:.0} frames/s",
             frames as f64 / secs.max(1e-9)
         )
         .map_err(|e| Error::io("stdout", e))?;

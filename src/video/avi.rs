@@ -6,7 +6,7 @@
 //! junk chunks are skipped; a zero-length video chunk repeats the previous frame (how AVI
 //! records a dropped frame, so the timestamps stay right). Other codecs are refused by name.
 
-use super::mjpeg::decode_gray;
+use super::mjpeg::{decode_gray, jpeg_original};
 use super::{Frame, FrameSource, SizeGuard};
 use crate::{Error, Result};
 use std::io::Read;
@@ -40,7 +40,7 @@ pub struct AviReader<R: Read> {
     done: bool,
     /// The last frame's JPEG, decoded again for a repeat (kept compressed: no copy of
     /// every decoded frame for the rare dropped one).
-    prev: Option<Vec<u8>>,
+    prev: Option<std::sync::Arc<Vec<u8>>>,
     guard: SizeGuard,
 }
 
@@ -412,8 +412,10 @@ impl<R: Read> FrameSource for AviReader<R> {
         let Some(payload) = self.next_payload()? else {
             return Ok(None);
         };
-        if !payload.is_empty() {
-            self.prev = Some(payload);
+        // A repeat (an empty chunk) took no bytes of the file.
+        let len = payload.len();
+        if len > 0 {
+            self.prev = Some(std::sync::Arc::new(payload));
         }
         let Some(jpeg) = &self.prev else {
             return Err(Error::format(
@@ -426,7 +428,10 @@ impl<R: Read> FrameSource for AviReader<R> {
             .check(&format!("{} frame {index}", self.what), w, h)?;
         self.next += 1;
         self.done = false;
-        Ok(Some(Frame::of_stream(index, self.fps, w, h, data)))
+        Ok(Some(
+            Frame::of_stream(index, self.fps, w, h, data)
+                .with_original(jpeg_original(jpeg.clone()), len),
+        ))
     }
 
     fn describe(&self) -> String {

@@ -1,13 +1,17 @@
 //! A folder of images, sorted by file name.
 
-use super::{Frame, FrameSource, SizeGuard};
+use super::{Frame, FrameSource, Original, SizeGuard};
 use crate::{Error, Result};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
-const EXTENSIONS: [&str; 8] = ["png", "jpg", "jpeg", "bmp", "webp", "tif", "tiff", "pgm"];
+const EXTENSIONS: [&str; 9] = [
+    "png", "jpg", "jpeg", "bmp", "webp", "tif", "tiff", "pgm", "ppm",
+];
 
-/// Every PNG/JPEG/BMP/WebP/TIFF/PGM file of a folder (not recursive), sorted by file name, decoded to
-/// 8-bit gray (ITU-R 601 luma, as `image`'s `to_luma8`).
+/// Every PNG/JPEG/BMP/WebP/TIFF/PGM/PPM file of a folder (not recursive), sorted by file name,
+/// decoded to 8-bit gray (ITU-R 601 luma, as `image`'s `to_luma8`). Each frame keeps its
+/// file's bytes ([`Original::Encoded`]).
 pub struct ImageFolder {
     dir: PathBuf,
     files: Vec<PathBuf>,
@@ -38,7 +42,7 @@ impl ImageFolder {
         if files.is_empty() {
             return Err(Error::format(
                 dir.display(),
-                "folder has no image files (.png, .jpg, .jpeg, .bmp, .webp, .tif, .tiff, .pgm)",
+                "folder has no image files (.png, .jpg, .jpeg, .bmp, .webp, .tif, .tiff, .pgm, .ppm)",
             ));
         }
         Ok(Self {
@@ -84,13 +88,29 @@ impl FrameSource for ImageFolder {
             .file_stem()
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_else(|| Frame::stream_name(index));
-        Ok(Some(Frame {
+        let input_bytes = bytes.len();
+        let ext = path
+            .extension()
+            .map(|e| e.to_string_lossy().to_ascii_lowercase());
+        let frame = Frame {
             index,
             name,
             timestamp: index as f64 / self.fps,
             width: w,
             height: h,
+            input_bytes,
             data: gray.into_raw(),
+            original: None,
+        };
+        Ok(Some(match ext {
+            Some(ext) => frame.with_original(
+                Original::Encoded {
+                    bytes: Arc::new(bytes),
+                    ext,
+                },
+                input_bytes,
+            ),
+            None => frame,
         }))
     }
 

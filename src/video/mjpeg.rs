@@ -4,7 +4,7 @@
 //! SOI/EOI cannot end the frame early), and entropy-coded data ends only at a marker that is
 //! not a stuffed `FF 00`, a fill byte or a restart marker.
 
-use super::{Frame, FrameSource, SizeGuard};
+use super::{Frame, FrameSource, Original, SizeGuard};
 use crate::{Error, Result};
 use std::io::Read;
 
@@ -199,11 +199,23 @@ impl<R: Read> FrameSource for MjpegReader<R> {
         self.guard
             .check(&format!("{} frame {index}", self.what), w, h)?;
         self.done = false;
-        Ok(Some(Frame::of_stream(index, self.fps, w, h, data)))
+        let len = jpeg.len();
+        Ok(Some(
+            Frame::of_stream(index, self.fps, w, h, data)
+                .with_original(jpeg_original(std::sync::Arc::new(jpeg)), len),
+        ))
     }
 
     fn describe(&self) -> String {
         format!("mjpeg {}", self.what)
+    }
+}
+
+/// A stream's JPEG frame as the frame's [`Original`].
+pub(crate) fn jpeg_original(jpeg: std::sync::Arc<Vec<u8>>) -> Original {
+    Original::Encoded {
+        bytes: jpeg,
+        ext: "jpg".to_string(),
     }
 }
 

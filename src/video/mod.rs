@@ -1,9 +1,11 @@
 //! Frame sources for motion detection: every source yields 8-bit gray [`Frame`]s with an
-//! index, a name (used to name the masks written for it) and a timestamp.
+//! index, a name (used to name the masks written for it) and a timestamp, and keeps what it
+//! has of the frame's colour ([`Original`]: the frame's own image file, or its chroma planes)
+//! so that a frame the pipeline keeps is stored as the camera sent it ([`Frame::kept_file`]).
 //!
 //! | source | what |
 //! | --- | --- |
-//! | [`ImageFolder`] | a folder of PNG/JPEG/BMP/WebP/TIFF/PGM images, sorted by file name |
+//! | [`ImageFolder`] | a folder of PNG/JPEG/BMP/WebP/TIFF/PGM/PPM images, sorted by file name |
 //! | [`Y4mReader`] | YUV4MPEG2 (`ffmpeg -f yuv4mpegpipe`), file or stdin; C420*/C422/C444/C411/mono, 8 to 16 bits |
 //! | [`RawReader`] | raw I420 (`libcamera-vid --codec yuv420`) or gray frames of a given size |
 //! | [`MjpegReader`] | concatenated JPEGs (MJPEG), split on the JPEG marker structure |
@@ -22,6 +24,7 @@ mod open;
 mod raw;
 pub mod synthetic;
 mod y4m;
+pub mod yuv;
 
 pub use avi::AviReader;
 pub use folder::ImageFolder;
@@ -32,6 +35,25 @@ pub use synthetic::{SyntheticClip, SyntheticSource};
 pub use y4m::Y4mReader;
 
 use crate::Result;
+use std::borrow::Cow;
+use std::sync::Arc;
+
+/// What a source keeps of a frame besides its luma.
+#[derive(Clone, Debug)]
+pub enum Original {
+    /// The frame's own encoded image: a file of an image folder, a JPEG of an MJPEG stream or
+    /// AVI (shared with the source, not copied), stored under `ext` (`jpg`, `png`, ...).
+    Encoded { bytes: Arc<Vec<u8>>, ext: String },
+    /// The chroma planes of a YUV frame (y4m, raw I420), 8-bit (reduced as the luma is), each
+    /// `width.div_ceil(sx) x height.div_ceil(sy)`.
+    Chroma {
+        cb: Vec<u8>,
+        cr: Vec<u8>,
+        sx: usize,
+        sy: usize,
+        range: yuv::Range,
+    },
+}
 
 /// One gray frame.
 #[derive(Clone, Debug)]
@@ -47,6 +69,10 @@ pub struct Frame {
     pub height: usize,
     /// Row-major 8-bit luma, `width * height` bytes.
     pub data: Vec<u8>,
+    /// The frame's colour as the source had it; `None` for gray sources.
+    pub original: Option<Original>,
+    /// Bytes the frame took in its input (its file or JPEG, all its YUV planes, its luma).
+    pub input_bytes: usize,
 }
 
 impl Frame {
@@ -57,6 +83,7 @@ impl Frame {
 
     /// Frame `index` of a stream at `fps` frames per second: named [`Frame::stream_name`],
     /// timestamped `index / fps`.
+    /// A gray frame's `input_bytes` are its luma's; [`Frame::with_original`] sets them.
     pub fn of_stream(index: usize, fps: f64, width: usize, height: usize, data: Vec<u8>) -> Frame {
         Frame {
             index,
@@ -64,7 +91,65 @@ impl Frame {
             timestamp: index as f64 / fps,
             width,
             height,
+            input_bytes: data.len(),
             data,
+            original: None,
+        }
+    }
+
+    /// The frame with its colour `original`, which took `input_bytes` in the input.
+    pub fn with_original(mut self, original: Original, input_bytes: usize) -> Frame {
+        self.original = Some(original);
+        self.input_bytes = input_bytes;
+        self
+    }
+
+    /// The file to store when this frame is kept, and its extension: the frame's own image
+    /// as it came (a Motion JPEG frame without Huffman tables gets the standard ones, so that
+    /// any decoder reads it), YUV frames converted to RGB ([`yuv::to_rgb`]) as a PNG, gray
+    /// frames as a gray PNG.
+    pub fn kept_file(&self) -> Result<(Cow<'_, [u8]>, &str)> {
+        let png = |data: &[u8], color| -> Result<Vec<u8>> {
+            use image::ImageEncoder;
+            let mut out = Vec::new();
+            image::codecs::png::PngEncoder::new(&mut out)
+                .write_image(data, self.width as u32, self.height as u32, color)
+                .map_err(|e| crate::Error::format("png encoder", e))?;
+            Ok(out)
+        };
+        match &self.original {
+            Some(Original::Encoded { bytes, ext }) => {
+                Ok(match crate::yolo::jpeg::with_default_huffman(bytes) {
+                    Some(fixed) => (Cow::Owned(fixed), ext.as_str()),
+                    None => (Cow::Borrowed(&bytes[..]), ext.as_str()),
+                })
+            }
+            Some(Original::Chroma {
+                cb,
+                cr,
+                sx,
+                sy,
+                range,
+            }) => {
+                let planes = yuv::Planes {
+                    y: &self.data,
+                    cb,
+                    cr,
+                    width: self.width,
+                    height: self.height,
+                    sx: *sx,
+                    sy: *sy,
+                };
+                let rgb = yuv::to_rgb(&planes, *range)?;
+                Ok((
+                    Cow::Owned(png(&rgb, image::ExtendedColorType::Rgb8)?),
+                    "png",
+                ))
+            }
+            None => Ok((
+                Cow::Owned(png(&self.data, image::ExtendedColorType::L8)?),
+                "png",
+            )),
         }
     }
 

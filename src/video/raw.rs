@@ -1,7 +1,7 @@
 //! Raw frames of a known size: planar I420 (what `libcamera-vid --codec yuv420 -o -` writes)
 //! or 8-bit gray, back to back with no headers.
 
-use super::{Frame, FrameSource, RawFormat, read_full};
+use super::{Frame, FrameSource, Original, RawFormat, read_full};
 use crate::{Error, Result};
 use std::io::Read;
 
@@ -84,13 +84,28 @@ impl<R: Read> FrameSource for RawReader<R> {
         }
         self.done = false;
         self.next += 1;
-        Ok(Some(Frame::of_stream(
+        let l = self.width * self.height;
+        let frame = Frame::of_stream(
             index,
             self.fps,
             self.width,
             self.height,
-            self.buf[..self.width * self.height].to_vec(),
-        )))
+            self.buf[..l].to_vec(),
+        );
+        Ok(Some(match self.format {
+            RawFormat::Gray => frame,
+            RawFormat::I420 => {
+                let c = (self.frame_bytes - l) / 2;
+                let original = Original::Chroma {
+                    cb: self.buf[l..l + c].to_vec(),
+                    cr: self.buf[l + c..].to_vec(),
+                    sx: 2,
+                    sy: 2,
+                    range: super::yuv::Range::Limited,
+                };
+                frame.with_original(original, self.frame_bytes)
+            }
+        }))
     }
 
     fn describe(&self) -> String {

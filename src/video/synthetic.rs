@@ -337,13 +337,16 @@ impl FrameSource for SyntheticSource {
         }
         let t = self.next;
         self.next += 1;
+        let data = self.clip.frame(t);
         Ok(Some(Frame {
             index: t,
             name: SyntheticClip::frame_name(t),
             timestamp: t as f64 / self.clip.fps,
             width: self.clip.width,
             height: self.clip.height,
-            data: self.clip.frame(t),
+            input_bytes: data.len(),
+            data,
+            original: None,
         }))
     }
 

@@ -1,7 +1,10 @@
 //! YUV4MPEG2 (`.y4m`): a text header line, then per frame a `FRAME` line and the planes.
-//! Only the luma plane is kept; chroma is read and dropped.
+//! The luma plane is the frame; the chroma planes are kept beside it ([`Original::Chroma`],
+//! limited range unless the header says `XCOLORRANGE=FULL`, as ffmpeg writes it); an alpha
+//! plane is dropped.
 
-use super::{Frame, FrameSource, read_full};
+use super::yuv::Range;
+use super::{Frame, FrameSource, Original, read_full};
 use crate::{Error, Result};
 use std::io::Read;
 
@@ -72,6 +75,8 @@ pub struct Y4mReader<R: Read> {
     /// Frame rate (frames per second) from the `F` parameter (30 if absent).
     pub fps: f64,
     pub colorspace: Y4mColorspace,
+    /// Sample levels (`XCOLORRANGE=FULL` in the header: full; else limited).
+    pub range: Range,
     cs_tag: String,
     luma_bytes: usize,
     frame_bytes: usize,
@@ -124,6 +129,7 @@ impl<R: Read> Y4mReader<R> {
         }
         let (mut w, mut h, mut fps) = (None, None, 30.0);
         let mut cs_tag = "420jpeg".to_string();
+        let mut range = Range::Limited;
         for t in tokens {
             // The first character is the key (a header that is not ASCII has replacement
             // characters here, several bytes long).
@@ -143,7 +149,8 @@ impl<R: Read> Y4mReader<R> {
                     }
                 }
                 Some('C') => cs_tag = val.to_string(),
-                _ => {} // I (interlacing), A (aspect), X (comments) do not matter for luma
+                Some('X') if val.eq_ignore_ascii_case("COLORRANGE=FULL") => range = Range::Full,
+                _ => {} // I (interlacing), A (aspect), other X (comments) do not matter
             }
         }
         let (w, h) = match (w, h) {
@@ -168,6 +175,7 @@ impl<R: Read> Y4mReader<R> {
             height: h,
             fps,
             colorspace,
+            range,
             cs_tag,
             luma_bytes,
             frame_bytes,
@@ -218,24 +226,43 @@ impl<R: Read> FrameSource for Y4mReader<R> {
                 ),
             ));
         }
-        let data = if self.colorspace.bits > 8 {
-            let shift = self.colorspace.bits - 8;
-            self.buf[..self.luma_bytes]
-                .chunks_exact(2)
-                .map(|c| (u16::from_le_bytes([c[0], c[1]]) >> shift).min(255) as u8)
-                .collect()
-        } else {
-            self.buf[..self.luma_bytes].to_vec()
+        let bits = self.colorspace.bits;
+        let to_8bit = |plane: &[u8]| -> Vec<u8> {
+            if bits > 8 {
+                plane
+                    .chunks_exact(2)
+                    .map(|c| (u16::from_le_bytes([c[0], c[1]]) >> (bits - 8)).min(255) as u8)
+                    .collect()
+            } else {
+                plane.to_vec()
+            }
         };
+        let l = self.luma_bytes;
+        let frame = Frame::of_stream(
+            index,
+            self.fps,
+            self.width,
+            self.height,
+            to_8bit(&self.buf[..l]),
+        );
         self.done = false;
         self.next += 1;
-        Ok(Some(Frame {
-            index,
-            name: Frame::stream_name(index),
-            timestamp: index as f64 / self.fps,
-            width: self.width,
-            height: self.height,
-            data,
+        Ok(Some(match self.colorspace.chroma {
+            Some((sx, sy)) => {
+                let c = (self.frame_bytes - l - if self.colorspace.alpha { l } else { 0 }) / 2;
+                let original = Original::Chroma {
+                    cb: to_8bit(&self.buf[l..l + c]),
+                    cr: to_8bit(&self.buf[l + c..l + 2 * c]),
+                    sx,
+                    sy,
+                    range: self.range,
+                };
+                frame.with_original(original, self.frame_bytes)
+            }
+            None => Frame {
+                input_bytes: self.frame_bytes,
+                ..frame
+            },
         }))
     }
 

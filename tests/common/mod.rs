@@ -100,3 +100,13 @@ pub fn decodes_or_names(label: &str, bytes: &[u8]) -> bool {
         }
     }
 }
+
+/// FNV-1a 64 of `b` as 16 hex digits (the goldens' pixel hashes, `tools/goldens_jpeg.fnv1a64`).
+#[allow(dead_code)]
+pub fn fnv1a64(b: &[u8]) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &x in b {
+        h = (h ^ x as u64).wrapping_mul(0x100_0000_01b3);
+    }
+    format!("{h:016x}")
+}

@@ -943,7 +943,7 @@ fn planes_to_rgb(
 
 /// jdcolor.c `build_ycc_rgb_table` (SCALEBITS 16): R = Y + cr_r[Cr], B = Y + cb_b[Cb],
 /// G = Y + ((cb_g[Cb] + cr_g[Cr]) >> 16) (`cb_g` carries the rounding half).
-struct YccTables {
+pub(crate) struct YccTables {
     cr_r: [i32; 256],
     cb_b: [i32; 256],
     cr_g: [i32; 256],
@@ -951,7 +951,7 @@ struct YccTables {
 }
 
 impl YccTables {
-    fn new() -> YccTables {
+    pub(crate) fn new() -> YccTables {
         const ONE_HALF: i32 = 1 << 15;
         let fix = |x: f64| (x * 65536.0 + 0.5) as i32;
         let mut t = YccTables {
@@ -972,7 +972,7 @@ impl YccTables {
 
     /// One pixel, clamped as libjpeg's range limit does.
     #[inline(always)]
-    fn rgb(&self, y: u8, cb: u8, cr: u8) -> [u8; 3] {
+    pub(crate) fn rgb(&self, y: u8, cb: u8, cr: u8) -> [u8; 3] {
         let (y, cb, cr) = (y as i32, cb as usize, cr as usize);
         let clamp = |v: i32| v.clamp(0, 255) as u8;
         [

@@ -1,0 +1,44 @@
+"""YUV goldens (tests/golden/yuv/): I420 frames and the RGB that OpenCV's
+cv2.cvtColor(frame, cv2.COLOR_YUV2RGB_I420) makes of them (BT.601, limited range, chroma
+replicated), which is what twinchange stores for a kept frame of a YUV stream.
+
+    .venv/bin/python tools/make_goldens.py yuv
+
+- `source_116x82.i420`: goldens_jpeg's synthetic image (no shared data is copied), cropped to
+  an even size and converted by cv2 (COLOR_RGB2YUV_I420): the planes a camera pipeline gives.
+- `random_64x32.i420`: uniform random planes (seed 7), which reach the clamps at both ends.
+- `source_116x82.y4m`: the first frame again as a one-frame C420jpeg YUV4MPEG2 stream.
+
+cv2.json, per file: width, height and the FNV-1a 64 of cv2's RGB bytes.
+"""
+import json
+import os
+
+import numpy as np
+
+from goldens_jpeg import fnv1a64, source
+
+
+def make(outdir):
+    import cv2
+
+    d = os.path.join(outdir, "yuv")
+    os.makedirs(d, exist_ok=True)
+    rgb = np.ascontiguousarray(source()[:82, :116])
+    frames = {"source_116x82.i420": cv2.cvtColor(rgb, cv2.COLOR_RGB2YUV_I420)}
+    rng = np.random.default_rng(7)
+    frames["random_64x32.i420"] = rng.integers(0, 256, (48, 64), dtype=np.uint8)
+    gold = {}
+    for name, yuv in frames.items():
+        h, w = yuv.shape[0] * 2 // 3, yuv.shape[1]
+        with open(os.path.join(d, name), "wb") as f:
+            f.write(yuv.tobytes())
+        out = np.ascontiguousarray(cv2.cvtColor(yuv, cv2.COLOR_YUV2RGB_I420))
+        gold[name] = {"width": w, "height": h, "fnv1a64": fnv1a64(out.tobytes())}
+    yuv = frames["source_116x82.i420"]
+    with open(os.path.join(d, "source_116x82.y4m"), "wb") as f:
+        f.write(b"YUV4MPEG2 W116 H82 F30:1 Ip A1:1 C420jpeg\nFRAME\n" + yuv.tobytes())
+    gold["source_116x82.y4m"] = gold["source_116x82.i420"]
+    with open(os.path.join(d, "cv2.json"), "w") as f:
+        json.dump(gold, f, indent=1, sort_keys=True)
+        f.write("\n")

@@ -32,7 +32,7 @@ enum Command {
     /// Estimate an object's pose with PoseFromShape.
     Pose(cli::pose::PoseArgs),
     /// Find motion in a video stream with DMD; emit motion events.
-    Motion(cli::motion::MotionArgs),
+    Motion(Box<cli::motion::MotionArgs>),
     /// Score foreground masks against CDnet 2014 ground truth.
     MotionEval(cli::motion::EvalArgs),
     /// Render the reference 216-view grid of a mesh.
@@ -53,7 +53,7 @@ fn main() {
             Command::Inspect(a) => cli::inspect::inspect(a),
             Command::Detect(a) => cli::yolo::detect(a),
             Command::Pose(a) => cli::pose::pose(a),
-            Command::Motion(a) => cli::motion::motion(a),
+            Command::Motion(a) => cli::motion::motion(*a),
             Command::MotionEval(a) => cli::motion::eval(a),
             Command::RenderViews(a) => cli::render::views(a),
             Command::RenderScene(a) => cli::render::scene(a),

@@ -380,3 +380,89 @@ fn save_txt_writes_detect_py_labels() {
         assert_eq!(p, w[..5].join(" "));
     }
 }
+
+/// `motion --detect`, the pipeline's first two stages on a real picture: a clip of bus.jpg
+/// (halved) where a block slides in and stops; the kept end-of-motion frame is the input's
+/// own JPEG, and the detections in its motion_end event are what `detect` finds in that file
+/// (the bus and the people on it).
+#[test]
+fn motion_detect_reports_the_kept_frames_detections() {
+    let (Some(data), Some(w)) = (data_dir(), converted_yolov5n()) else {
+        return;
+    };
+    let d = std::env::temp_dir().join(format!("twinchange-motion-detect-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    let clip = d.join("clip");
+    std::fs::create_dir_all(&clip).unwrap();
+    let bus = image::open(data.join("images/bus.jpg")).unwrap().to_rgb8();
+    let bus = image::imageops::resize(&bus, 405, 540, image::imageops::FilterType::Triangle);
+    for t in 0..70u32 {
+        let mut f = bus.clone();
+        if t >= 20 {
+            let x0 = 10 + 8 * (t - 20).min(15);
+            for y in 20..60 {
+                for x in x0..x0 + 40 {
+                    f.put_pixel(x, y, image::Rgb([200, 40, 40]));
+                }
+            }
+        }
+        f.save(clip.join(format!("f{t:04}.jpg"))).unwrap();
+    }
+    let events = d.join("events");
+    let run = |args: &[&std::ffi::OsStr]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_twinchange"))
+            .args(["--threads", "2"])
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let text = String::from_utf8(out.stdout).unwrap();
+        text.lines()
+            .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+            .collect::<Vec<_>>()
+    };
+    let lines = run(&[
+        "motion".as_ref(),
+        clip.as_os_str(),
+        "--detect".as_ref(),
+        w.as_os_str(),
+        "--save-events".as_ref(),
+        events.as_os_str(),
+        "--json".as_ref(),
+        "-q".as_ref(),
+    ]);
+    let ends: Vec<_> = lines
+        .iter()
+        .filter(|v| v["event"] == "motion_end")
+        .collect();
+    assert_eq!(ends.len(), 1, "{lines:?}");
+    let kept = std::path::PathBuf::from(ends[0]["saved"].as_str().unwrap());
+    let name = ends[0]["frame_name"].as_str().unwrap();
+    assert_eq!(
+        std::fs::read(&kept).unwrap(),
+        std::fs::read(clip.join(format!("{name}.jpg"))).unwrap()
+    );
+    let found = run(&[
+        "detect".as_ref(),
+        "--weights".as_ref(),
+        w.as_os_str(),
+        kept.as_os_str(),
+        "--json".as_ref(),
+    ]);
+    assert_eq!(ends[0]["detections"], found[0]["detections"]);
+    let classes: Vec<&str> = found[0]["detections"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| d["class"].as_str().unwrap())
+        .collect();
+    assert!(
+        classes.contains(&"bus") && classes.contains(&"person"),
+        "{classes:?}"
+    );
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -39,6 +39,20 @@ pub struct MotionArgs {
     /// BT.601, as OpenCV's COLOR_YUV2RGB_I420), a gray PNG for gray input.
     #[arg(long, value_name = "DIR")]
     pub save_events: Option<PathBuf>,
+    /// Run YOLOv5 on each kept frame with these weights (converted by `tools/export_weights.py
+    /// yolov5`): the motion_end event lists the detections `twinchange detect` finds in the
+    /// kept file (rect letterbox, NMS with --max-det 1000, all classes).
+    #[arg(long, value_name = "WEIGHTS")]
+    pub detect: Option<PathBuf>,
+    /// With --detect: inference size, one value (square) or two (h w).
+    #[arg(long, num_args = 1..=2, default_values_t = [640], requires = "detect")]
+    pub imgsz: Vec<usize>,
+    /// With --detect: confidence threshold.
+    #[arg(long, default_value_t = 0.25, requires = "detect")]
+    pub conf: f32,
+    /// With --detect: NMS IoU threshold.
+    #[arg(long, default_value_t = 0.45, requires = "detect")]
+    pub iou: f32,
     /// Write the built-in synthetic clip in the CDnet layout (DIR/input/in000001.png,
     /// DIR/groundtruth/gt000001.png, DIR/temporalROI.txt) and exit.
     #[arg(long, value_name = "DIR")]
@@ -266,6 +280,21 @@ pub fn motion(args: MotionArgs) -> Result<()> {
             },
         )?,
     };
+    let det_opt = twinchange::yolo::DetectOptions {
+        imgsz: super::yolo::imgsz_of(&args.imgsz)?,
+        rect: true,
+        nms: twinchange::yolo::NmsOptions {
+            conf: args.conf,
+            iou: args.iou,
+            max_det: 1000,
+            classes: None,
+            agnostic: false,
+        },
+    };
+    let mut detector = match &args.detect {
+        Some(w) => Some(super::yolo::open_detector(w, &det_opt)?),
+        None => None,
+    };
     for d in [&args.save_masks, &args.save_background, &args.save_events]
         .into_iter()
         .flatten()
@@ -293,7 +322,11 @@ pub fn motion(args: MotionArgs) -> Result<()> {
                     kept: &mut (u64, usize)|
      -> Result<()> {
         let mut saved = None;
+        let mut found = None;
         if let MotionEvent::MotionEnd { .. } = ev {
+            if let Some(d) = detector.as_mut() {
+                found = Some(d.detect(&frame.to_rgb()?, &det_opt)?);
+            }
             let (file, ext) = frame.kept_file()?;
             kept.0 += file.len() as u64;
             kept.1 += 1;
@@ -309,6 +342,12 @@ pub fn motion(args: MotionArgs) -> Result<()> {
             v["frame_name"] = serde_json::Value::String(frame.name.clone());
             if let Some(s) = saved {
                 v["saved"] = serde_json::Value::String(s);
+            }
+            if let Some(f) = &found {
+                // Through the text, so the confidences print as `detect` prints them (f32).
+                let text = serde_json::to_string(f).map_err(|e| Error::format("event", e))?;
+                v["detections"] =
+                    serde_json::from_str(&text).map_err(|e| Error::format("event", e))?;
             }
             writeln!(out, "{v}").map_err(|e| Error::io("stdout", e))?;
         } else {
@@ -336,6 +375,19 @@ pub fn motion(args: MotionArgs) -> Result<()> {
                     frame.name,
                     saved.map(|s| format!(" saved to {s}")).unwrap_or_default()
                 ),
+            };
+            let line = match &found {
+                Some(f) => {
+                    let list: Vec<String> = f
+                        .iter()
+                        .map(|d| format!("{} {:.2}", d.class, d.conf))
+                        .collect();
+                    match list.is_empty() {
+                        true => format!("{line}; no detections"),
+                        false => format!("{line}; {} detections: {}", f.len(), list.join(", ")),
+                    }
+                }
+                None => line,
             };
             writeln!(out, "{line}").map_err(|e| Error::io("stdout", e))?;
         }

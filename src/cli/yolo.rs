@@ -58,7 +58,7 @@ pub struct DetectArgs {
     pub save_conf: bool,
 }
 
-fn imgsz_of(v: &[usize]) -> Result<[usize; 2]> {
+pub(crate) fn imgsz_of(v: &[usize]) -> Result<[usize; 2]> {
     match v {
         [s] => Ok([*s, *s]),
         [h, w] => Ok([*h, *w]),
@@ -74,10 +74,28 @@ struct ImageResult<'a> {
     detections: &'a [yolo::Detection],
 }
 
-pub fn detect(args: DetectArgs) -> Result<()> {
-    if !(0.0..=1.0).contains(&args.conf) || !(0.0..=1.0).contains(&args.iou) {
+/// The detector of `weights` with the options checked against it: `--conf` / `--iou` in
+/// [0, 1], `--imgsz` a size the model takes (one error, not one per image), `--classes`
+/// within its class count.
+pub(crate) fn open_detector(weights: &Path, opt: &DetectOptions) -> Result<Detector> {
+    let (conf, iou) = (opt.nms.conf, opt.nms.iou);
+    if !(0.0..=1.0).contains(&conf) || !(0.0..=1.0).contains(&iou) {
         return Err(Error::invalid("--conf and --iou must be between 0 and 1"));
     }
+    let mut det = Detector::open(weights)?;
+    yolo::letterbox::check_img_size(opt.imgsz, det.model().max_stride())?;
+    if let Some(cl) = &opt.nms.classes {
+        let nc = det.names().len();
+        if let Some(bad) = cl.iter().find(|&&c| c >= nc) {
+            return Err(Error::invalid(format!(
+                "--classes {bad} is out of range: the model has {nc} classes"
+            )));
+        }
+    }
+    Ok(det)
+}
+
+pub fn detect(args: DetectArgs) -> Result<()> {
     let opt = DetectOptions {
         imgsz: imgsz_of(&args.imgsz)?,
         rect: !args.square,
@@ -89,17 +107,7 @@ pub fn detect(args: DetectArgs) -> Result<()> {
             agnostic: args.agnostic,
         },
     };
-    let mut det = Detector::open(&args.weights)?;
-    // A bad --imgsz is one error, not one per image.
-    yolo::letterbox::check_img_size(opt.imgsz, det.model().max_stride())?;
-    if let Some(cl) = &args.classes {
-        let nc = det.names().len();
-        if let Some(bad) = cl.iter().find(|&&c| c >= nc) {
-            return Err(Error::invalid(format!(
-                "--classes {bad} is out of range: the model has {nc} classes"
-            )));
-        }
-    }
+    let mut det = open_detector(&args.weights, &opt)?;
     let images = expand_sources(&args.images)?;
     let mut names = match &args.save_dir {
         Some(d) => {

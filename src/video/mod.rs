@@ -104,6 +104,37 @@ impl Frame {
         self
     }
 
+    /// The frame in colour, as the detector reads its [`Frame::kept_file`]: the image decoded
+    /// as `detect` decodes a file (cv2's pixels), YUV converted by [`yuv::to_rgb`], gray
+    /// replicated into three channels (as cv2.imread reads a gray file in colour).
+    pub fn to_rgb(&self) -> Result<crate::yolo::RgbImage> {
+        let data = match &self.original {
+            Some(Original::Encoded { bytes, ext }) => {
+                return crate::yolo::RgbImage::decode(&format!("{}.{ext}", self.name), bytes);
+            }
+            Some(Original::Chroma {
+                cb,
+                cr,
+                sx,
+                sy,
+                range,
+            }) => yuv::to_rgb(
+                &yuv::Planes {
+                    y: &self.data,
+                    cb,
+                    cr,
+                    width: self.width,
+                    height: self.height,
+                    sx: *sx,
+                    sy: *sy,
+                },
+                *range,
+            )?,
+            None => self.data.iter().flat_map(|&v| [v; 3]).collect(),
+        };
+        crate::yolo::RgbImage::new(self.width, self.height, data)
+    }
+
     /// The file to store when this frame is kept, and its extension: the frame's own image
     /// as it came (a Motion JPEG frame without Huffman tables gets the standard ones, so that
     /// any decoder reads it), YUV frames converted to RGB ([`yuv::to_rgb`]) as a PNG, gray
@@ -124,25 +155,10 @@ impl Frame {
                     None => (Cow::Borrowed(&bytes[..]), ext.as_str()),
                 })
             }
-            Some(Original::Chroma {
-                cb,
-                cr,
-                sx,
-                sy,
-                range,
-            }) => {
-                let planes = yuv::Planes {
-                    y: &self.data,
-                    cb,
-                    cr,
-                    width: self.width,
-                    height: self.height,
-                    sx: *sx,
-                    sy: *sy,
-                };
-                let rgb = yuv::to_rgb(&planes, *range)?;
+            Some(Original::Chroma { .. }) => {
+                let rgb = self.to_rgb()?;
                 Ok((
-                    Cow::Owned(png(&rgb, image::ExtendedColorType::Rgb8)?),
+                    Cow::Owned(png(&rgb.data, image::ExtendedColorType::Rgb8)?),
                     "png",
                 ))
             }

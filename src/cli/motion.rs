@@ -41,9 +41,12 @@ pub struct MotionArgs {
     pub save_events: Option<PathBuf>,
     /// Run YOLOv5 on each kept frame with these weights (converted by `tools/export_weights.py
     /// yolov5`): the motion_end event lists the detections `twinchange detect` finds in the
-    /// kept file (rect letterbox, NMS with --max-det 1000, all classes).
+    /// kept file (rect letterbox, class-aware NMS, at most 1000 boxes).
     #[arg(long, value_name = "WEIGHTS")]
     pub detect: Option<PathBuf>,
+    /// With --detect: keep only these class ids.
+    #[arg(long, num_args = 1.., requires = "detect")]
+    pub classes: Option<Vec<usize>>,
     /// With --detect: inference size, one value (square) or two (h w).
     #[arg(long, num_args = 1..=2, default_values_t = [640], requires = "detect")]
     pub imgsz: Vec<usize>,
@@ -287,7 +290,7 @@ pub fn motion(args: MotionArgs) -> Result<()> {
             conf: args.conf,
             iou: args.iou,
             max_det: 1000,
-            classes: None,
+            classes: args.classes.clone(),
             agnostic: false,
         },
     };

@@ -520,3 +520,38 @@ fn obj_points_are_its_v_lines() {
         mesh.vertex_count()
     );
 }
+
+/// Files without a known extension are told apart by their first bytes (and an STL's
+/// length): PLY, ASCII STL (blank lines before `solid` too), binary STL, else OBJ.
+#[test]
+fn meshes_without_an_extension_are_sniffed() {
+    let d = tmp("sniff");
+    let obj = "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n";
+    let ascii_stl = "\n\n  solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\n\
+                     vertex 0 1 0\nendloop\nendfacet\nendsolid t\n";
+    let ply = "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n\
+               property float z\nelement face 1\nproperty list uchar int vertex_indices\n\
+               end_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n";
+    let tet = Mesh::load(
+        {
+            let p = d.join("t.obj");
+            std::fs::write(&p, obj).unwrap();
+            p
+        },
+        &LoadOptions::default(),
+    )
+    .unwrap();
+    let cases: [(&str, Vec<u8>, usize); 4] = [
+        ("obj_file", obj.as_bytes().to_vec(), 4),
+        ("ascii_stl", ascii_stl.as_bytes().to_vec(), 1),
+        ("ply_file", ply.as_bytes().to_vec(), 1),
+        ("binary_stl.mesh", write_binary_stl(&tet), 4),
+    ];
+    for (name, bytes, tris) in cases {
+        let p = d.join(name);
+        std::fs::write(&p, bytes).unwrap();
+        let m = Mesh::load(&p, &LoadOptions::default()).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(m.triangle_count(), tris, "{name}");
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -379,10 +379,17 @@ impl MeshFormat {
             Some("obj") => MeshFormat::Obj,
             Some("ply") => MeshFormat::Ply,
             _ => {
-                let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-                if super::ply::looks_like_ply(&bytes) {
+                // The first 4 KB (past any blank lines before an ASCII STL's `solid`) and
+                // the length tell the formats apart; the loader reads the file itself.
+                use std::io::Read;
+                let io = |e| Error::io(path, e);
+                let f = std::fs::File::open(path).map_err(io)?;
+                let len = f.metadata().map_err(io)?.len();
+                let mut head = Vec::with_capacity(4096);
+                f.take(4096).read_to_end(&mut head).map_err(io)?;
+                if super::ply::looks_like_ply(&head) {
                     MeshFormat::Ply
-                } else if super::stl::looks_like_stl(&bytes) {
+                } else if super::stl::looks_like_stl_head(&head, len) {
                     MeshFormat::Stl
                 } else {
                     MeshFormat::Obj

@@ -16,15 +16,26 @@ use std::path::Path;
 
 /// True when `bytes` look like an STL file (ASCII `solid` or a consistent binary size).
 pub fn looks_like_stl(bytes: &[u8]) -> bool {
-    binary_count_matches(bytes) || bytes.trim_ascii_start().starts_with(b"solid")
+    looks_like_stl_head(bytes, bytes.len() as u64)
+}
+
+/// [`looks_like_stl`] from the first bytes of a file (`head`, at least its first 84 for the
+/// binary test) and the file's length.
+pub fn looks_like_stl_head(head: &[u8], len: u64) -> bool {
+    binary_count_is(head, len) || head.trim_ascii_start().starts_with(b"solid")
 }
 
 fn binary_count_matches(bytes: &[u8]) -> bool {
-    if bytes.len() < 84 {
+    binary_count_is(bytes, bytes.len() as u64)
+}
+
+/// Whether a binary STL's triangle count (bytes 80..84 of `head`) gives a file of `len` bytes.
+fn binary_count_is(head: &[u8], len: u64) -> bool {
+    if head.len() < 84 {
         return false;
     }
-    let n = u32::from_le_bytes([bytes[80], bytes[81], bytes[82], bytes[83]]) as u64;
-    84 + 50 * n == bytes.len() as u64
+    let n = u32::from_le_bytes([head[80], head[81], head[82], head[83]]) as u64;
+    84 + 50 * n == len
 }
 
 /// Load an STL file from disk.

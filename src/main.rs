@@ -46,6 +46,7 @@ enum Command {
 
 fn main() {
     twinchange::runtime::release_freed_memory();
+    twinchange::runtime::default_sigpipe();
     let cli = Cli::parse();
     let result = twinchange::runtime::init_memory_policy(cli.low_memory.then_some(true))
         .and_then(|_| twinchange::runtime::init_threads(cli.threads))

@@ -76,6 +76,18 @@ pub fn release_freed_memory() {
     }
 }
 
+/// Let a closed standard output end the process quietly, as it ends C tools
+/// (`twinchange detect ... | head`): the default action for SIGPIPE, which Rust programs
+/// start with ignored (every later `println!` would then panic on the broken pipe). The CLI
+/// calls this once at start; a library never should. No-op off Unix.
+pub fn default_sigpipe() {
+    #[cfg(unix)]
+    // SAFETY: setting a signal's disposition to its default; called before other threads run.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
 /// How long a [`hot`] section's spinner waits without finding work before it returns.
 const SPIN_IDLE_MAX: std::time::Duration = std::time::Duration::from_millis(1);
 

@@ -620,3 +620,158 @@ fn tiff_claiming_more_pixels_than_it_codes_is_refused() {
         "{e}"
     );
 }
+
+/// Videos as detect.py takes them: every frame of an MJPEG stream (file, or stdin), a
+/// Motion JPEG AVI or a y4m, numbered from 1; each JPEG frame gives what the same JPEG gives
+/// as an image, and its annotated copy and label file are named `STEM_N` as detect.py
+/// names a video's labels. A folder's videos are among its inputs. Output cut short by a
+/// closed pipe ends the run without a panic.
+#[test]
+fn detect_reads_videos_frame_by_frame() {
+    let d = fresh_dir("detect-video");
+    let jpegs: Vec<Vec<u8>> = (0..3u8)
+        .map(|k| {
+            let img = image::RgbImage::from_fn(64, 48, |x, y| {
+                image::Rgb([(x * 4) as u8 ^ (k * 60), (y * 5) as u8, 255 - (x + y) as u8])
+            });
+            let mut out = Vec::new();
+            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 90)
+                .encode(img.as_raw(), 64, 48, image::ExtendedColorType::Rgb8)
+                .unwrap();
+            out
+        })
+        .collect();
+    let clip = d.join("clip.mjpeg");
+    std::fs::write(&clip, jpegs.concat()).unwrap();
+    for (k, j) in jpegs.iter().enumerate() {
+        std::fs::write(d.join(format!("f{k}.jpg")), j).unwrap();
+    }
+    let lines = |out: &std::process::Output| -> Vec<serde_json::Value> {
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect()
+    };
+    let save = d.join("out");
+    let video = lines(&detect_cli(
+        &d,
+        &[
+            clip.as_os_str(),
+            "--json".as_ref(),
+            "--save-dir".as_ref(),
+            save.as_os_str(),
+            "--save-txt".as_ref(),
+        ],
+    ));
+    assert_eq!(video.len(), 3);
+    for (k, v) in video.iter().enumerate() {
+        assert_eq!(v["image"], clip.display().to_string());
+        assert_eq!(v["frame"], k + 1);
+        let still = lines(&detect_cli(
+            &d,
+            &[d.join(format!("f{k}.jpg")).as_os_str(), "--json".as_ref()],
+        ));
+        assert!(still[0].get("frame").is_none());
+        assert_eq!(v["detections"], still[0]["detections"], "frame {}", k + 1);
+        assert!(save.join(format!("clip_{}.jpg", k + 1)).is_file());
+        let has = !v["detections"].as_array().unwrap().is_empty();
+        assert_eq!(
+            save.join(format!("labels/clip_{}.txt", k + 1)).is_file(),
+            has
+        );
+    }
+    // The same stream on stdin, and in an AVI inside a folder (beside an image).
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_twinchange"))
+        .args([
+            "--threads",
+            "1",
+            "detect",
+            "--imgsz",
+            "64",
+            "--conf",
+            "0.01",
+            "--json",
+        ])
+        .arg("--weights")
+        .arg(d.join("w.safetensors"))
+        .arg("-")
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    {
+        use std::io::Write;
+        child
+            .stdin
+            .take()
+            .unwrap()
+            .write_all(&jpegs.concat())
+            .unwrap();
+    }
+    let piped = lines(&child.wait_with_output().unwrap());
+    assert_eq!(piped.len(), 3);
+    assert!(piped.iter().all(|v| v["image"] == "stdin"));
+    assert_eq!(piped[2]["detections"], video[2]["detections"]);
+    // A y4m's frames are in colour (4:2:0 planes), numbered likewise.
+    let mut y4m = b"YUV4MPEG2 W32 H16 F25:1 C420jpeg\n".to_vec();
+    for k in 0..2u8 {
+        y4m.extend_from_slice(b"FRAME\n");
+        y4m.extend((0..32 * 16).map(|i| (i as u8).wrapping_mul(3) ^ k));
+        y4m.extend(std::iter::repeat_n(90u8, 16 * 8));
+        y4m.extend(std::iter::repeat_n(200u8, 16 * 8));
+    }
+    let folder = d.join("mixed");
+    std::fs::create_dir_all(&folder).unwrap();
+    std::fs::write(folder.join("a.y4m"), &y4m).unwrap();
+    std::fs::write(folder.join("b.jpg"), &jpegs[0]).unwrap();
+    let mixed = lines(&detect_cli(&d, &[folder.as_os_str(), "--json".as_ref()]));
+    let got: Vec<(String, Option<u64>, u64)> = mixed
+        .iter()
+        .map(|v| {
+            let name = Path::new(v["image"].as_str().unwrap()).file_name().unwrap();
+            (
+                name.to_string_lossy().into_owned(),
+                v["frame"].as_u64(),
+                v["width"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(
+        got,
+        [
+            ("a.y4m".to_string(), Some(1), 32),
+            ("a.y4m".to_string(), Some(2), 32),
+            ("b.jpg".to_string(), None, 64)
+        ]
+    );
+    // `detect ... | head -1`: the closed pipe ends the process by SIGPIPE, not a panic.
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_twinchange"))
+        .args([
+            "--threads",
+            "1",
+            "detect",
+            "--imgsz",
+            "64",
+            "--conf",
+            "0.01",
+        ])
+        .arg("--weights")
+        .arg(d.join("w.safetensors"))
+        .args(std::iter::repeat_n(clip.as_os_str(), 50))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(!out.status.success());
+    let _ = std::fs::remove_dir_all(&d);
+}

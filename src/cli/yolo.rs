@@ -11,8 +11,11 @@ pub struct DetectArgs {
     /// Converted weights (`tools/export_weights.py yolov5 IN.pt OUT.safetensors`).
     #[arg(long)]
     pub weights: PathBuf,
-    /// Images (JPEG, PNG, BMP, WebP, TIFF), or folders: every file of a folder with one of those
-    /// extensions, in name order (as detect.py takes a folder; not recursive).
+    /// Images (JPEG, PNG, BMP, WebP, TIFF), videos (Motion JPEG `.avi`, `.mjpeg` / `.mjpg`,
+    /// `.y4m`; `-` reads y4m, MJPEG or AVI from stdin: `ffmpeg -i in.mp4 -f yuv4mpegpipe -`),
+    /// or folders: every file of a folder with one of those extensions, in name order (as
+    /// detect.py takes a folder; not recursive). Each video frame is one result, numbered
+    /// from 1 as detect.py counts them.
     #[arg(required = true)]
     pub images: Vec<PathBuf>,
     /// Inference size: one value (square) or two (h w), rounded up to the model stride.
@@ -39,12 +42,14 @@ pub struct DetectArgs {
     /// Pad to the full square (or --imgsz h w) input instead.
     #[arg(long)]
     pub square: bool,
-    /// One JSON line per image: {image, width, height, detections: [{class_id, class, conf, xyxy}]}.
+    /// One JSON line per image or video frame: {image, [frame,] width, height, detections:
+    /// [{class_id, class, conf, xyxy}]}.
     #[arg(long)]
     pub json: bool,
     /// Write a copy of each image with labelled boxes into this folder, under the image's
-    /// name (`.jpg` for JPEGs, `.png` otherwise). A name that would overwrite one of the
-    /// input images or a copy written earlier in the same run gets `_2`, `_3`, ... instead.
+    /// name (`.jpg` for JPEGs, `.png` otherwise; video frame N of `clip.avi` as `clip_N.jpg`,
+    /// of a y4m as `clip_N.png`). A name that would overwrite one of the input images or a
+    /// copy written earlier in the same run gets `_2`, `_3`, ... instead.
     #[arg(long)]
     pub save_dir: Option<PathBuf>,
     /// Also write YOLO label files, as detect.py's --save-txt: `SAVE_DIR/labels/NAME.txt`
@@ -69,6 +74,9 @@ pub(crate) fn imgsz_of(v: &[usize]) -> Result<[usize; 2]> {
 #[derive(serde::Serialize)]
 struct ImageResult<'a> {
     image: String,
+    /// The frame of a video (1-based).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    frame: Option<usize>,
     width: usize,
     height: usize,
     detections: &'a [yolo::Detection],
@@ -122,19 +130,88 @@ pub fn detect(args: DetectArgs) -> Result<()> {
     };
     let mut failed = 0usize;
     for path in &images {
-        match detect_one(&mut det, path, &opt, &args, names.as_mut()) {
-            Ok(()) => {}
-            Err(e) => {
-                failed += 1;
-                eprintln!("error: {e}");
-            }
+        let run = if is_video(path) {
+            detect_video(&mut det, path, &opt, &args, names.as_mut())
+        } else {
+            RgbImage::open(path).and_then(|img| {
+                let label = path.display().to_string();
+                detect_one(
+                    &mut det,
+                    &label,
+                    None,
+                    img,
+                    path,
+                    &opt,
+                    &args,
+                    names.as_mut(),
+                )
+            })
+        };
+        if let Err(e) = run {
+            failed += 1;
+            eprintln!("error: {e}");
         }
     }
     if failed > 0 {
         return Err(Error::invalid(format!(
-            "{failed} of {} images could not be processed",
+            "{failed} of {} inputs could not be processed",
             images.len()
         )));
+    }
+    Ok(())
+}
+
+/// Extensions of the videos a folder's files and `IMAGES` are read as (case-insensitive):
+/// the frame sources of [`twinchange::video`] that carry colour.
+const VIDEO_EXTS: [&str; 4] = ["avi", "mjpeg", "mjpg", "y4m"];
+
+fn is_video(path: &Path) -> bool {
+    path.as_os_str() == "-"
+        || path
+            .extension()
+            .and_then(|e| e.to_str())
+            .is_some_and(|e| VIDEO_EXTS.iter().any(|x| e.eq_ignore_ascii_case(x)))
+}
+
+/// Every frame of the video at `path` (`-`: stdin), in colour ([`twinchange::video::Frame::to_rgb`]).
+/// Frames before a break in the stream are reported; the break is the error.
+fn detect_video(
+    det: &mut Detector,
+    path: &Path,
+    opt: &DetectOptions,
+    args: &DetectArgs,
+    mut names: Option<&mut SaveNames>,
+) -> Result<()> {
+    let label = if path.as_os_str() == "-" {
+        "stdin".to_string()
+    } else {
+        path.display().to_string()
+    };
+    let what = path.to_string_lossy();
+    let mut source =
+        twinchange::video::open(Some(&what), &twinchange::video::InputOptions::default())?;
+    let stem = match path.file_stem() {
+        Some(s) if path.as_os_str() != "-" => s.to_string_lossy().into_owned(),
+        _ => "stdin".to_string(),
+    };
+    while let Some(frame) = source.next_frame()? {
+        let n = frame.index + 1;
+        let ext = match &frame.original {
+            Some(twinchange::video::Original::Encoded { ext, .. }) => ext.as_str(),
+            _ => "png",
+        };
+        let copy_as = PathBuf::from(format!("{stem}_{n}.{ext}"));
+        let img = frame.to_rgb()?;
+        detect_one(
+            det,
+            &label,
+            Some(n),
+            img,
+            &copy_as,
+            opt,
+            args,
+            names.as_deref_mut(),
+        )?;
     }
     Ok(())
 }
@@ -160,13 +237,13 @@ fn expand_sources(paths: &[PathBuf]) -> Result<Vec<PathBuf>> {
                 .extension()
                 .and_then(|e| e.to_str())
                 .is_some_and(|e| IMAGE_EXTS.iter().any(|x| e.eq_ignore_ascii_case(x)));
-            if is_image && path.is_file() {
+            if (is_image || is_video(&path)) && path.is_file() {
                 found.push(path);
             }
         }
         if found.is_empty() {
             return Err(Error::invalid(format!(
-                "{}: no images in this folder (files ending .jpg, .jpeg, .png, .bmp, .webp, .tif, .tiff or .mpo)",
+                "{}: no images or videos in this folder (files ending .jpg, .jpeg, .png, .bmp, .webp, .tif, .tiff, .mpo, .avi, .mjpeg, .mjpg or .y4m)",
                 p.display()
             )));
         }
@@ -229,19 +306,25 @@ impl SaveNames {
     }
 }
 
+/// Detect in `img` (named `label`, frame `frame` of a video) and report: a line (JSON or
+/// text), and with `--save-dir` the annotated copy under the name `copy_as` gives.
+#[allow(clippy::too_many_arguments)]
 fn detect_one(
     det: &mut Detector,
-    path: &Path,
+    label: &str,
+    frame: Option<usize>,
+    img: RgbImage,
+    copy_as: &Path,
     opt: &DetectOptions,
     args: &DetectArgs,
     names: Option<&mut SaveNames>,
 ) -> Result<()> {
-    let img = RgbImage::open(path)?;
     let (img_w, img_h) = (img.width, img.height);
     let dets = det.detect(&img, opt)?;
     if args.json {
         let r = ImageResult {
-            image: path.display().to_string(),
+            image: label.to_string(),
+            frame,
             width: img.width,
             height: img.height,
             detections: &dets,
@@ -251,9 +334,9 @@ fn detect_one(
             serde_json::to_string(&r).map_err(|e| Error::invalid(format!("JSON: {e}")))?
         );
     } else {
+        let at = frame.map(|n| format!(" frame {n}")).unwrap_or_default();
         println!(
-            "{} {}x{}: {} detections",
-            path.display(),
+            "{label}{at} {}x{}: {} detections",
             img.width,
             img.height,
             dets.len()
@@ -276,7 +359,7 @@ fn detect_one(
                 yolo::draw::class_color(d.class_id),
             );
         }
-        let copy = names.next(path);
+        let copy = names.next(copy_as);
         if args.save_txt && !dets.is_empty() {
             let stem = copy.file_stem().unwrap_or_default();
             let txt = names.dir.join("labels").join(stem).with_extension("txt");

@@ -315,29 +315,33 @@ fn jpegs_without_huffman_tables_decode_as_cv2_does() {
     assert_eq!(got.data, want.data);
 }
 
-/// `twinchange detect` on seeded yolov5n weights written to a file, in a fresh folder.
-fn detect_cli(dir: &Path, args: &[&std::ffi::OsStr]) -> std::process::Output {
+/// `twinchange detect` on seeded yolov5n weights written to a file in `dir` (once), at
+/// size 64 with a low confidence threshold, one thread.
+fn detect_cmd(dir: &Path) -> std::process::Command {
     let wpath = dir.join("w.safetensors");
     if !wpath.exists() {
         let yaml = yolo::random::named_yaml("n", 80).unwrap();
         let w = yolo::random::random_weights(&yaml, 3).unwrap();
         std::fs::write(&wpath, w.to_safetensors()).unwrap();
     }
-    std::process::Command::new(env!("CARGO_BIN_EXE_twinchange"))
-        .args([
-            "--threads",
-            "1",
-            "detect",
-            "--imgsz",
-            "64",
-            "--conf",
-            "0.01",
-            "--weights",
-        ])
-        .arg(&wpath)
-        .args(args)
-        .output()
-        .unwrap()
+    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_twinchange"));
+    cmd.args([
+        "--threads",
+        "1",
+        "detect",
+        "--imgsz",
+        "64",
+        "--conf",
+        "0.01",
+        "--weights",
+    ])
+    .arg(&wpath);
+    cmd
+}
+
+/// [`detect_cmd`] with `args`, run to its end.
+fn detect_cli(dir: &Path, args: &[&std::ffi::OsStr]) -> std::process::Output {
+    detect_cmd(dir).args(args).output().unwrap()
 }
 
 fn fresh_dir(tag: &str) -> std::path::PathBuf {
@@ -647,11 +651,7 @@ fn detect_reads_videos_frame_by_frame() {
         std::fs::write(d.join(format!("f{k}.jpg")), j).unwrap();
     }
     let lines = |out: &std::process::Output| -> Vec<serde_json::Value> {
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        common::assert_ok(out);
         String::from_utf8_lossy(&out.stdout)
             .lines()
             .map(|l| serde_json::from_str(l).unwrap())
@@ -686,20 +686,8 @@ fn detect_reads_videos_frame_by_frame() {
         );
     }
     // The same stream on stdin, and in an AVI inside a folder (beside an image).
-    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_twinchange"))
-        .args([
-            "--threads",
-            "1",
-            "detect",
-            "--imgsz",
-            "64",
-            "--conf",
-            "0.01",
-            "--json",
-        ])
-        .arg("--weights")
-        .arg(d.join("w.safetensors"))
-        .arg("-")
+    let mut child = detect_cmd(&d)
+        .args(["--json", "-"])
         .stdin(std::process::Stdio::piped())
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
@@ -751,18 +739,7 @@ fn detect_reads_videos_frame_by_frame() {
         ]
     );
     // `detect ... | head -1`: the closed pipe ends the process by SIGPIPE, not a panic.
-    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_twinchange"))
-        .args([
-            "--threads",
-            "1",
-            "detect",
-            "--imgsz",
-            "64",
-            "--conf",
-            "0.01",
-        ])
-        .arg("--weights")
-        .arg(d.join("w.safetensors"))
+    let mut child = detect_cmd(&d)
         .args(std::iter::repeat_n(clip.as_os_str(), 50))
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())

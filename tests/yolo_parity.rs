@@ -4,6 +4,8 @@
 //! The real checkpoint `../shared/data/weights/yolov5n.pt` is converted inside the test by
 //! running `python3 tools/export_yolov5.py` (Python standard library only).
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 use twinchange::nn::rng::SplitMix64;
@@ -353,11 +355,7 @@ fn save_txt_writes_detect_py_labels() {
             .args(extra)
             .output()
             .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        common::assert_ok(&out);
     };
     run(&["--save-conf"]);
     let got = std::fs::read_to_string(dir.join("out/labels/bus.txt")).unwrap();
@@ -415,11 +413,7 @@ fn motion_detect_reports_the_kept_frames_detections() {
             .args(args)
             .output()
             .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        common::assert_ok(&out);
         let text = String::from_utf8(out.stdout).unwrap();
         text.lines()
             .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())

@@ -5,8 +5,10 @@ use twinchange::nn::rng::SplitMix64;
 /// Seeded mutations of a valid input file, for the "bad input never panics" tests: each
 /// mutant has one to six edits (a byte overwritten, a bit flipped, a byte inserted, the rest
 /// cut off), half of them inside the first `head` bytes, where the headers are.
+#[allow(dead_code)]
 pub struct Mutator(SplitMix64);
 
+#[allow(dead_code)]
 impl Mutator {
     pub fn new(seed: u64) -> Mutator {
         Mutator(SplitMix64::new(seed))
@@ -43,6 +45,7 @@ impl Mutator {
 /// `{name}#{round}`: `check` returns whether the mutant was accepted and asserts what an
 /// accepted or refused mutant must satisfy; a panic inside it fails the test with the label.
 /// Returns (accepted, refused).
+#[allow(dead_code)]
 pub fn for_mutants(
     name: &str,
     bytes: &[u8],
@@ -109,4 +112,14 @@ pub fn fnv1a64(b: &[u8]) -> String {
         h = (h ^ x as u64).wrapping_mul(0x100_0000_01b3);
     }
     format!("{h:016x}")
+}
+
+/// A command's run ended well; else the failure shows its stderr.
+#[allow(dead_code)]
+pub fn assert_ok(out: &std::process::Output) {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }

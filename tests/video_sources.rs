@@ -162,6 +162,26 @@ fn raw_i420_and_gray() {
     .collect();
     assert_eq!(g.len(), 2);
     assert!(RawReader::new(Cursor::new(vec![]), "z", 0, 4, RawFormat::Gray, 30.0).is_err());
+    let odd = RawReader::new(Cursor::new(vec![]), "w", 5, 4, RawFormat::Yuyv, 30.0);
+    assert!(odd.is_err_and(|e| e.to_string().contains("even width")));
+    // NV12 and YUYV: the luma of each frame, whatever the chroma layout.
+    let (w, h) = (4, 2);
+    let nv12: Vec<u8> = (0..2 * (w * h + w * h / 2)).map(|i| i as u8).collect();
+    let f: Vec<_> = frames(
+        RawReader::new(Cursor::new(nv12.clone()), "n", w, h, RawFormat::Nv12, 30.0).unwrap(),
+    )
+    .map(|f| f.unwrap())
+    .collect();
+    assert_eq!(f.len(), 2);
+    assert_eq!(f[1].data, nv12[12..20]);
+    let yuyv: Vec<u8> = (0..2 * w * h).map(|i| i as u8).collect();
+    let f = RawReader::new(Cursor::new(yuyv), "y", w, h, RawFormat::Yuyv, 30.0)
+        .unwrap()
+        .next_frame()
+        .unwrap()
+        .unwrap();
+    assert_eq!(f.data, [0, 2, 4, 6, 8, 10, 12, 14]);
+    assert_eq!("YUY2".parse::<RawFormat>(), Ok(RawFormat::Yuyv));
 }
 
 fn jpeg(v: u8) -> Vec<u8> {
@@ -625,16 +645,17 @@ fn kept_frames_are_the_frames_as_they_came() {
     assert_eq!(f.input_bytes, 24);
 }
 
-/// A kept frame of a YUV stream (raw I420, y4m) is stored as an RGB PNG with the pixels of
-/// OpenCV's `cvtColor(frame, COLOR_YUV2RGB_I420)` (the goldens of tools/goldens_yuv.py: a
-/// converted picture and random planes that reach both clamps); a y4m header's
+/// A kept frame of a YUV stream (raw I420, NV12, YUYV, y4m) is stored as an RGB PNG with the
+/// pixels of OpenCV's `cvtColor` (`COLOR_YUV2RGB_I420` / `_NV12` / `_YUYV`; the goldens of
+/// tools/goldens_yuv.py: a converted picture and random planes that reach both clamps); a
+/// y4m header's
 /// `XCOLORRANGE=FULL` switches to full-range (JPEG) levels.
 #[test]
 fn yuv_frames_are_kept_as_cv2_converts_them() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/yuv");
     let gold: serde_json::Map<String, serde_json::Value> =
         serde_json::from_str(&std::fs::read_to_string(dir.join("cv2.json")).unwrap()).unwrap();
-    assert_eq!(gold.len(), 3);
+    assert_eq!(gold.len(), 5);
     for (name, want) in &gold {
         let (w, h) = (
             want["width"].as_u64().unwrap() as usize,
@@ -646,12 +667,13 @@ fn yuv_frames_are_kept_as_cv2_converts_them() {
                 .unwrap()
                 .next_frame()
         } else {
+            let format: RawFormat = name.rsplit('.').next().unwrap().parse().unwrap();
             RawReader::new(
                 Cursor::new(bytes.clone()),
                 name.as_str(),
                 w,
                 h,
-                RawFormat::I420,
+                format,
                 30.0,
             )
             .unwrap()
@@ -659,7 +681,12 @@ fn yuv_frames_are_kept_as_cv2_converts_them() {
         }
         .unwrap()
         .unwrap();
-        assert_eq!(f.input_bytes, w * h * 3 / 2, "{name}");
+        let frame_bytes = if name.ends_with(".yuyv") {
+            2 * w * h
+        } else {
+            w * h * 3 / 2
+        };
+        assert_eq!(f.input_bytes, frame_bytes, "{name}");
         let (file, ext) = f.kept_file().unwrap();
         assert_eq!(ext, "png");
         let img = image::load_from_memory(&file).unwrap();

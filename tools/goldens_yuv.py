@@ -8,6 +8,8 @@ replicated), which is what twinchange stores for a kept frame of a YUV stream.
   an even size and converted by cv2 (COLOR_RGB2YUV_I420): the planes a camera pipeline gives.
 - `random_64x32.i420`: uniform random planes (seed 7), which reach the clamps at both ends.
 - `source_116x82.y4m`: the first frame again as a one-frame C420jpeg YUV4MPEG2 stream.
+- `source_116x82.nv12`: its planes as NV12 (COLOR_YUV2RGB_NV12), and `source_116x82.yuyv`
+  as packed YUYV 4:2:2, each chroma row serving two rows (COLOR_YUV2RGB_YUYV).
 
 cv2.json, per file: width, height and the FNV-1a 64 of cv2's RGB bytes.
 """
@@ -36,6 +38,21 @@ def make(outdir):
         out = np.ascontiguousarray(cv2.cvtColor(yuv, cv2.COLOR_YUV2RGB_I420))
         gold[name] = {"width": w, "height": h, "fnv1a64": fnv1a64(out.tobytes())}
     yuv = frames["source_116x82.i420"]
+    h, w = 82, 116
+    y = yuv[:h]
+    u = yuv[h:].reshape(-1)[: (h // 2) * (w // 2)].reshape(h // 2, w // 2)
+    v = yuv[h:].reshape(-1)[(h // 2) * (w // 2):].reshape(h // 2, w // 2)
+    nv12 = np.concatenate([y, np.stack([u, v], -1).reshape(h // 2, w)], 0)
+    yuyv = np.zeros((h, w, 2), np.uint8)
+    yuyv[:, :, 0] = y
+    yuyv[:, 0::2, 1] = np.repeat(u, 2, 0)
+    yuyv[:, 1::2, 1] = np.repeat(v, 2, 0)
+    for name, data, code in [("source_116x82.nv12", nv12, cv2.COLOR_YUV2RGB_NV12),
+                             ("source_116x82.yuyv", yuyv, cv2.COLOR_YUV2RGB_YUYV)]:
+        with open(os.path.join(d, name), "wb") as f:
+            f.write(data.tobytes())
+        out = np.ascontiguousarray(cv2.cvtColor(data, code))
+        gold[name] = {"width": w, "height": h, "fnv1a64": fnv1a64(out.tobytes())}
     with open(os.path.join(d, "source_116x82.y4m"), "wb") as f:
         f.write(b"YUV4MPEG2 W116 H82 F30:1 Ip A1:1 C420jpeg\nFRAME\n" + yuv.tobytes())
     gold["source_116x82.y4m"] = gold["source_116x82.i420"]

@@ -35,8 +35,8 @@ pub struct MotionArgs {
     pub save_background: Option<PathBuf>,
     /// Write each end-of-motion frame (the still frame showing the final state) in colour as
     /// the input had it, named after the frame: the frame's own file for image folders, MJPEG
-    /// and AVI (`.jpg`, `.png`, ...; as it came), an RGB PNG for YUV input (y4m, raw I420:
-    /// BT.601, as OpenCV's COLOR_YUV2RGB_I420), a gray PNG for gray input.
+    /// and AVI (`.jpg`, `.png`, ...; as it came), an RGB PNG for YUV input (y4m, raw I420,
+    /// NV12, YUYV: BT.601, as OpenCV's COLOR_YUV2RGB_*), a gray PNG for gray input.
     #[arg(long, value_name = "DIR")]
     pub save_events: Option<PathBuf>,
     /// Run YOLOv5 on each kept frame with these weights (converted by `tools/export_weights.py
@@ -66,8 +66,9 @@ pub struct MotionArgs {
     /// Frames of the built-in clip (default 300).
     #[arg(long, value_name = "N")]
     pub synthetic_frames: Option<usize>,
-    /// Raw input layout (i420 = libcamera-vid --codec yuv420, or gray); needs --width/--height.
-    #[arg(long, value_name = "i420|gray")]
+    /// Raw input layout (i420 = libcamera-vid --codec yuv420; nv12; yuyv = a USB webcam's
+    /// YUYV / YUY2; gray); needs --width/--height.
+    #[arg(long, value_name = "i420|nv12|yuyv|gray")]
     pub format: Option<RawFormat>,
     #[arg(long)]
     pub width: Option<usize>,

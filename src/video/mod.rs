@@ -7,7 +7,7 @@
 //! | --- | --- |
 //! | [`ImageFolder`] | a folder of PNG/JPEG/BMP/WebP/TIFF/PGM/PPM images, sorted by file name |
 //! | [`Y4mReader`] | YUV4MPEG2 (`ffmpeg -f yuv4mpegpipe`), file or stdin; C420*/C422/C444/C411/mono, 8 to 16 bits |
-//! | [`RawReader`] | raw I420 (`libcamera-vid --codec yuv420`) or gray frames of a given size |
+//! | [`RawReader`] | raw I420 (`libcamera-vid --codec yuv420`), NV12, YUYV or gray frames of a given size |
 //! | [`MjpegReader`] | concatenated JPEGs (MJPEG), split on the JPEG marker structure |
 //! | [`AviReader`] | AVI files of Motion JPEG (webcams, IP cameras, OpenCV's `MJPG` writer), OpenDML too |
 //! | [`SyntheticSource`] | the built-in procedurally generated clip with ground truth ([`synthetic`]) |
@@ -44,7 +44,7 @@ pub enum Original {
     /// The frame's own encoded image: a file of an image folder, a JPEG of an MJPEG stream or
     /// AVI (shared with the source, not copied), stored under `ext` (`jpg`, `png`, ...).
     Encoded { bytes: Arc<Vec<u8>>, ext: String },
-    /// The chroma planes of a YUV frame (y4m, raw I420), 8-bit (reduced as the luma is), each
+    /// The chroma planes of a YUV frame (y4m, raw I420 / NV12 / YUYV), 8-bit (reduced as the luma is), each
     /// `width.div_ceil(sx) x height.div_ceil(sy)`.
     Chroma {
         cb: Vec<u8>,

@@ -12,6 +12,10 @@ use std::path::Path;
 pub enum RawFormat {
     /// Planar YUV 4:2:0 (Y plane, then U and V at half size each way).
     I420,
+    /// Semi-planar YUV 4:2:0 (Y plane, then one plane of interleaved U, V pairs).
+    Nv12,
+    /// Packed YUV 4:2:2, `Y0 U Y1 V` per two pixels (USB webcams' YUYV / YUY2); even widths.
+    Yuyv,
     /// 8-bit luma only.
     Gray,
 }
@@ -20,6 +24,8 @@ impl RawFormat {
     pub fn name(self) -> &'static str {
         match self {
             RawFormat::I420 => "i420",
+            RawFormat::Nv12 => "nv12",
+            RawFormat::Yuyv => "yuyv",
             RawFormat::Gray => "gray",
         }
     }
@@ -30,8 +36,12 @@ impl std::str::FromStr for RawFormat {
     fn from_str(s: &str) -> std::result::Result<Self, String> {
         match s.to_ascii_lowercase().as_str() {
             "i420" | "yuv420" | "yuv420p" => Ok(RawFormat::I420),
+            "nv12" => Ok(RawFormat::Nv12),
+            "yuyv" | "yuy2" | "yuyv422" => Ok(RawFormat::Yuyv),
             "gray" | "grey" | "y8" | "y800" => Ok(RawFormat::Gray),
-            _ => Err(format!("unknown raw format {s:?} (use i420 or gray)")),
+            _ => Err(format!(
+                "unknown raw format {s:?} (use i420, nv12, yuyv or gray)"
+            )),
         }
     }
 }
@@ -127,7 +137,7 @@ fn from_reader<R: Read + 'static>(
     } else {
         Err(Error::format(
             what,
-            "not YUV4MPEG2, MJPEG or a Motion JPEG AVI; for raw frames pass --format i420|gray --width W --height H",
+            "not YUV4MPEG2, MJPEG or a Motion JPEG AVI; for raw frames pass --format i420|nv12|yuyv|gray --width W --height H",
         ))
     }
 }

@@ -1,11 +1,13 @@
-//! Raw frames of a known size: planar I420 (what `libcamera-vid --codec yuv420 -o -` writes)
-//! or 8-bit gray, back to back with no headers.
+//! Raw frames of a known size, back to back with no headers: planar I420 (what
+//! `libcamera-vid --codec yuv420 -o -` writes), semi-planar NV12, packed YUYV 4:2:2 (USB
+//! webcams, `ffmpeg -f v4l2 ... -f rawvideo -`) or 8-bit gray. YUV frames keep their chroma
+//! ([`Original::Chroma`], limited range).
 
 use super::{Frame, FrameSource, Original, RawFormat, read_full};
 use crate::{Error, Result};
 use std::io::Read;
 
-/// Raw I420 or gray frames over any byte stream.
+/// Raw I420, NV12, YUYV or gray frames over any byte stream.
 pub struct RawReader<R: Read> {
     what: String,
     r: R,
@@ -40,9 +42,15 @@ impl<R: Read> RawReader<R> {
             .ok_or_else(|| {
                 Error::invalid(format!("{what}: frame size {width}x{height} is too large"))
             })?;
+        if format == RawFormat::Yuyv && width % 2 == 1 {
+            return Err(Error::invalid(format!(
+                "{what}: YUYV frames have an even width (two pixels per Y U Y V group), got {width}"
+            )));
+        }
         let frame_bytes = match format {
             RawFormat::Gray => luma,
-            RawFormat::I420 => luma + 2 * width.div_ceil(2) * height.div_ceil(2),
+            RawFormat::I420 | RawFormat::Nv12 => luma + 2 * width.div_ceil(2) * height.div_ceil(2),
+            RawFormat::Yuyv => 2 * luma,
         };
         Ok(Self {
             what,
@@ -84,23 +92,37 @@ impl<R: Read> FrameSource for RawReader<R> {
         }
         self.done = false;
         self.next += 1;
-        let l = self.width * self.height;
-        let frame = Frame::of_stream(
-            index,
-            self.fps,
-            self.width,
-            self.height,
-            self.buf[..l].to_vec(),
-        );
-        Ok(Some(match self.format {
-            RawFormat::Gray => frame,
+        let (l, b) = (self.width * self.height, &self.buf[..]);
+        // (luma, cb, cr, horizontal and vertical chroma subsampling)
+        let (y, planes) = match self.format {
+            RawFormat::Gray => (b[..l].to_vec(), None),
             RawFormat::I420 => {
                 let c = (self.frame_bytes - l) / 2;
+                let (cb, cr) = (b[l..l + c].to_vec(), b[l + c..].to_vec());
+                (b[..l].to_vec(), Some((cb, cr, 2, 2)))
+            }
+            RawFormat::Nv12 => {
+                let uv = &b[l..];
+                let cb = uv.iter().step_by(2).copied().collect();
+                let cr = uv.iter().skip(1).step_by(2).copied().collect();
+                (b[..l].to_vec(), Some((cb, cr, 2, 2)))
+            }
+            RawFormat::Yuyv => {
+                let y = b.iter().step_by(2).copied().collect();
+                let cb = b.iter().skip(1).step_by(4).copied().collect();
+                let cr = b.iter().skip(3).step_by(4).copied().collect();
+                (y, Some((cb, cr, 2, 1)))
+            }
+        };
+        let frame = Frame::of_stream(index, self.fps, self.width, self.height, y);
+        Ok(Some(match planes {
+            None => frame,
+            Some((cb, cr, sx, sy)) => {
                 let original = Original::Chroma {
-                    cb: self.buf[l..l + c].to_vec(),
-                    cr: self.buf[l + c..].to_vec(),
-                    sx: 2,
-                    sy: 2,
+                    cb,
+                    cr,
+                    sx,
+                    sy,
                     range: super::yuv::Range::Limited,
                 };
                 frame.with_original(original, self.frame_bytes)

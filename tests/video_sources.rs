@@ -260,11 +260,16 @@ fn open_recognises_inputs() {
     let _ = std::fs::remove_dir_all(&d);
 }
 
-/// Every frame of a source until its end or its first error.
+/// Every frame of a source until its end or its first error; each frame's colour form (what
+/// a kept frame stores and the detector reads) has the frame's size or is an error.
 fn drain(mut s: impl FrameSource) -> twinchange::Result<usize> {
     let mut n = 0;
     while let Some(f) = s.next_frame()? {
         assert_eq!(f.data.len(), f.width * f.height, "frame {n}");
+        if let Ok(rgb) = f.to_rgb() {
+            assert_eq!((rgb.width, rgb.height), (f.width, f.height), "frame {n}");
+        }
+        let _ = f.kept_file();
         n += 1;
     }
     Ok(n)

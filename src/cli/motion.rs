@@ -329,7 +329,9 @@ pub fn motion(args: MotionArgs) -> Result<()> {
         let mut found = None;
         if let MotionEvent::MotionEnd { .. } = ev {
             if let Some(d) = detector.as_mut() {
-                found = Some(d.detect(&frame.to_rgb()?, &det_opt)?);
+                // A frame the detector cannot read is reported in its event; the stream
+                // goes on (motion found it readable as gray).
+                found = Some(frame.to_rgb().and_then(|img| d.detect(&img, &det_opt)));
             }
             let (file, ext) = frame.kept_file()?;
             kept.0 += file.len() as u64;
@@ -347,11 +349,15 @@ pub fn motion(args: MotionArgs) -> Result<()> {
             if let Some(s) = saved {
                 v["saved"] = serde_json::Value::String(s);
             }
-            if let Some(f) = &found {
-                // Through the text, so the confidences print as `detect` prints them (f32).
-                let text = serde_json::to_string(f).map_err(|e| Error::format("event", e))?;
-                v["detections"] =
-                    serde_json::from_str(&text).map_err(|e| Error::format("event", e))?;
+            match &found {
+                Some(Ok(f)) => {
+                    // Through the text, so the confidences print as `detect` prints them.
+                    let text = serde_json::to_string(f).map_err(|e| Error::format("event", e))?;
+                    v["detections"] =
+                        serde_json::from_str(&text).map_err(|e| Error::format("event", e))?;
+                }
+                Some(Err(e)) => v["detect_error"] = serde_json::Value::String(e.to_string()),
+                None => {}
             }
             writeln!(out, "{v}").map_err(|e| Error::io("stdout", e))?;
         } else {
@@ -381,7 +387,8 @@ pub fn motion(args: MotionArgs) -> Result<()> {
                 ),
             };
             let line = match &found {
-                Some(f) => {
+                Some(Err(e)) => format!("{line}; detection failed: {e}"),
+                Some(Ok(f)) => {
                     let list: Vec<String> = f
                         .iter()
                         .map(|d| format!("{} {:.2}", d.class, d.conf))

@@ -731,3 +731,81 @@ fn yuv_frames_are_kept_as_cv2_converts_them() {
     assert!(g.original.is_none());
     assert_eq!(g.input_bytes, 8);
 }
+
+/// Animated GIFs (the goldens of tools/goldens_gif.py): every frame has the pixels
+/// cv2.VideoCapture gives (partial frames, transparency over the frame before, disposal to
+/// background, big palettes), timestamps from the delays (under 20 ms counting as 100), the
+/// kept file is a PNG of those pixels; recognised by content; cut or mutated files give
+/// their frames up to the damage and an error naming the file, never a panic.
+#[test]
+fn gif_frames_are_what_cv2_reads() {
+    use twinchange::video::GifReader;
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/gif");
+    let gold: serde_json::Map<String, serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("cv2.json")).unwrap()).unwrap();
+    assert_eq!(gold.len(), 4);
+    for (name, want) in &gold {
+        let bytes = std::fs::read(dir.join(name)).unwrap();
+        let got: Vec<_> = frames(GifReader::new(bytes.clone(), name.as_str()).unwrap())
+            .map(|f| f.unwrap())
+            .collect();
+        let hashes = want["frames"].as_array().unwrap();
+        let times = want["timestamps"].as_array().unwrap();
+        assert_eq!(got.len(), hashes.len(), "{name}");
+        for (f, (h, t)) in got.iter().zip(hashes.iter().zip(times)) {
+            let rgb = f.to_rgb().unwrap();
+            assert_eq!(
+                (rgb.width as u64, rgb.height as u64),
+                (
+                    want["width"].as_u64().unwrap(),
+                    want["height"].as_u64().unwrap()
+                )
+            );
+            assert_eq!(
+                common::fnv1a64(&rgb.data),
+                h.as_str().unwrap(),
+                "{name} frame {}",
+                f.index
+            );
+            assert!(
+                (f.timestamp - t.as_f64().unwrap()).abs() < 1e-9,
+                "{name} {}",
+                f.timestamp
+            );
+            let (file, ext) = f.kept_file().unwrap();
+            assert_eq!(ext, "png");
+            assert_eq!(
+                image::load_from_memory(&file).unwrap().to_rgb8().into_raw(),
+                rgb.data
+            );
+        }
+        assert_eq!(
+            got.iter().map(|f| f.input_bytes).sum::<usize>(),
+            bytes.len()
+        );
+        // Recognised by content (a file, as given to motion or detect).
+        let p = tmpdir("gif").join("clip.bin");
+        std::fs::write(&p, &bytes).unwrap();
+        let s = twinchange::video::open(
+            Some(p.to_str().unwrap()),
+            &twinchange::video::InputOptions::default(),
+        )
+        .unwrap();
+        assert!(s.describe().starts_with("gif"), "{}", s.describe());
+        assert_eq!(frames(s).count(), hashes.len());
+    }
+    let bytes = std::fs::read(dir.join("opaque.gif")).unwrap();
+    for cut in 6..bytes.len() {
+        let r = GifReader::new(bytes[..cut].to_vec(), "cut.gif").and_then(drain);
+        if let Err(e) = r {
+            assert!(e.to_string().contains("cut.gif"), "{cut}: {e}");
+        }
+    }
+    common::for_mutants("gif", &bytes, 40, 1500, |label, b| {
+        let r = GifReader::new(b.to_vec(), label).and_then(drain);
+        if let Err(e) = &r {
+            assert!(e.to_string().contains(label), "{label}: {e}");
+        }
+        r.is_ok()
+    });
+}

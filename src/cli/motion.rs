@@ -15,9 +15,9 @@ use twinchange::{Error, Result};
 
 #[derive(clap::Args)]
 pub struct MotionArgs {
-    /// Input: a folder of images, a .y4m file, an MJPEG file, a Motion JPEG .avi, a raw file
-    /// (with --format), or `-` for stdin (y4m, MJPEG or AVI recognised by content; raw with
-    /// --format). Without an
+    /// Input: a folder of images, a .y4m file, an MJPEG file, a Motion JPEG .avi, an animated
+    /// GIF, a raw file (with --format), or `-` for stdin (y4m, MJPEG, AVI or GIF recognised by
+    /// content; raw with --format). Without an
     /// input: the built-in synthetic clip (an object enters, moves and stops, twice).
     pub input: Option<String>,
     /// Events (and a final summary) as JSON lines on stdout.

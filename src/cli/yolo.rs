@@ -12,7 +12,7 @@ pub struct DetectArgs {
     #[arg(long)]
     pub weights: PathBuf,
     /// Images (JPEG, PNG, BMP, WebP, TIFF), videos (Motion JPEG `.avi`, `.mjpeg` / `.mjpg`,
-    /// `.y4m`; `-` reads y4m, MJPEG or AVI from stdin: `ffmpeg -i in.mp4 -f yuv4mpegpipe -`),
+    /// `.y4m`, animated `.gif` as detect.py reads it; `-` reads y4m, MJPEG, AVI or GIF from stdin: `ffmpeg -i in.mp4 -f yuv4mpegpipe -`),
     /// or folders: every file of a folder with one of those extensions, in name order (as
     /// detect.py takes a folder; not recursive). Each video frame is one result, numbered
     /// from 1 as detect.py counts them.
@@ -163,7 +163,7 @@ pub fn detect(args: DetectArgs) -> Result<()> {
 
 /// Extensions of the videos a folder's files and `IMAGES` are read as (case-insensitive):
 /// the frame sources of [`twinchange::video`] that carry colour.
-const VIDEO_EXTS: [&str; 4] = ["avi", "mjpeg", "mjpg", "y4m"];
+const VIDEO_EXTS: [&str; 5] = ["avi", "mjpeg", "mjpg", "y4m", "gif"];
 
 fn is_video(path: &Path) -> bool {
     path.as_os_str() == "-"
@@ -243,7 +243,7 @@ fn expand_sources(paths: &[PathBuf]) -> Result<Vec<PathBuf>> {
         }
         if found.is_empty() {
             return Err(Error::invalid(format!(
-                "{}: no images or videos in this folder (files ending .jpg, .jpeg, .png, .bmp, .webp, .tif, .tiff, .mpo, .avi, .mjpeg, .mjpg or .y4m)",
+                "{}: no images or videos in this folder (files ending .jpg, .jpeg, .png, .bmp, .webp, .tif, .tiff, .mpo, .avi, .mjpeg, .mjpg, .y4m or .gif)",
                 p.display()
             )));
         }

@@ -10,6 +10,7 @@
 //! | [`RawReader`] | raw I420 (`libcamera-vid --codec yuv420`), NV12, YUYV or gray frames of a given size |
 //! | [`MjpegReader`] | concatenated JPEGs (MJPEG), split on the JPEG marker structure |
 //! | [`AviReader`] | AVI files of Motion JPEG (webcams, IP cameras, OpenCV's `MJPG` writer), OpenDML too |
+//! | [`GifReader`] | animated GIF, frames composited as ffmpeg (`cv2.VideoCapture`) shows them |
 //! | [`SyntheticSource`] | the built-in procedurally generated clip with ground truth ([`synthetic`]) |
 //!
 //! [`open`] picks one from a path (`-` is stdin) and [`InputOptions`].
@@ -19,6 +20,7 @@
 
 mod avi;
 mod folder;
+mod gif;
 mod mjpeg;
 mod open;
 mod raw;
@@ -28,6 +30,7 @@ pub mod yuv;
 
 pub use avi::AviReader;
 pub use folder::ImageFolder;
+pub use gif::{GifReader, is_gif};
 pub use mjpeg::MjpegReader;
 pub use open::{InputOptions, RawFormat, open};
 pub use raw::RawReader;
@@ -44,6 +47,9 @@ pub enum Original {
     /// The frame's own encoded image: a file of an image folder, a JPEG of an MJPEG stream or
     /// AVI (shared with the source, not copied), stored under `ext` (`jpg`, `png`, ...).
     Encoded { bytes: Arc<Vec<u8>>, ext: String },
+    /// Decoded RGB (`width * height * 3` bytes) of a frame that has no file of its own: a
+    /// GIF's frame composited over the ones before.
+    Rgb(Vec<u8>),
     /// The chroma planes of a YUV frame (y4m, raw I420 / NV12 / YUYV), 8-bit (reduced as the luma is), each
     /// `width.div_ceil(sx) x height.div_ceil(sy)`.
     Chroma {
@@ -130,6 +136,7 @@ impl Frame {
                 },
                 *range,
             )?,
+            Some(Original::Rgb(rgb)) => rgb.clone(),
             None => self.data.iter().flat_map(|&v| [v; 3]).collect(),
         };
         crate::yolo::RgbImage::new(self.width, self.height, data)
@@ -155,7 +162,7 @@ impl Frame {
                     None => (Cow::Borrowed(&bytes[..]), ext.as_str()),
                 })
             }
-            Some(Original::Chroma { .. }) => {
+            Some(Original::Chroma { .. } | Original::Rgb(_)) => {
                 let rgb = self.to_rgb()?;
                 Ok((
                     Cow::Owned(png(&rgb.data, image::ExtendedColorType::Rgb8)?),

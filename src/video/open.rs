@@ -1,7 +1,8 @@
 //! Pick a frame source from a command-line input.
 
 use super::{
-    AviReader, FrameSource, ImageFolder, MjpegReader, RawReader, SyntheticSource, Y4mReader,
+    AviReader, FrameSource, GifReader, ImageFolder, MjpegReader, RawReader, SyntheticSource,
+    Y4mReader,
 };
 use crate::{Error, Result};
 use std::io::{Cursor, Read};
@@ -58,7 +59,7 @@ pub struct InputOptions {
 }
 
 /// Open `input`: `None` is the built-in synthetic clip, `-` is stdin, a directory is an
-/// image folder, a file is y4m / MJPEG / Motion JPEG AVI (recognised by content) or raw (with
+/// image folder, a file is y4m / MJPEG / Motion JPEG AVI / GIF (recognised by content) or raw (with
 /// `--format`).
 pub fn open(input: Option<&str>, opts: &InputOptions) -> Result<Box<dyn FrameSource>> {
     let fps = opts.fps.unwrap_or(30.0);
@@ -110,6 +111,7 @@ fn from_reader<R: Read + 'static>(
     let is_y4m = head.starts_with(b"YUV4MPEG2");
     let is_jpeg = head.starts_with(&[0xFF, 0xD8]);
     let is_avi = head.starts_with(b"RIFF") && head.get(8..12) == Some(b"AVI ");
+    let is_gif = super::is_gif(&head);
     let container = if head.get(4..8) == Some(b"ftyp") {
         Some("an MP4 / MOV file")
     } else if head.starts_with(&[0x1A, 0x45, 0xDF, 0xA3]) {
@@ -117,8 +119,13 @@ fn from_reader<R: Read + 'static>(
     } else {
         None
     };
-    let r = Cursor::new(head.clone()).chain(r);
-    if is_y4m {
+    let mut r = Cursor::new(head.clone()).chain(r);
+    if is_gif {
+        // Read whole: the decoder seeks, and GIFs are small.
+        let mut bytes = Vec::new();
+        r.read_to_end(&mut bytes).map_err(|e| Error::io(what, e))?;
+        Ok(Box::new(GifReader::new(bytes, what)?))
+    } else if is_y4m {
         Ok(Box::new(Y4mReader::new(r, what)?))
     } else if is_jpeg {
         Ok(Box::new(MjpegReader::new(r, what, fps)))
@@ -137,7 +144,7 @@ fn from_reader<R: Read + 'static>(
     } else {
         Err(Error::format(
             what,
-            "not YUV4MPEG2, MJPEG or a Motion JPEG AVI; for raw frames pass --format i420|nv12|yuyv|gray --width W --height H",
+            "not YUV4MPEG2, MJPEG, a Motion JPEG AVI or a GIF; for raw frames pass --format i420|nv12|yuyv|gray --width W --height H",
         ))
     }
 }

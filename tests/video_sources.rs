@@ -734,7 +734,7 @@ fn yuv_frames_are_kept_as_cv2_converts_them() {
 
 /// Animated GIFs (the goldens of tools/goldens_gif.py): every frame has the pixels
 /// cv2.VideoCapture gives (partial frames, transparency over the frame before, disposal to
-/// background, big palettes), timestamps from the delays (under 20 ms counting as 100), the
+/// background, big palettes, a transparent colour over nothing: white), timestamps from the delays (under 20 ms counting as 100), the
 /// kept file is a PNG of those pixels; recognised by content; cut or mutated files give
 /// their frames up to the damage and an error naming the file, never a panic.
 #[test]
@@ -743,7 +743,7 @@ fn gif_frames_are_what_cv2_reads() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/gif");
     let gold: serde_json::Map<String, serde_json::Value> =
         serde_json::from_str(&std::fs::read_to_string(dir.join("cv2.json")).unwrap()).unwrap();
-    assert_eq!(gold.len(), 4);
+    assert_eq!(gold.len(), 5);
     for (name, want) in &gold {
         let bytes = std::fs::read(dir.join(name)).unwrap();
         let got: Vec<_> = frames(GifReader::new(bytes.clone(), name.as_str()).unwrap())

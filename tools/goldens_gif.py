@@ -8,6 +8,7 @@ cv2.VideoCapture (ffmpeg's GIF decoder, what detect.py reads a .gif with) gives 
   pixels transparent over the frame before).
 - `background.gif`: disposal 2 (restore to background) between frames.
 - `photo.gif`: goldens_jpeg's synthetic picture and a shifted copy, quantized (big palettes).
+- `transparent.gif`: one frame with a transparent colour (ffmpeg shows it white).
 
 cv2.json, per file: width, height, the frames' FNV-1a 64 of cv2's RGB bytes, and the
 timestamps (s) twinchange gives.
@@ -44,8 +45,13 @@ def make(outdir):
     src = source()
     photo = [Image.fromarray(src), Image.fromarray(np.roll(src, 7, axis=1))]
     photo[0].save(p("photo.gif"), save_all=True, append_images=photo[1:], duration=40, loop=0)
+    im = Image.new("P", (8, 6))
+    im.putpalette([255, 0, 0, 0, 255, 0, 0, 0, 255] + [0] * 759)
+    im.putdata([(x + y) % 3 for y in range(6) for x in range(8)])
+    im.save(p("transparent.gif"), transparency=1)
     times = {"opaque.gif": [0.0, 0.1, 0.15, 0.25], "optimized.gif": [0.0, 0.08, 0.16, 0.24],
-             "background.gif": [0.0, 0.08, 0.16, 0.24], "photo.gif": [0.0, 0.04]}
+             "background.gif": [0.0, 0.08, 0.16, 0.24], "photo.gif": [0.0, 0.04],
+             "transparent.gif": [0.0]}
     gold = {}
     for name in sorted(times):
         cap = cv2.VideoCapture(p(name))
@@ -55,9 +61,10 @@ def make(outdir):
             if not ok:
                 break
             hashes.append(fnv1a64(np.ascontiguousarray(fr[:, :, ::-1]).tobytes()))
-        # PIL's composite agrees with ffmpeg's on every one of these.
+        # PIL's composite agrees with ffmpeg's on every one of these but the transparent one
+        # (PIL shows the transparent colour's palette entry).
         im = Image.open(p(name))
-        for i in range(im.n_frames):
+        for i in range(im.n_frames if name != "transparent.gif" else 0):
             im.seek(i)
             assert fnv1a64(np.ascontiguousarray(np.asarray(im.convert("RGB"))).tobytes()) == hashes[i]
         assert len(hashes) == len(times[name]), name

@@ -1,7 +1,9 @@
 //! Animated GIF as a video, as ultralytics' detect.py takes it (`cv2.VideoCapture`, i.e.
 //! ffmpeg): every frame composited over the ones before by its disposal method (the `image`
-//! crate's GIF decoder), transparent pixels showing what lies below, RGB with the alpha
-//! dropped. Timestamps from the frame delays; a delay under 20 ms counts as 100 ms, as
+//! crate's GIF decoder), transparent pixels showing what lies below, where nothing does
+//! white (ffmpeg's default `trans_color`), RGB with the alpha dropped. (ffmpeg fills the
+//! area a frame disposes to the background with the palette's background colour when that
+//! frame has no transparent colour; here it is white too.) Timestamps from the frame delays; a delay under 20 ms counts as 100 ms, as
 //! ffmpeg's GIF demuxer and browsers treat it.
 
 use super::{Frame, FrameSource, Original};
@@ -90,7 +92,13 @@ impl FrameSource for GifReader {
                 format!("frame {index} is not the size of the canvas"),
             ));
         }
-        // Alpha dropped as cv2 drops it; the luma as image folders compute it.
+        // A pixel no frame has painted (transparent, or disposed to the background) is
+        // ffmpeg's `trans_color`, 0x00ffffff: white once cv2 drops the alpha. The luma as
+        // image folders compute it.
+        let mut rgba = rgba;
+        for p in rgba.pixels_mut().filter(|p| p.0[3] == 0) {
+            p.0 = [255, 255, 255, 0];
+        }
         let img = image::DynamicImage::ImageRgb8(image::DynamicImage::ImageRgba8(rgba).into_rgb8());
         let gray = img.to_luma8().into_raw();
         let rgb = img.into_rgb8().into_raw();

@@ -1,26 +1,71 @@
 //! Animated GIF as a video, as ultralytics' detect.py takes it (`cv2.VideoCapture`, i.e.
-//! ffmpeg): every frame composited over the ones before by its disposal method (the `image`
-//! crate's GIF decoder), transparent pixels showing what lies below, where nothing does
-//! white (ffmpeg's default `trans_color`), RGB with the alpha dropped. (ffmpeg fills the
-//! area a frame disposes to the background with the palette's background colour when that
-//! frame has no transparent colour; here it is white too.) Timestamps from the frame delays; a delay under 20 ms counts as 100 ms, as
-//! ffmpeg's GIF demuxer and browsers treat it.
+//! ffmpeg's GIF decoder, libavcodec/gifdec.c). The `gif` crate parses the stream and undoes
+//! the LZW coding; the frames are composited here by ffmpeg's rules, which are not those of
+//! browsers or PIL where they differ:
+//!
+//! - The canvas starts as the global palette's background colour when the first frame has
+//!   no transparent colour and the file has a global palette, otherwise as ffmpeg's
+//!   `trans_color` 0x00ffffff (white once cv2 drops the alpha).
+//! - A frame's transparent pixels leave what lies below.
+//! - Disposal 2 fills the frame's rectangle, before the next frame is drawn, with white when
+//!   that frame had a transparent colour, with the background colour when it had not (black
+//!   without a global palette); disposal 3 puts back what the rectangle held before the
+//!   frame; 0, 1 and unknown methods leave it.
+//! - A frame wider or taller than the canvas (or of width or height 0) is read as lines of
+//!   the canvas' size from its pixel stream, interlaced by that size; a frame reaching past
+//!   the right or bottom edge is clipped; one starting past it is an error, as in ffmpeg.
+//! - A colour index past the end of its palette is black.
+//!
+//! Timestamps from the frame delays; a delay under 20 ms counts as 100 ms, as ffmpeg's GIF
+//! demuxer and browsers treat it. A frame cut short or damaged ends the stream with an
+//! error naming the file and the frames read before it.
 
 use super::{Frame, FrameSource, Original};
 use crate::{Error, Result};
-use image::AnimationDecoder;
 use std::io::Cursor;
 
-/// Largest GIF canvas accepted (pixels), before any frame is decoded: each frame is
-/// composited at full size (40 M pixels: 160 MB of RGBA).
+/// Largest GIF canvas accepted (pixels), before any frame is decoded: frames are composited
+/// at full size (40 M pixels: 120 MB of RGB).
 const MAX_PIXELS: u64 = 40_000_000;
+
+/// Most bytes one frame's colour indices may take (a frame may be larger than its canvas).
+const MAX_FRAME_BYTES: u64 = 2 * MAX_PIXELS;
+
+/// ffmpeg's default `trans_color` with the alpha dropped.
+const WHITE: [u8; 3] = [255, 255, 255];
+
+/// What the previous frame's disposal does to the canvas before the next frame is drawn.
+enum Pending {
+    None,
+    /// Fill the rectangle with a colour.
+    Fill(Rect, [u8; 3]),
+    /// Put back the rectangle's saved RGB rows.
+    Restore(Rect, Vec<u8>),
+}
+
+#[derive(Clone, Copy)]
+struct Rect {
+    left: usize,
+    top: usize,
+    width: usize,
+    height: usize,
+}
 
 /// The frames of a GIF held in memory.
 pub struct GifReader {
     what: String,
-    frames: image::Frames<'static>,
+    dec: gif::Decoder<Cursor<Vec<u8>>>,
     width: usize,
     height: usize,
+    /// The global palette's background colour as ffmpeg takes it, and whether there is a
+    /// global palette.
+    background: [u8; 3],
+    global_palette: bool,
+    /// The composited picture, RGB.
+    canvas: Vec<u8>,
+    pending: Pending,
+    /// One frame's colour indices in stream order, reused.
+    stream: Vec<u8>,
     file_bytes: usize,
     next: usize,
     time_ms: u64,
@@ -43,26 +88,200 @@ impl GifReader {
                 "not a GIF file (no GIF87a / GIF89a signature)",
             ));
         }
-        let dec = image::codecs::gif::GifDecoder::new(Cursor::new(bytes))
+        let mut opts = gif::DecodeOptions::new();
+        opts.set_color_output(gif::ColorOutput::Indexed);
+        opts.set_memory_limit(gif::MemoryLimit::Bytes(
+            std::num::NonZeroU64::new(MAX_FRAME_BYTES).expect("non-zero"),
+        ));
+        let dec = opts
+            .read_info(Cursor::new(bytes))
             .map_err(|e| Error::format(&what, format!("cannot read GIF: {e}")))?;
-        let (w, h) = image::ImageDecoder::dimensions(&dec);
+        let (w, h) = (dec.width(), dec.height());
         if w == 0 || h == 0 || u64::from(w) * u64::from(h) > MAX_PIXELS {
             return Err(Error::format(
                 &what,
                 format!("GIF canvas of {w}x{h} pixels"),
             ));
         }
+        let global_palette = dec.global_palette().is_some();
+        // The gif crate drops a background index past the palette's end; ffmpeg reads a
+        // zero (black) entry there.
+        let background = match (dec.global_palette(), dec.bg_color()) {
+            (Some(pal), Some(i)) => colour(pal, i),
+            _ => [0; 3],
+        };
         Ok(Self {
             what,
-            frames: dec.into_frames(),
+            dec,
             width: w as usize,
             height: h as usize,
+            background,
+            global_palette,
+            canvas: Vec::new(),
+            pending: Pending::None,
+            stream: Vec::new(),
             file_bytes,
             next: 0,
             time_ms: 0,
             done: false,
         })
     }
+
+    fn fail(&mut self, index: usize, msg: impl std::fmt::Display) -> Error {
+        self.done = true;
+        Error::format(
+            &self.what,
+            format!("frame {index}: {msg} ({index} complete frames were read)"),
+        )
+    }
+
+    /// Decode the next frame onto the canvas; its delay (centiseconds), or None at the end.
+    fn composite(&mut self, index: usize) -> Result<Option<u16>> {
+        let info = match self.dec.next_frame_info() {
+            Ok(Some(f)) => f,
+            Ok(None) => return Ok(None),
+            Err(e) => return Err(self.fail(index, e)),
+        };
+        let (left, top) = (usize::from(info.left), usize::from(info.top));
+        let (fw, fh) = (usize::from(info.width), usize::from(info.height));
+        let interlaced = info.interlaced;
+        let transparent = info.transparent;
+        let dispose = info.dispose;
+        let delay = info.delay;
+        let palette: Vec<u8> = match &info.palette {
+            Some(p) => p.clone(),
+            None => self.dec.global_palette().unwrap_or_default().to_vec(),
+        };
+        // The pixel stream, in the order it was coded (the gif crate deinterlaces into
+        // rows; interlacing is undone again below by the line size ffmpeg uses).
+        let size = self.dec.buffer_size();
+        let mut rows = std::mem::take(&mut self.stream);
+        rows.clear();
+        rows.resize(size, 0);
+        if let Err(e) = self.dec.read_into_buffer(&mut rows) {
+            self.stream = rows;
+            return Err(self.fail(index, e));
+        }
+        let stream = if interlaced && fw > 0 {
+            let mut s = Vec::with_capacity(rows.len());
+            for y in interlace_rows(fh) {
+                s.extend_from_slice(&rows[y * fw..(y + 1) * fw]);
+            }
+            self.stream = rows;
+            s
+        } else {
+            rows
+        };
+
+        let (cw, ch) = (self.width, self.height);
+        if index == 0 {
+            let fill = if transparent.is_none() && self.global_palette {
+                self.background
+            } else {
+                WHITE
+            };
+            self.canvas = fill.repeat(cw * ch);
+        }
+        // ffmpeg's size checks: lines of the canvas' size when the frame's exceeds it.
+        let w = if fw == 0 || fw > cw { cw } else { fw };
+        if left >= cw {
+            self.stream = stream;
+            return Err(self.fail(
+                index,
+                format!("left edge {left} is past the {cw}-pixel canvas"),
+            ));
+        }
+        let h = if fh == 0 || fh > ch { ch } else { fh };
+        if top >= ch {
+            self.stream = stream;
+            return Err(self.fail(
+                index,
+                format!("top edge {top} is past the {ch}-pixel canvas"),
+            ));
+        }
+        let pw = w.min(cw - left);
+        let h = h.min(ch - top);
+        let rect = Rect {
+            left,
+            top,
+            width: pw,
+            height: h,
+        };
+
+        match std::mem::replace(&mut self.pending, Pending::None) {
+            Pending::None => {}
+            Pending::Fill(r, c) => {
+                for y in r.top..r.top + r.height {
+                    let row =
+                        &mut self.canvas[(y * cw + r.left) * 3..(y * cw + r.left + r.width) * 3];
+                    for p in row.chunks_exact_mut(3) {
+                        p.copy_from_slice(&c);
+                    }
+                }
+            }
+            Pending::Restore(r, saved) => {
+                for (i, y) in (r.top..r.top + r.height).enumerate() {
+                    let at = (y * cw + r.left) * 3;
+                    self.canvas[at..at + r.width * 3]
+                        .copy_from_slice(&saved[i * r.width * 3..(i + 1) * r.width * 3]);
+                }
+            }
+        }
+        self.pending = match dispose {
+            gif::DisposalMethod::Background => Pending::Fill(
+                rect,
+                if transparent.is_some() {
+                    WHITE
+                } else {
+                    self.background
+                },
+            ),
+            gif::DisposalMethod::Previous => {
+                let mut saved = Vec::with_capacity(pw * h * 3);
+                for y in top..top + h {
+                    let at = (y * cw + left) * 3;
+                    saved.extend_from_slice(&self.canvas[at..at + pw * 3]);
+                }
+                Pending::Restore(rect, saved)
+            }
+            _ => Pending::None,
+        };
+
+        // Lines of `w` indices from the stream, onto the rows ffmpeg assigns them; a stream
+        // too short for a line ends the drawing there, as in ffmpeg.
+        let order: Box<dyn Iterator<Item = usize>> = if interlaced {
+            Box::new(interlace_rows(h))
+        } else {
+            Box::new(0..h)
+        };
+        for (line, y) in stream.chunks_exact(w).take(h).zip(order) {
+            let at = ((top + y) * cw + left) * 3;
+            let row = &mut self.canvas[at..at + pw * 3];
+            for (p, &i) in row.chunks_exact_mut(3).zip(&line[..pw]) {
+                if Some(i) != transparent {
+                    p.copy_from_slice(&colour(&palette, usize::from(i)));
+                }
+            }
+        }
+        self.stream = stream;
+        Ok(Some(delay))
+    }
+}
+
+/// Colour `i` of an RGB palette; black past its end.
+fn colour(palette: &[u8], i: usize) -> [u8; 3] {
+    match palette.get(i * 3..i * 3 + 3) {
+        Some(c) => [c[0], c[1], c[2]],
+        None => [0; 3],
+    }
+}
+
+/// The rows of an interlaced picture of `height` rows in the order they are coded: every
+/// 8th from 0, every 8th from 4, every 4th from 2, every 2nd from 1.
+fn interlace_rows(height: usize) -> impl Iterator<Item = usize> {
+    [(0, 8), (4, 8), (2, 4), (1, 2)]
+        .into_iter()
+        .flat_map(move |(start, step)| (start..height).step_by(step))
 }
 
 impl FrameSource for GifReader {
@@ -71,37 +290,19 @@ impl FrameSource for GifReader {
             return Ok(None);
         }
         let index = self.next;
-        let Some(f) = self.frames.next() else {
+        let Some(delay_cs) = self.composite(index)? else {
             self.done = true;
             return Ok(None);
         };
-        let f = f.map_err(|e| {
-            self.done = true;
-            Error::format(
-                &self.what,
-                format!("frame {index}: {e} ({index} complete frames were read)"),
-            )
-        })?;
-        let (num, den) = f.delay().numer_denom_ms();
-        let delay = u64::from(num.checked_div(den).unwrap_or(0));
-        let rgba = f.into_buffer();
-        if (rgba.width() as usize, rgba.height() as usize) != (self.width, self.height) {
-            self.done = true;
-            return Err(Error::format(
-                &self.what,
-                format!("frame {index} is not the size of the canvas"),
-            ));
-        }
-        // A pixel no frame has painted (transparent, or disposed to the background) is
-        // ffmpeg's `trans_color`, 0x00ffffff: white once cv2 drops the alpha. The luma as
-        // image folders compute it.
-        let mut rgba = rgba;
-        for p in rgba.pixels_mut().filter(|p| p.0[3] == 0) {
-            p.0 = [255, 255, 255, 0];
-        }
-        let img = image::DynamicImage::ImageRgb8(image::DynamicImage::ImageRgba8(rgba).into_rgb8());
-        let gray = img.to_luma8().into_raw();
-        let rgb = img.into_rgb8().into_raw();
+        let delay = u64::from(delay_cs) * 10;
+        let rgb = self.canvas.clone();
+        // The luma as image folders compute it.
+        let gray = image::DynamicImage::ImageRgb8(
+            image::RgbImage::from_raw(self.width as u32, self.height as u32, rgb.clone())
+                .expect("canvas is width x height x 3"),
+        )
+        .to_luma8()
+        .into_raw();
         let timestamp = self.time_ms as f64 / 1000.0;
         self.time_ms += if delay < 20 { 100 } else { delay };
         self.next += 1;

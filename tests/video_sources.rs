@@ -660,7 +660,7 @@ fn yuv_frames_are_kept_as_cv2_converts_them() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/yuv");
     let gold: serde_json::Map<String, serde_json::Value> =
         serde_json::from_str(&std::fs::read_to_string(dir.join("cv2.json")).unwrap()).unwrap();
-    assert_eq!(gold.len(), 5);
+    assert_eq!(gold.len(), 8);
     for (name, want) in &gold {
         let (w, h) = (
             want["width"].as_u64().unwrap() as usize,
@@ -734,7 +734,9 @@ fn yuv_frames_are_kept_as_cv2_converts_them() {
 
 /// Animated GIFs (the goldens of tools/goldens_gif.py): every frame has the pixels
 /// cv2.VideoCapture gives (partial frames, transparency over the frame before, disposal to
-/// background, big palettes, a transparent colour over nothing: white), timestamps from the delays (under 20 ms counting as 100), the
+/// background, big palettes, a transparent colour over nothing: white, and the fixtures of
+/// ffmpeg's own rules: background colour, disposal 3, frames past or wider than the canvas,
+/// indices past the palette), timestamps from the delays (under 20 ms counting as 100), the
 /// kept file is a PNG of those pixels; recognised by content; cut or mutated files give
 /// their frames up to the damage and an error naming the file, never a panic.
 #[test]
@@ -743,7 +745,7 @@ fn gif_frames_are_what_cv2_reads() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/gif");
     let gold: serde_json::Map<String, serde_json::Value> =
         serde_json::from_str(&std::fs::read_to_string(dir.join("cv2.json")).unwrap()).unwrap();
-    assert_eq!(gold.len(), 5);
+    assert_eq!(gold.len(), 8);
     for (name, want) in &gold {
         let bytes = std::fs::read(dir.join(name)).unwrap();
         let got: Vec<_> = frames(GifReader::new(bytes.clone(), name.as_str()).unwrap())
@@ -801,11 +803,14 @@ fn gif_frames_are_what_cv2_reads() {
             assert!(e.to_string().contains("cut.gif"), "{cut}: {e}");
         }
     }
-    common::for_mutants("gif", &bytes, 40, 1500, |label, b| {
-        let r = GifReader::new(b.to_vec(), label).and_then(drain);
-        if let Err(e) = &r {
-            assert!(e.to_string().contains(label), "{label}: {e}");
-        }
-        r.is_ok()
-    });
+    for name in ["opaque.gif", "rules.gif"] {
+        let bytes = std::fs::read(dir.join(name)).unwrap();
+        common::for_mutants(name, &bytes, 40, 1500, |label, b| {
+            let r = GifReader::new(b.to_vec(), label).and_then(drain);
+            if let Err(e) = &r {
+                assert!(e.to_string().contains(label), "{label}: {e}");
+            }
+            r.is_ok()
+        });
+    }
 }

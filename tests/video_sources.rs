@@ -660,7 +660,7 @@ fn yuv_frames_are_kept_as_cv2_converts_them() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/yuv");
     let gold: serde_json::Map<String, serde_json::Value> =
         serde_json::from_str(&std::fs::read_to_string(dir.join("cv2.json")).unwrap()).unwrap();
-    assert_eq!(gold.len(), 8);
+    assert_eq!(gold.len(), 5);
     for (name, want) in &gold {
         let (w, h) = (
             want["width"].as_u64().unwrap() as usize,

@@ -650,17 +650,17 @@ fn kept_frames_are_the_frames_as_they_came() {
     assert_eq!(f.input_bytes, 24);
 }
 
-/// A kept frame of a YUV stream (raw I420, NV12, YUYV, y4m) is stored as an RGB PNG with the
-/// pixels of OpenCV's `cvtColor` (`COLOR_YUV2RGB_I420` / `_NV12` / `_YUYV`; the goldens of
-/// tools/goldens_yuv.py: a converted picture and random planes that reach both clamps); a
-/// y4m header's
-/// `XCOLORRANGE=FULL` switches to full-range (JPEG) levels.
+/// A kept frame of a YUV stream is stored as an RGB PNG: raw I420, NV12 and YUYV with the
+/// pixels of OpenCV's `cvtColor` (`COLOR_YUV2RGB_I420` / `_NV12` / `_YUYV`), y4m streams
+/// (4:2:0, 4:2:2, limited and `XCOLORRANGE=FULL`) with those `cv2.VideoCapture` reads
+/// (ffmpeg's libswscale); the goldens of tools/goldens_yuv.py: a converted picture and
+/// random planes that reach both clamps.
 #[test]
 fn yuv_frames_are_kept_as_cv2_converts_them() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/yuv");
     let gold: serde_json::Map<String, serde_json::Value> =
         serde_json::from_str(&std::fs::read_to_string(dir.join("cv2.json")).unwrap()).unwrap();
-    assert_eq!(gold.len(), 5);
+    assert_eq!(gold.len(), 8);
     for (name, want) in &gold {
         let (w, h) = (
             want["width"].as_u64().unwrap() as usize,
@@ -686,7 +686,7 @@ fn yuv_frames_are_kept_as_cv2_converts_them() {
         }
         .unwrap()
         .unwrap();
-        let frame_bytes = if name.ends_with(".yuyv") {
+        let frame_bytes = if name.ends_with(".yuyv") || name.ends_with("_422.y4m") {
             2 * w * h
         } else {
             w * h * 3 / 2
@@ -702,7 +702,7 @@ fn yuv_frames_are_kept_as_cv2_converts_them() {
             want["fnv1a64"].as_str().unwrap(),
             "{name}"
         );
-        if name.ends_with(".y4m") {
+        if name == "source_116x82.y4m" {
             // Full range: Y' passes through where the chroma is neutral, so the picture is
             // brighter than the limited-range one wherever it is dark.
             let planes = &bytes[bytes.len() - w * h * 3 / 2..];

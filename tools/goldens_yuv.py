@@ -1,13 +1,18 @@
-"""YUV goldens (tests/golden/yuv/): I420 frames and the RGB that OpenCV's
-cv2.cvtColor(frame, cv2.COLOR_YUV2RGB_I420) makes of them (BT.601, limited range, chroma
-replicated), which is what twinchange stores for a kept frame of a YUV stream.
+"""YUV goldens (tests/golden/yuv/): raw camera-format frames and the RGB that OpenCV's
+cv2.cvtColor makes of them (COLOR_YUV2RGB_I420 / _NV12 / _YUYV: BT.601, limited range,
+chroma replicated), and y4m streams with the RGB cv2.VideoCapture (ffmpeg: libswscale)
+reads from them, which is what twinchange stores for a kept frame of each.
 
     .venv/bin/python tools/make_goldens.py yuv
 
 - `source_116x82.i420`: goldens_jpeg's synthetic image (no shared data is copied), cropped to
   an even size and converted by cv2 (COLOR_RGB2YUV_I420): the planes a camera pipeline gives.
 - `random_64x32.i420`: uniform random planes (seed 7), which reach the clamps at both ends.
-- `source_116x82.y4m`: the first frame again as a one-frame C420jpeg YUV4MPEG2 stream.
+- `source_116x82.y4m`: the first frame again as a one-frame C420jpeg YUV4MPEG2 stream;
+  `random_64x32.y4m` the random planes, `random_64x32_full.y4m` them with
+  XCOLORRANGE=FULL, `random_64x32_422.y4m` random 4:2:2 planes (seed 8): what
+  cv2.VideoCapture gives (libswscale's converter, not cvtColor's: up to 20 levels apart on
+  the random planes).
 - `source_116x82.nv12`: its planes as NV12 (COLOR_YUV2RGB_NV12), and `source_116x82.yuyv`
   as packed YUYV 4:2:2, each chroma row serving two rows (COLOR_YUV2RGB_YUYV).
 
@@ -53,9 +58,25 @@ def make(outdir):
             f.write(data.tobytes())
         out = np.ascontiguousarray(cv2.cvtColor(data, code))
         gold[name] = {"width": w, "height": h, "fnv1a64": fnv1a64(out.tobytes())}
-    with open(os.path.join(d, "source_116x82.y4m"), "wb") as f:
-        f.write(b"YUV4MPEG2 W116 H82 F30:1 Ip A1:1 C420jpeg\nFRAME\n" + yuv.tobytes())
-    gold["source_116x82.y4m"] = gold["source_116x82.i420"]
+    rng = np.random.default_rng(8)
+    p422 = rng.integers(0, 256, (64 * 32 * 2,), dtype=np.uint8)
+    streams = {
+        "source_116x82.y4m": (b"W116 H82 F30:1 Ip A1:1 C420jpeg", yuv),
+        "random_64x32.y4m": (b"W64 H32 F30:1 C420jpeg", frames["random_64x32.i420"]),
+        "random_64x32_full.y4m": (b"W64 H32 F30:1 C420jpeg XCOLORRANGE=FULL",
+                                  frames["random_64x32.i420"]),
+        "random_64x32_422.y4m": (b"W64 H32 F30:1 C422", p422),
+    }
+    for name, (params, planes) in streams.items():
+        path = os.path.join(d, name)
+        with open(path, "wb") as f:
+            f.write(b"YUV4MPEG2 " + params + b"\nFRAME\n" + planes.tobytes())
+        cap = cv2.VideoCapture(path)
+        ok, bgr = cap.read()
+        assert ok and cap.getBackendName() == "FFMPEG", name
+        out = np.ascontiguousarray(bgr[:, :, ::-1])
+        h, w = out.shape[:2]
+        gold[name] = {"width": w, "height": h, "fnv1a64": fnv1a64(out.tobytes())}
     with open(os.path.join(d, "cv2.json"), "w") as f:
         json.dump(gold, f, indent=1, sort_keys=True)
         f.write("\n")

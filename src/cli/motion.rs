@@ -35,8 +35,9 @@ pub struct MotionArgs {
     pub save_background: Option<PathBuf>,
     /// Write each end-of-motion frame (the still frame showing the final state) in colour as
     /// the input had it, named after the frame: the frame's own file for image folders, MJPEG
-    /// and AVI (`.jpg`, `.png`, ...; as it came), an RGB PNG for YUV input (y4m, raw I420,
-    /// NV12, YUYV: BT.601, as OpenCV's COLOR_YUV2RGB_*), a gray PNG for gray input.
+    /// and AVI (`.jpg`, `.png`, ...; as it came), an RGB PNG for YUV input (raw I420, NV12,
+    /// YUYV: BT.601 as OpenCV's COLOR_YUV2RGB_*; y4m as cv2.VideoCapture reads it), a gray
+    /// PNG for gray input.
     #[arg(long, value_name = "DIR")]
     pub save_events: Option<PathBuf>,
     /// Run YOLOv5 on each kept frame with these weights (converted by `tools/export_weights.py

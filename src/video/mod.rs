@@ -58,6 +58,9 @@ pub enum Original {
         sx: usize,
         sy: usize,
         range: yuv::Range,
+        /// Whose arithmetic makes it RGB: ffmpeg's for y4m streams, OpenCV's for camera
+        /// formats.
+        converter: yuv::Converter,
     },
 }
 
@@ -124,6 +127,7 @@ impl Frame {
                 sx,
                 sy,
                 range,
+                converter,
             }) => yuv::to_rgb(
                 &yuv::Planes {
                     y: &self.data,
@@ -135,6 +139,7 @@ impl Frame {
                     sy: *sy,
                 },
                 *range,
+                *converter,
             )?,
             Some(Original::Rgb(rgb)) => rgb.clone(),
             None => self.data.iter().flat_map(|&v| [v; 3]).collect(),

@@ -124,6 +124,7 @@ impl<R: Read> FrameSource for RawReader<R> {
                     sx,
                     sy,
                     range: super::yuv::Range::Limited,
+                    converter: super::yuv::Converter::OpenCv,
                 };
                 frame.with_original(original, self.frame_bytes)
             }

@@ -256,6 +256,7 @@ impl<R: Read> FrameSource for Y4mReader<R> {
                     sx,
                     sy,
                     range: self.range,
+                    converter: super::yuv::Converter::Ffmpeg,
                 };
                 frame.with_original(original, self.frame_bytes)
             }

@@ -1,12 +1,24 @@
-//! Planar YUV (Y'CbCr) to RGB for the frames a pipeline keeps from a YUV stream.
+//! Planar YUV (Y'CbCr) to RGB for the frames a pipeline keeps from a YUV stream, with the
+//! arithmetic of the reader detect.py would take the same frames from ([`Converter`]):
 //!
-//! - [`Range::Limited`] (video levels, Y' 16-235: raw I420, y4m unless its header says
-//!   `XCOLORRANGE=FULL`): BT.601 in OpenCV's fixed point (`COLOR_YUV2RGB_I420`, 20 fraction
-//!   bits: `R = (max(Y' - 16, 0) * 1220542 + 1673527 (Cr - 128) + 2^19) >> 20`, likewise G with
-//!   -852492 / -409993 and B with 2116026, saturated), so a kept frame has the pixels
-//!   `cv2.cvtColor(frame, cv2.COLOR_YUV2RGB_I420)` gives.
-//! - [`Range::Full`] (Y' 0-255, JPEG levels): JFIF's conversion in libjpeg's tables
-//!   (`jdcolor.c`), as a JPEG decoder makes it.
+//! - [`Converter::OpenCv`], for camera frames (raw I420 / NV12 / YUYV, as OpenCV's V4L2
+//!   backend converts them with `cvtColor`):
+//!   - [`Range::Limited`] (video levels, Y' 16-235): BT.601 in OpenCV's fixed point
+//!     (`COLOR_YUV2RGB_I420`, 20 fraction bits: `R = (max(Y' - 16, 0) * 1220542 + 1673527
+//!     (Cr - 128) + 2^19) >> 20`, likewise G with -852492 / -409993 and B with 2116026,
+//!     saturated), so a kept frame has the pixels `cv2.cvtColor(frame,
+//!     cv2.COLOR_YUV2RGB_I420)` gives.
+//!   - [`Range::Full`] (Y' 0-255, JPEG levels): JFIF's conversion in libjpeg's tables
+//!     (`jdcolor.c`), as a JPEG decoder makes it.
+//! - [`Converter::Ffmpeg`], for y4m streams (detect.py reads a `.y4m`, and the video an
+//!   `ffmpeg -f yuv4mpegpipe` pipe was made from, with `cv2.VideoCapture`, i.e. ffmpeg):
+//!   4:2:0 and 4:2:2 pictures of even height take libswscale's unscaled converter in its x86
+//!   SSSE3 form (`ff_yuv2rgb_c_init_tables`' 16-bit coefficients, each product `pmulhw`'d:
+//!   `y = ((8 Y' - 128) * 9539) >> 16`, `R = y + ((8 Cr - 1024) * 13075) >> 16`, G with
+//!   -3209 / -6660, B with 16525, saturated; full range from the same derivation), which is
+//!   what cv2.VideoCapture gives on this project's x86 machines. Other layouts go through
+//!   ffmpeg's scaler (interpolated chroma) and get the OpenCV conversion, within a few levels
+//!   of it (4:4:4) or not (4:1:1, odd heights).
 //!
 //! Chroma is not interpolated: each pixel takes the sample of its `sx x sy` block, as OpenCV
 //! and libswscale's unscaled converters do.
@@ -20,6 +32,15 @@ pub enum Range {
     Limited,
     /// Full range (JPEG / JFIF).
     Full,
+}
+
+/// Whose arithmetic a YUV picture is made RGB with (see the module's documentation).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Converter {
+    /// OpenCV's `cvtColor` (limited range) / libjpeg's tables (full range).
+    OpenCv,
+    /// libswscale's unscaled converter (x86 SSSE3 form) where ffmpeg takes it, else OpenCv.
+    Ffmpeg,
 }
 
 /// One 8-bit YUV picture: `y` is `width x height`, `cb` and `cr` are
@@ -41,9 +62,52 @@ const CVG: i32 = -852_492;
 const CUG: i32 = -409_993;
 const CUB: i32 = 2_116_026;
 
-/// Interleaved RGB (`width * height * 3` bytes) of `p`; an error when a plane has the wrong
-/// size.
-pub fn to_rgb(p: &Planes, range: Range) -> Result<Vec<u8>> {
+/// libswscale's 16-bit coefficients for BT.601 (`ff_yuv2rgb_c_init_tables` with contrast
+/// and saturation 1, brightness 0): y, y offset, v->r, u->b, u->g, v->g.
+fn swscale_coefficients(range: Range) -> [i64; 6] {
+    // roundToInt16 of a 16.16 value times 2^13.
+    let q = |f: i64| ((f * 8192 + (1 << 15)) >> 16).clamp(-0x7fff, 0x7fff);
+    let (mut crv, mut cbu, mut cgu, mut cgv) = (104_597i64, 132_201i64, -25_675i64, -53_279i64);
+    let (cy, oy) = match range {
+        Range::Limited => ((1i64 << 16) * 255 / 219, 16i64 << 16),
+        Range::Full => {
+            // C's division, truncating toward zero as Rust's does.
+            crv = crv * 224 / 255;
+            cbu = cbu * 224 / 255;
+            cgu = cgu * 224 / 255;
+            cgv = cgv * 224 / 255;
+            (1 << 16, 0)
+        }
+    };
+    let y_offset = ((oy * 8 + (1 << 15)) >> 16).clamp(-0x7fff, 0x7fff);
+    [q(cy), y_offset, q(crv), q(cbu), q(cgu), q(cgv)]
+}
+
+/// libswscale's unscaled 4:2:0 / 4:2:2 to RGB24 as its SSSE3 code computes it: 16-bit
+/// lanes, each product `(a * b) >> 16`, sums saturated to 0..=255.
+fn swscale_rgb(p: &Planes, range: Range, rgb: &mut [u8]) {
+    let [cy, oy, vr, ub, ug, vg] = swscale_coefficients(range);
+    let (w, cw) = (p.width, p.width.div_ceil(p.sx));
+    let mul = |a: i64, b: i64| (a * b) >> 16;
+    let sat = |v: i64| v.clamp(0, 255) as u8;
+    for (yy, row) in rgb.chunks_exact_mut(w * 3).enumerate() {
+        let (ys, cs) = (&p.y[yy * w..(yy + 1) * w], (yy / p.sy) * cw);
+        for (x, px) in row.chunks_exact_mut(3).enumerate() {
+            let u = i64::from(p.cb[cs + x / p.sx]) * 8 - 1024;
+            let v = i64::from(p.cr[cs + x / p.sx]) * 8 - 1024;
+            let y = mul(i64::from(ys[x]) * 8 - oy, cy);
+            px.copy_from_slice(&[
+                sat(y + mul(v, vr)),
+                sat(y + mul(u, ug) + mul(v, vg)),
+                sat(y + mul(u, ub)),
+            ]);
+        }
+    }
+}
+
+/// Interleaved RGB (`width * height * 3` bytes) of `p`, by `converter`'s arithmetic; an
+/// error when a plane has the wrong size.
+pub fn to_rgb(p: &Planes, range: Range, converter: Converter) -> Result<Vec<u8>> {
     let (w, h) = (p.width, p.height);
     if p.sx == 0 || p.sy == 0 {
         return Err(Error::invalid("YUV chroma subsampling must be at least 1"));
@@ -58,6 +122,11 @@ pub fn to_rgb(p: &Planes, range: Range) -> Result<Vec<u8>> {
         )));
     }
     let mut rgb = vec![0u8; w * h * 3];
+    // ffmpeg's unscaled path: 4:2:0 and 4:2:2 (its YUV420P / YUV422P), even heights.
+    if converter == Converter::Ffmpeg && p.sx == 2 && matches!(p.sy, 1 | 2) && h % 2 == 0 {
+        swscale_rgb(p, range, &mut rgb);
+        return Ok(rgb);
+    }
     let full = (range == Range::Full).then(crate::yolo::jpeg::YccTables::new);
     let sat = |v: i32| (v >> SHIFT).clamp(0, 255) as u8;
     for (yy, row) in rgb.chunks_exact_mut(w * 3).enumerate() {
@@ -101,7 +170,7 @@ mod tests {
                 sx: 2,
                 sy: 2,
             };
-            to_rgb(&p, r).unwrap()[..3].to_vec()
+            to_rgb(&p, r, Converter::OpenCv).unwrap()[..3].to_vec()
         };
         assert_eq!(conv(planes(16, 128, 128), Range::Limited), [0, 0, 0]);
         assert_eq!(conv(planes(235, 128, 128), Range::Limited), [255, 255, 255]);
@@ -110,6 +179,44 @@ mod tests {
         // BT.601 red (Y' 81, Cb 90, Cr 240) is (255, 0, 0) within rounding.
         let red = conv(planes(81, 90, 240), Range::Limited);
         assert!(red[0] >= 254 && red[1] <= 1 && red[2] <= 1, "{red:?}");
+    }
+
+    #[test]
+    fn swscale_coefficients_are_ffmpegs() {
+        // libswscale's BT.601 16-bit coefficients (yCoeff, yOffset, vrCoeff, ubCoeff,
+        // ugCoeff, vgCoeff as ff_yuv2rgb_c_init_tables sets them).
+        assert_eq!(
+            swscale_coefficients(Range::Limited),
+            [9539, 128, 13075, 16525, -3209, -6660]
+        );
+        let [cy, oy, ..] = swscale_coefficients(Range::Full);
+        assert_eq!((cy, oy), (8192, 0));
+        // Limited-range black and white; odd heights and 4:4:4 fall back to OpenCV's.
+        let (y, c) = (vec![16u8, 235, 16, 235], vec![128u8]);
+        let p = Planes {
+            y: &y,
+            cb: &c,
+            cr: &c,
+            width: 2,
+            height: 2,
+            sx: 2,
+            sy: 2,
+        };
+        let rgb = to_rgb(&p, Range::Limited, Converter::Ffmpeg).unwrap();
+        assert_eq!(rgb, [0, 0, 0, 255, 255, 255, 0, 0, 0, 255, 255, 255]);
+        let (y3, c3) = (vec![100u8; 6], vec![200u8; 2]);
+        let odd = Planes {
+            y: &y3,
+            cb: &c3,
+            cr: &c3,
+            width: 2,
+            height: 3,
+            ..p
+        };
+        assert_eq!(
+            to_rgb(&odd, Range::Limited, Converter::Ffmpeg).unwrap(),
+            to_rgb(&odd, Range::Limited, Converter::OpenCv).unwrap()
+        );
     }
 
     #[test]
@@ -126,10 +233,11 @@ mod tests {
             sx: 2,
             sy: 2,
         };
-        let rgb = to_rgb(&p, Range::Limited).unwrap();
+        let rgb = to_rgb(&p, Range::Limited, Converter::OpenCv).unwrap();
         assert!(rgb[8 * 3 + 2] > rgb[8 * 3]);
         assert_eq!(rgb[0], rgb[2]);
         let short = Planes { cb: &cb[..3], ..p };
-        assert!(to_rgb(&short, Range::Limited).is_err());
+        assert!(to_rgb(&short, Range::Limited, Converter::OpenCv).is_err());
+        assert!(to_rgb(&short, Range::Limited, Converter::Ffmpeg).is_err());
     }
 }

@@ -814,3 +814,68 @@ fn gif_frames_are_what_cv2_reads() {
         });
     }
 }
+
+/// Motion JPEG frames in colour as detect.py's `cv2.VideoCapture` reads them from the stream
+/// (the goldens of tools/goldens_mjpeg.py: ffmpeg's IDCT and libswscale's converter, up to
+/// 76 levels from cv2.imread's pixels on these): bit-exact at 4:2:0 and 4:2:2 (two
+/// qualities, restart intervals), gray, within a level at 4:4:4; a frame without Huffman
+/// tables the same; the kept file stays the JPEG, decoded as an image.
+#[test]
+fn mjpeg_frames_are_what_cv2_videocapture_reads() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/mjpeg");
+    let gold: serde_json::Map<String, serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("cv2.json")).unwrap()).unwrap();
+    assert_eq!(gold.len(), 7);
+    let first = |bytes: Vec<u8>, name: &str| {
+        MjpegReader::new(Cursor::new(bytes), name, 25.0)
+            .next_frame()
+            .unwrap()
+            .unwrap()
+    };
+    for (name, want) in &gold {
+        let bytes = std::fs::read(dir.join(name)).unwrap();
+        let f = first(bytes.clone(), name);
+        let got = f.video_rgb().unwrap();
+        assert_eq!(
+            (got.width, got.height),
+            (
+                want["width"].as_u64().unwrap() as usize,
+                want["height"].as_u64().unwrap() as usize
+            )
+        );
+        if name == "s444_q90.mjpeg" {
+            let cv = image::open(dir.join("s444_q90.cv2.png")).unwrap().to_rgb8();
+            let worst = cv
+                .as_raw()
+                .iter()
+                .zip(&got.data)
+                .map(|(&a, &b)| a.abs_diff(b))
+                .max()
+                .unwrap();
+            assert!(worst <= 1, "{name}: {worst}");
+        } else {
+            assert_eq!(
+                common::fnv1a64(&got.data),
+                want["fnv1a64"].as_str().unwrap(),
+                "{name}"
+            );
+            let stripped = first(common::strip_dht(&bytes), name);
+            assert_eq!(stripped.video_rgb().unwrap().data, got.data, "{name}");
+        }
+        // The kept file is the JPEG itself, which an image reader decodes as libjpeg does.
+        assert_eq!(&f.kept_file().unwrap().0[..], &bytes[..]);
+        let as_image = f.to_rgb().unwrap();
+        let imread_diff = as_image
+            .data
+            .iter()
+            .zip(&got.data)
+            .map(|(&a, &b)| a.abs_diff(b))
+            .max()
+            .unwrap();
+        assert_eq!(
+            u64::from(imread_diff),
+            want["max_diff_imread"].as_u64().unwrap(),
+            "{name}"
+        );
+    }
+}

@@ -173,7 +173,8 @@ fn is_video(path: &Path) -> bool {
             .is_some_and(|e| VIDEO_EXTS.iter().any(|x| e.eq_ignore_ascii_case(x)))
 }
 
-/// Every frame of the video at `path` (`-`: stdin), in colour ([`twinchange::video::Frame::to_rgb`]).
+/// Every frame of the video at `path` (`-`: stdin), in colour as detect.py's
+/// `cv2.VideoCapture` gives it ([`twinchange::video::Frame::video_rgb`]).
 /// Frames before a break in the stream are reported; the break is the error.
 fn detect_video(
     det: &mut Detector,
@@ -201,7 +202,7 @@ fn detect_video(
             _ => "png",
         };
         let copy_as = PathBuf::from(format!("{stem}_{n}.{ext}"));
-        let img = frame.to_rgb()?;
+        let img = frame.video_rgb()?;
         detect_one(
             det,
             &label,

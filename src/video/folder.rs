@@ -107,6 +107,7 @@ impl FrameSource for ImageFolder {
                 Original::Encoded {
                     bytes: Arc::new(bytes),
                     ext,
+                    stream: false,
                 },
                 input_bytes,
             ),

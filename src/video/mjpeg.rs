@@ -216,6 +216,7 @@ pub(crate) fn jpeg_original(jpeg: std::sync::Arc<Vec<u8>>) -> Original {
     Original::Encoded {
         bytes: jpeg,
         ext: "jpg".to_string(),
+        stream: true,
     }
 }
 

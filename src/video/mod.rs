@@ -45,8 +45,13 @@ use std::sync::Arc;
 #[derive(Clone, Debug)]
 pub enum Original {
     /// The frame's own encoded image: a file of an image folder, a JPEG of an MJPEG stream or
-    /// AVI (shared with the source, not copied), stored under `ext` (`jpg`, `png`, ...).
-    Encoded { bytes: Arc<Vec<u8>>, ext: String },
+    /// AVI (`stream`; shared with the source, not copied), stored under `ext` (`jpg`, `png`,
+    /// ...).
+    Encoded {
+        bytes: Arc<Vec<u8>>,
+        ext: String,
+        stream: bool,
+    },
     /// Decoded RGB (`width * height * 3` bytes) of a frame that has no file of its own: a
     /// GIF's frame composited over the ones before.
     Rgb(Vec<u8>),
@@ -118,7 +123,7 @@ impl Frame {
     /// replicated into three channels (as cv2.imread reads a gray file in colour).
     pub fn to_rgb(&self) -> Result<crate::yolo::RgbImage> {
         let data = match &self.original {
-            Some(Original::Encoded { bytes, ext }) => {
+            Some(Original::Encoded { bytes, ext, .. }) => {
                 return crate::yolo::RgbImage::decode(&format!("{}.{ext}", self.name), bytes);
             }
             Some(Original::Chroma {
@@ -147,6 +152,55 @@ impl Frame {
         crate::yolo::RgbImage::new(self.width, self.height, data)
     }
 
+    /// The frame in colour as `cv2.VideoCapture` gives it from its stream, which is what
+    /// detect.py detects on in a video: a Motion JPEG frame (MJPEG stream or AVI) decoded as
+    /// ffmpeg decodes it ([`crate::yolo::jpeg::decode_ffmpeg`]: its IDCT, the planes made RGB
+    /// by libswscale's converter, no EXIF rotation), bit-exact for baseline 4:2:0 and 4:2:2
+    /// frames of even height and gray ones, within a level for 4:4:4; other frames (and
+    /// every other source) as [`Frame::to_rgb`]. A kept frame's file is still the JPEG itself,
+    /// which detect.py reads as an image, i.e. as [`Frame::to_rgb`] does.
+    pub fn video_rgb(&self) -> Result<crate::yolo::RgbImage> {
+        if let Some(Original::Encoded {
+            bytes,
+            stream: true,
+            ..
+        }) = &self.original
+        {
+            let fixed = crate::yolo::jpeg::with_default_huffman(bytes);
+            let jpeg = fixed.as_deref().unwrap_or(bytes);
+            if let Ok(Some(p)) = crate::yolo::jpeg::decode_ffmpeg(jpeg) {
+                let data = match &p.chroma {
+                    None => Some(p.y.iter().flat_map(|&v| [v; 3]).collect()),
+                    // libswscale's unscaled converter (4:2:0 / 4:2:2, even height), or
+                    // 4:4:4, where its scaler is within a level of the JFIF tables.
+                    Some(c)
+                        if (c.sx == 2 && matches!(c.sy, 1 | 2) && p.height % 2 == 0)
+                            || (c.sx, c.sy) == (1, 1) =>
+                    {
+                        Some(yuv::to_rgb(
+                            &yuv::Planes {
+                                y: &p.y,
+                                cb: &c.cb,
+                                cr: &c.cr,
+                                width: p.width,
+                                height: p.height,
+                                sx: c.sx,
+                                sy: c.sy,
+                            },
+                            yuv::Range::Full,
+                            yuv::Converter::Ffmpeg,
+                        )?)
+                    }
+                    Some(_) => None,
+                };
+                if let Some(data) = data {
+                    return crate::yolo::RgbImage::new(p.width, p.height, data);
+                }
+            }
+        }
+        self.to_rgb()
+    }
+
     /// The file to store when this frame is kept, and its extension: the frame's own image
     /// as it came (a Motion JPEG frame without Huffman tables gets the standard ones, so that
     /// any decoder reads it), YUV frames converted to RGB ([`yuv::to_rgb`]) as a PNG, gray
@@ -161,7 +215,7 @@ impl Frame {
             Ok(out)
         };
         match &self.original {
-            Some(Original::Encoded { bytes, ext }) => {
+            Some(Original::Encoded { bytes, ext, .. }) => {
                 Ok(match crate::yolo::jpeg::with_default_huffman(bytes) {
                     Some(fixed) => (Cow::Owned(fixed), ext.as_str()),
                     None => (Cow::Borrowed(&bytes[..]), ext.as_str()),

@@ -14,7 +14,10 @@
 //! sampling, and progressive files libjpeg would smooth) return `Ok(None)` and the caller
 //! decodes them with the `image` crate.
 
+mod ffmpeg;
 mod multiscan;
+
+pub use ffmpeg::Planes as FfmpegPlanes;
 
 const ZIGZAG: [usize; 64] = [
     0, 1, 8, 16, 9, 2, 3, 10, 17, 24, 32, 25, 18, 11, 4, 5, 12, 19, 26, 33, 40, 48, 41, 34, 27, 20,
@@ -497,6 +500,34 @@ pub fn decode(data: &[u8]) -> Result<Option<(usize, usize, Vec<u8>)>, String> {
 
 /// As [`decode`], CMYK / YCCK files converted to RGB as `cmyk` says.
 pub fn decode_as(data: &[u8], cmyk: Cmyk) -> Result<Option<(usize, usize, Vec<u8>)>, String> {
+    match decode_to(data, Some(cmyk))? {
+        Some(Decoded::Rgb(w, h, rgb)) => Ok(Some((w, h, rgb))),
+        _ => Ok(None),
+    }
+}
+
+/// A baseline single-scan YCbCr or gray JPEG as ffmpeg's MJPEG decoder outputs it (what
+/// `cv2.VideoCapture` reads from a Motion JPEG video; see `ffmpeg.rs`): its planes before
+/// upsampling and colour conversion. `Ok(None)` for the files this path does not take
+/// (progressive, multi-scan, four components, RGB-coded, non-integral sampling, and what
+/// [`decode`] does not take), which the caller decodes as an image.
+pub fn decode_ffmpeg(data: &[u8]) -> Result<Option<FfmpegPlanes>, String> {
+    match decode_to(data, None)? {
+        Some(Decoded::Planes(p)) => Ok(Some(p)),
+        _ => Ok(None),
+    }
+}
+
+enum Decoded {
+    Rgb(usize, usize, Vec<u8>),
+    Planes(FfmpegPlanes),
+}
+
+/// The marker parser behind [`decode_as`] (`cmyk` given: RGB as libjpeg makes it) and
+/// [`decode_ffmpeg`] (`None`: ffmpeg's planes).
+fn decode_to(data: &[u8], cmyk: Option<Cmyk>) -> Result<Option<Decoded>, String> {
+    let ffmpeg = cmyk.is_none();
+    let cmyk = cmyk.unwrap_or(Cmyk::Cv2);
     if data.len() < 4 || data[0] != 0xFF || data[1] != 0xD8 {
         return Err("not a JPEG file".into());
     }
@@ -524,10 +555,12 @@ pub fn decode_as(data: &[u8], cmyk: Cmyk) -> Result<Option<(usize, usize, Vec<u8
             // ("Premature end of JPEG file") and outputs what the scans coded, and so do we
             // (a cut that leaves coefficients approximate meets the smoothing check).
             return match multi {
-                Some(c) => c.finish(Colour {
-                    adobe_transform,
-                    cmyk,
-                }),
+                Some(c) => c
+                    .finish(Colour {
+                        adobe_transform,
+                        cmyk,
+                    })
+                    .map(|o| o.map(|(w, h, rgb)| Decoded::Rgb(w, h, rgb))),
                 None => Err("truncated JPEG: no image data".into()),
             };
         };
@@ -536,10 +569,12 @@ pub fn decode_as(data: &[u8], cmyk: Cmyk) -> Result<Option<(usize, usize, Vec<u8
             0xD8 | 0x01 | 0xD0..=0xD7 => continue,
             0xD9 => {
                 return match multi {
-                    Some(c) => c.finish(Colour {
-                        adobe_transform,
-                        cmyk,
-                    }),
+                    Some(c) => c
+                        .finish(Colour {
+                            adobe_transform,
+                            cmyk,
+                        })
+                        .map(|o| o.map(|(w, h, rgb)| Decoded::Rgb(w, h, rgb))),
                     None => Err("JPEG without image data".into()),
                 };
             }
@@ -682,6 +717,9 @@ pub fn decode_as(data: &[u8], cmyk: Cmyk) -> Result<Option<(usize, usize, Vec<u8
                     named.push((ci, td, ta));
                 }
                 if progressive || ns != comps.len() || multi.is_some() {
+                    if ffmpeg {
+                        return Ok(None);
+                    }
                     let coefs = match &mut multi {
                         Some(c) => c,
                         None => {
@@ -700,6 +738,26 @@ pub fn decode_as(data: &[u8], cmyk: Cmyk) -> Result<Option<(usize, usize, Vec<u8
                     pos += coefs.scan(&data[pos..], &scan, &qt, &dc_tabs, &ac_tabs, restart)?;
                     continue;
                 }
+                if ffmpeg {
+                    let rgb_coded = adobe_transform == Some(0)
+                        || (adobe_transform.is_none()
+                            && comps.len() == 3
+                            && comps.iter().map(|c| c.id).eq(*b"RGB"));
+                    if rgb_coded {
+                        return Ok(None);
+                    }
+                    return ffmpeg::decode_scan(
+                        &data[pos..],
+                        width,
+                        height,
+                        &comps,
+                        &qt,
+                        &dc_tabs,
+                        &ac_tabs,
+                        restart,
+                    )
+                    .map(|o| o.map(Decoded::Planes));
+                }
                 return decode_scan(
                     &data[pos..],
                     width,
@@ -714,7 +772,7 @@ pub fn decode_as(data: &[u8], cmyk: Cmyk) -> Result<Option<(usize, usize, Vec<u8
                         cmyk,
                     },
                 )
-                .map(Some);
+                .map(|(w, h, rgb)| Some(Decoded::Rgb(w, h, rgb)));
             }
             _ => {}
         }

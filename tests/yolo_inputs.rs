@@ -5,6 +5,7 @@ mod common;
 use std::collections::BTreeMap;
 use std::path::Path;
 use twinchange::nn::Weights;
+use twinchange::video::FrameSource;
 use twinchange::yolo::{self, DetectOptions, Detector, RgbImage};
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
@@ -647,8 +648,19 @@ fn detect_reads_videos_frame_by_frame() {
         .collect();
     let clip = d.join("clip.mjpeg");
     std::fs::write(&clip, jpegs.concat()).unwrap();
+    // Each frame as cv2.VideoCapture shows it (ffmpeg's decoding: not cv2.imread's pixels
+    // of the same JPEG), as a PNG: what detect.py detects on in the video.
     for (k, j) in jpegs.iter().enumerate() {
-        std::fs::write(d.join(format!("f{k}.jpg")), j).unwrap();
+        let frame = twinchange::video::MjpegReader::new(std::io::Cursor::new(j.clone()), "f", 25.0)
+            .next_frame()
+            .unwrap()
+            .unwrap();
+        let shown = frame.video_rgb().unwrap();
+        assert_ne!(shown.data, frame.to_rgb().unwrap().data);
+        image::RgbImage::from_raw(64, 48, shown.data)
+            .unwrap()
+            .save(d.join(format!("f{k}.png")))
+            .unwrap();
     }
     let lines = |out: &std::process::Output| -> Vec<serde_json::Value> {
         common::assert_ok(out);
@@ -674,7 +686,7 @@ fn detect_reads_videos_frame_by_frame() {
         assert_eq!(v["frame"], k + 1);
         let still = lines(&detect_cli(
             &d,
-            &[d.join(format!("f{k}.jpg")).as_os_str(), "--json".as_ref()],
+            &[d.join(format!("f{k}.png")).as_os_str(), "--json".as_ref()],
         ));
         assert!(still[0].get("frame").is_none());
         assert_eq!(v["detections"], still[0]["detections"], "frame {}", k + 1);

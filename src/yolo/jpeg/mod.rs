@@ -10,6 +10,9 @@
 //! Four-component files (CMYK, and YCCK by the Adobe marker) decode to libjpeg's CMYK samples,
 //! made RGB as OpenCV or as Pillow does ([`Cmyk`]).
 //!
+//! [`decode_ffmpeg`] decodes a baseline file as ffmpeg's MJPEG decoder does instead (what
+//! `cv2.VideoCapture` reads from a Motion JPEG video; `ffmpeg.rs`).
+//!
 //! Other JPEG flavours (arithmetic, lossless, hierarchical, 12-bit, non-integral
 //! sampling, and progressive files libjpeg would smooth) return `Ok(None)` and the caller
 //! decodes them with the `image` crate.

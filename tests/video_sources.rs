@@ -269,6 +269,9 @@ fn drain(mut s: impl FrameSource) -> twinchange::Result<usize> {
         if let Ok(rgb) = f.to_rgb() {
             assert_eq!((rgb.width, rgb.height), (f.width, f.height), "frame {n}");
         }
+        if let Ok(rgb) = f.video_rgb() {
+            assert_eq!((rgb.width, rgb.height), (f.width, f.height), "frame {n}");
+        }
         let _ = f.kept_file();
         n += 1;
     }

@@ -219,8 +219,8 @@ pub(super) fn decode_scan(
     let (y, cb, cr) = (&comps[0], &comps[1], &comps[2]);
     if (cb.h, cb.v) != (cr.h, cr.v)
         || (y.h, y.v) != (geo.hmax, geo.vmax)
-        || geo.hmax % cb.h != 0
-        || geo.vmax % cb.v != 0
+        || !geo.hmax.is_multiple_of(cb.h)
+        || !geo.vmax.is_multiple_of(cb.v)
     {
         return Ok(None);
     }

@@ -7,7 +7,7 @@
 //! the picture: no upsampling, no colour conversion (libswscale does those, see
 //! `video::yuv`).
 
-use super::{Bits, Comp, Geometry, Huffman};
+use super::SeqScan;
 
 /// The planes of a YCbCr (or gray) frame as ffmpeg outputs them.
 #[derive(Clone, Debug, PartialEq)]
@@ -136,69 +136,30 @@ pub(super) fn idct_put(block: &mut [i16; 64], out: &mut [u8], stride: usize) {
     }
 }
 
-/// Decode a single-scan sequential frame's entropy-coded `data` to ffmpeg's planes; `None`
-/// for what this path does not take (four components).
-#[allow(clippy::too_many_arguments)]
-pub(super) fn decode_scan(
-    data: &[u8],
-    width: usize,
-    height: usize,
-    comps: &[Comp],
-    qt: &[[i32; 64]; 4],
-    dc_tabs: &[Option<Huffman>; 4],
-    ac_tabs: &[Option<Huffman>; 4],
-    restart: usize,
-) -> Result<Option<Planes>, String> {
+/// Decode a single-scan sequential frame to ffmpeg's planes; `None` for what this path does
+/// not take (four components).
+pub(super) fn decode(scan: &SeqScan) -> Result<Option<Planes>, String> {
+    let (comps, geo) = (scan.comps, &scan.geo);
+    let (width, height) = (geo.width, geo.height);
     if comps.len() != 1 && comps.len() != 3 {
         return Ok(None);
     }
-    let geo = Geometry::new(width, height, comps);
     let mut planes = geo.planes(comps);
-    for c in comps {
-        if dc_tabs[c.td].is_none() || ac_tabs[c.ta].is_none() {
-            return Err("JPEG scan uses an undefined Huffman table".into());
-        }
-    }
-    let mut bits = Bits::new(data);
-    let mut pred = vec![0i32; comps.len()];
-    let mut coef = [0i32; 64];
     let mut block = [0i16; 64];
-    let (bx_n, by_n) = if geo.single {
-        geo.comp_blocks(&comps[0])
-    } else {
-        (geo.mcux, geo.mcuy)
-    };
-    for mcu in 0..bx_n * by_n {
-        if restart > 0 && mcu > 0 && mcu % restart == 0 {
-            bits.restart()?;
-            pred.iter_mut().for_each(|p| *p = 0);
+    scan.blocks(|ci, x0, y0, coef| {
+        let q = &scan.qt[comps[ci].tq];
+        // mjpegdec.c: the DC dequantised onto the predictor that starts at 1024 and
+        // saturated to 16 bits; the ACs dequantised into 16 bits.
+        let dc = (i64::from(coef[0]) * i64::from(q[0]) + 1024)
+            .clamp(i64::from(i16::MIN), i64::from(i16::MAX));
+        block[0] = dc as i16;
+        for k in 1..64 {
+            block[k] = coef[k].wrapping_mul(q[k]) as i16;
         }
-        let (mx, my) = (mcu % bx_n, mcu / bx_n);
-        for (ci, c) in comps.iter().enumerate() {
-            let (h, v) = geo.samp(c);
-            let dc = dc_tabs[c.td].as_ref().ok_or("missing DC table")?;
-            let ac = ac_tabs[c.ta].as_ref().ok_or("missing AC table")?;
-            let q = &qt[c.tq];
-            for by in 0..v {
-                for bx in 0..h {
-                    super::decode_block(&mut bits, dc, ac, &mut pred[ci], &mut coef)?;
-                    // mjpegdec.c: the DC dequantised onto the predictor that starts at
-                    // 1024 and saturated to 16 bits; the ACs dequantised into 16 bits.
-                    let dc = (i64::from(pred[ci]) * i64::from(q[0]) + 1024)
-                        .clamp(i64::from(i16::MIN), i64::from(i16::MAX));
-                    block[0] = dc as i16;
-                    for k in 1..64 {
-                        block[k] = coef[k].wrapping_mul(q[k]) as i16;
-                    }
-                    let p = &mut planes[ci];
-                    let (x0, y0) = ((mx * h + bx) * 8, (my * v + by) * 8);
-                    let stride = p.stride;
-                    idct_put(&mut block, &mut p.data[y0 * stride + x0..], stride);
-                }
-            }
-        }
-    }
-    bits.complete()?;
+        let p = &mut planes[ci];
+        let stride = p.stride;
+        idct_put(&mut block, &mut p.data[y0 * stride + x0..], stride);
+    })?;
     let crop = |p: &super::Plane| -> Vec<u8> {
         let mut out = Vec::with_capacity(p.w * p.h);
         for y in 0..p.h {

@@ -741,6 +741,15 @@ fn decode_to(data: &[u8], cmyk: Option<Cmyk>) -> Result<Option<Decoded>, String>
                     pos += coefs.scan(&data[pos..], &scan, &qt, &dc_tabs, &ac_tabs, restart)?;
                     continue;
                 }
+                let scan = SeqScan {
+                    data: &data[pos..],
+                    geo: Geometry::new(width, height, &comps),
+                    comps: &comps,
+                    qt: &qt,
+                    dc_tabs: &dc_tabs,
+                    ac_tabs: &ac_tabs,
+                    restart,
+                };
                 if ffmpeg {
                     let rgb_coded = adobe_transform == Some(0)
                         || (adobe_transform.is_none()
@@ -749,33 +758,15 @@ fn decode_to(data: &[u8], cmyk: Option<Cmyk>) -> Result<Option<Decoded>, String>
                     if rgb_coded {
                         return Ok(None);
                     }
-                    return ffmpeg::decode_scan(
-                        &data[pos..],
-                        width,
-                        height,
-                        &comps,
-                        &qt,
-                        &dc_tabs,
-                        &ac_tabs,
-                        restart,
-                    )
-                    .map(|o| o.map(Decoded::Planes));
+                    return ffmpeg::decode(&scan).map(|o| o.map(Decoded::Planes));
                 }
-                return decode_scan(
-                    &data[pos..],
-                    width,
-                    height,
-                    &comps,
-                    &qt,
-                    &dc_tabs,
-                    &ac_tabs,
-                    restart,
-                    Colour {
-                        adobe_transform,
-                        cmyk,
-                    },
-                )
-                .map(|(w, h, rgb)| Some(Decoded::Rgb(w, h, rgb)));
+                let colour = Colour {
+                    adobe_transform,
+                    cmyk,
+                };
+                return scan
+                    .decode(colour)
+                    .map(|(w, h, rgb)| Some(Decoded::Rgb(w, h, rgb)));
             }
             _ => {}
         }
@@ -886,61 +877,70 @@ impl Geometry {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn decode_scan(
-    data: &[u8],
-    width: usize,
-    height: usize,
-    comps: &[Comp],
-    qt: &[[i32; 64]; 4],
-    dc_tabs: &[Option<Huffman>; 4],
-    ac_tabs: &[Option<Huffman>; 4],
+/// A single-scan sequential frame: its entropy-coded data and what decoding it needs.
+struct SeqScan<'a> {
+    data: &'a [u8],
+    geo: Geometry,
+    comps: &'a [Comp],
+    qt: &'a [[i32; 64]; 4],
+    dc_tabs: &'a [Option<Huffman>; 4],
+    ac_tabs: &'a [Option<Huffman>; 4],
     restart: usize,
-    colour: Colour,
-) -> Result<(usize, usize, Vec<u8>), String> {
-    let geo = Geometry::new(width, height, comps);
-    let single = geo.single;
-    let samp = |c: &Comp| geo.samp(c);
-    let mut planes = geo.planes(comps);
-    for c in comps {
-        if dc_tabs[c.td].is_none() || ac_tabs[c.ta].is_none() {
-            return Err("JPEG scan uses an undefined Huffman table".into());
+}
+
+impl SeqScan<'_> {
+    /// Entropy-decode every block, handing each to `put` with its component's index, its
+    /// top-left sample in that component's plane and its coefficients (natural order, not
+    /// dequantised; the DC is the predictor as a 16-bit JCOEF).
+    fn blocks(&self, mut put: impl FnMut(usize, usize, usize, &[i32; 64])) -> Result<(), String> {
+        let (geo, comps) = (&self.geo, self.comps);
+        for c in comps {
+            if self.dc_tabs[c.td].is_none() || self.ac_tabs[c.ta].is_none() {
+                return Err("JPEG scan uses an undefined Huffman table".into());
+            }
         }
-    }
-    let mut bits = Bits::new(data);
-    let mut pred = vec![0i32; comps.len()];
-    let mut coef = [0i32; 64];
-    // Single component: blocks cover its real size only (non-interleaved order).
-    let (bx_n, by_n) = if single {
-        geo.comp_blocks(&comps[0])
-    } else {
-        (geo.mcux, geo.mcuy)
-    };
-    let total = bx_n * by_n;
-    for mcu in 0..total {
-        if restart > 0 && mcu > 0 && mcu % restart == 0 {
-            bits.restart()?;
-            pred.iter_mut().for_each(|p| *p = 0);
-        }
-        let (mx, my) = (mcu % bx_n, mcu / bx_n);
-        for (ci, c) in comps.iter().enumerate() {
-            let (h, v) = samp(c);
-            let dc = dc_tabs[c.td].as_ref().ok_or("missing DC table")?;
-            let ac = ac_tabs[c.ta].as_ref().ok_or("missing AC table")?;
-            for by in 0..v {
-                for bx in 0..h {
-                    decode_block(&mut bits, dc, ac, &mut pred[ci], &mut coef)?;
-                    let p = &mut planes[ci];
-                    let x0 = (mx * h + bx) * 8;
-                    let y0 = (my * v + by) * 8;
-                    let stride = p.stride;
-                    idct_islow(&coef, &qt[c.tq], &mut p.data[y0 * stride + x0..], stride);
+        let mut bits = Bits::new(self.data);
+        let mut pred = vec![0i32; comps.len()];
+        let mut coef = [0i32; 64];
+        // Single component: blocks cover its real size only (non-interleaved order).
+        let (bx_n, by_n) = if geo.single {
+            geo.comp_blocks(&comps[0])
+        } else {
+            (geo.mcux, geo.mcuy)
+        };
+        let restart = self.restart;
+        for mcu in 0..bx_n * by_n {
+            if restart > 0 && mcu > 0 && mcu % restart == 0 {
+                bits.restart()?;
+                pred.iter_mut().for_each(|p| *p = 0);
+            }
+            let (mx, my) = (mcu % bx_n, mcu / bx_n);
+            for (ci, c) in comps.iter().enumerate() {
+                let (h, v) = geo.samp(c);
+                let dc = self.dc_tabs[c.td].as_ref().ok_or("missing DC table")?;
+                let ac = self.ac_tabs[c.ta].as_ref().ok_or("missing AC table")?;
+                for by in 0..v {
+                    for bx in 0..h {
+                        decode_block(&mut bits, dc, ac, &mut pred[ci], &mut coef)?;
+                        put(ci, (mx * h + bx) * 8, (my * v + by) * 8, &coef);
+                    }
                 }
             }
         }
+        bits.complete()
     }
-    bits.complete()?;
-    planes_to_rgb(planes, comps, &geo, colour)
+
+    /// Decode to RGB as libjpeg-turbo does.
+    fn decode(&self, colour: Colour) -> Result<(usize, usize, Vec<u8>), String> {
+        let mut planes = self.geo.planes(self.comps);
+        self.blocks(|ci, x0, y0, coef| {
+            let p = &mut planes[ci];
+            let stride = p.stride;
+            let q = &self.qt[self.comps[ci].tq];
+            idct_islow(coef, q, &mut p.data[y0 * stride + x0..], stride);
+        })?;
+        planes_to_rgb(planes, self.comps, &self.geo, colour)
+    }
 }
 
 /// Upsample the decoded sample planes and convert them to RGB as libjpeg-turbo does.

@@ -828,14 +828,27 @@ fn mjpeg_frames_are_what_cv2_videocapture_reads() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/mjpeg");
     let gold: serde_json::Map<String, serde_json::Value> =
         serde_json::from_str(&std::fs::read_to_string(dir.join("cv2.json")).unwrap()).unwrap();
-    assert_eq!(gold.len(), 7);
+    assert_eq!(gold.len(), 8);
+    // An AVI recorded by cv2.VideoWriter: every frame as VideoCapture reads it back.
+    let avi = std::fs::read(dir.join("writer.avi")).unwrap();
+    let mut r = AviReader::new(Cursor::new(avi), "writer.avi", 10.0).unwrap();
+    let mut hashes = Vec::new();
+    while let Some(f) = r.next_frame().unwrap() {
+        hashes.push(serde_json::Value::from(common::fnv1a64(
+            &f.video_rgb().unwrap().data,
+        )));
+    }
+    assert_eq!(
+        hashes.as_slice(),
+        gold["writer.avi"]["frames"].as_array().unwrap().as_slice()
+    );
     let first = |bytes: Vec<u8>, name: &str| {
         MjpegReader::new(Cursor::new(bytes), name, 25.0)
             .next_frame()
             .unwrap()
             .unwrap()
     };
-    for (name, want) in &gold {
+    for (name, want) in gold.iter().filter(|(n, _)| n.ends_with(".mjpeg")) {
         let bytes = std::fs::read(dir.join(name)).unwrap();
         let f = first(bytes.clone(), name);
         let got = f.video_rgb().unwrap();

@@ -8,7 +8,9 @@ goldens_jpeg's synthetic picture (no shared data is copied), cropped to 116x82 (
 which take libswscale's unscaled converter) and saved by Pillow as baseline JPEGs at 4:2:0
 and 4:2:2 (qualities 30 and 95), 4:4:4 and gray; `rst.jpg` is cv2.imwrite's 4:2:0 with a
 restart interval of 3 MCUs. Each is also written as a one-frame `.mjpeg` stream, which is
-what cv2.VideoCapture reads.
+what cv2.VideoCapture reads. `writer.avi`: three shifted copies of the picture recorded by
+cv2.VideoWriter (fourcc MJPG), as a camera script records them; `frames` lists each frame's
+hash.
 
 cv2.json, per file: width, height, the FNV-1a 64 of VideoCapture's RGB bytes, and
 `max_diff_imread` (how far cv2.imread's pixels are from them). For 4:4:4 (which ffmpeg's
@@ -60,6 +62,20 @@ def make(outdir):
             "width": rgb.shape[1], "height": rgb.shape[0], "fnv1a64": fnv1a64(rgb.tobytes()),
             "max_diff_imread": int(np.abs(rgb.astype(int) - imread.astype(int)).max()),
         }
+    avi = os.path.join(d, "writer.avi")
+    vw = cv2.VideoWriter(avi, cv2.VideoWriter_fourcc(*"MJPG"), 10, (116, 82))
+    for k in range(3):
+        vw.write(np.ascontiguousarray(np.roll(src, 9 * k, axis=1)[:, :, ::-1]))
+    vw.release()
+    cap = cv2.VideoCapture(avi, cv2.CAP_FFMPEG)
+    hashes = []
+    while True:
+        ok, bgr = cap.read()
+        if not ok:
+            break
+        hashes.append(fnv1a64(np.ascontiguousarray(bgr[:, :, ::-1]).tobytes()))
+    assert len(hashes) == 3
+    gold["writer.avi"] = {"width": 116, "height": 82, "frames": hashes}
     with open(os.path.join(d, "cv2.json"), "w") as f:
         json.dump(gold, f, indent=1, sort_keys=True)
         f.write("\n")

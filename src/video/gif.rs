@@ -22,6 +22,7 @@
 
 use super::{Frame, FrameSource, Original};
 use crate::{Error, Result};
+use image::buffer::ConvertBuffer;
 use std::io::Cursor;
 
 /// Largest GIF canvas accepted (pixels), before any frame is decoded: frames are composited
@@ -64,8 +65,6 @@ pub struct GifReader {
     /// The composited picture, RGB.
     canvas: Vec<u8>,
     pending: Pending,
-    /// One frame's colour indices in stream order, reused.
-    stream: Vec<u8>,
     file_bytes: usize,
     next: usize,
     time_ms: u64,
@@ -119,7 +118,6 @@ impl GifReader {
             global_palette,
             canvas: Vec::new(),
             pending: Pending::None,
-            stream: Vec::new(),
             file_bytes,
             next: 0,
             time_ms: 0,
@@ -152,26 +150,11 @@ impl GifReader {
             Some(p) => p.clone(),
             None => self.dec.global_palette().unwrap_or_default().to_vec(),
         };
-        // The pixel stream, in the order it was coded (the gif crate deinterlaces into
-        // rows; interlacing is undone again below by the line size ffmpeg uses).
-        let size = self.dec.buffer_size();
-        let mut rows = std::mem::take(&mut self.stream);
-        rows.clear();
-        rows.resize(size, 0);
+        // The frame's rows (the gif crate deinterlaces them).
+        let mut rows = vec![0u8; self.dec.buffer_size()];
         if let Err(e) = self.dec.read_into_buffer(&mut rows) {
-            self.stream = rows;
             return Err(self.fail(index, e));
         }
-        let stream = if interlaced && fw > 0 {
-            let mut s = Vec::with_capacity(rows.len());
-            for y in interlace_rows(fh) {
-                s.extend_from_slice(&rows[y * fw..(y + 1) * fw]);
-            }
-            self.stream = rows;
-            s
-        } else {
-            rows
-        };
 
         let (cw, ch) = (self.width, self.height);
         if index == 0 {
@@ -185,7 +168,6 @@ impl GifReader {
         // ffmpeg's size checks: lines of the canvas' size when the frame's exceeds it.
         let w = if fw == 0 || fw > cw { cw } else { fw };
         if left >= cw {
-            self.stream = stream;
             return Err(self.fail(
                 index,
                 format!("left edge {left} is past the {cw}-pixel canvas"),
@@ -193,12 +175,23 @@ impl GifReader {
         }
         let h = if fh == 0 || fh > ch { ch } else { fh };
         if top >= ch {
-            self.stream = stream;
             return Err(self.fail(
                 index,
                 format!("top edge {top} is past the {ch}-pixel canvas"),
             ));
         }
+        // An interlaced frame re-read at another line size or cut by the bottom edge has
+        // its coded lines laid out by ffmpeg's interlacing of the new height: put the rows
+        // back in coded order for that. Otherwise the rows are the picture's.
+        let (lines, reinterlace) = if interlaced && (w != fw || h.min(ch - top) != fh) && fw > 0 {
+            let mut coded = Vec::with_capacity(rows.len());
+            for y in interlace_rows(fh) {
+                coded.extend_from_slice(&rows[y * fw..(y + 1) * fw]);
+            }
+            (coded, true)
+        } else {
+            (rows, false)
+        };
         let pw = w.min(cw - left);
         let h = h.min(ch - top);
         let rect = Rect {
@@ -249,12 +242,12 @@ impl GifReader {
 
         // Lines of `w` indices from the stream, onto the rows ffmpeg assigns them; a stream
         // too short for a line ends the drawing there, as in ffmpeg.
-        let order: Box<dyn Iterator<Item = usize>> = if interlaced {
+        let order: Box<dyn Iterator<Item = usize>> = if reinterlace {
             Box::new(interlace_rows(h))
         } else {
             Box::new(0..h)
         };
-        for (line, y) in stream.chunks_exact(w).take(h).zip(order) {
+        for (line, y) in lines.chunks_exact(w).take(h).zip(order) {
             let at = ((top + y) * cw + left) * 3;
             let row = &mut self.canvas[at..at + pw * 3];
             for (p, &i) in row.chunks_exact_mut(3).zip(&line[..pw]) {
@@ -263,7 +256,6 @@ impl GifReader {
                 }
             }
         }
-        self.stream = stream;
         Ok(Some(delay))
     }
 }
@@ -295,14 +287,14 @@ impl FrameSource for GifReader {
             return Ok(None);
         };
         let delay = u64::from(delay_cs) * 10;
+        // The luma as image folders compute it (`to_luma8`'s conversion), off the canvas.
+        let (w, h) = (self.width as u32, self.height as u32);
+        let gray: image::GrayImage =
+            image::ImageBuffer::<image::Rgb<u8>, &[u8]>::from_raw(w, h, &self.canvas[..])
+                .expect("canvas is width x height x 3")
+                .convert();
+        let gray = gray.into_raw();
         let rgb = self.canvas.clone();
-        // The luma as image folders compute it.
-        let gray = image::DynamicImage::ImageRgb8(
-            image::RgbImage::from_raw(self.width as u32, self.height as u32, rgb.clone())
-                .expect("canvas is width x height x 3"),
-        )
-        .to_luma8()
-        .into_raw();
         let timestamp = self.time_ms as f64 / 1000.0;
         self.time_ms += if delay < 20 { 100 } else { delay };
         self.next += 1;

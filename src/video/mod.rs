@@ -147,7 +147,7 @@ impl Frame {
                 *converter,
             )?,
             Some(Original::Rgb(rgb)) => rgb.clone(),
-            None => self.data.iter().flat_map(|&v| [v; 3]).collect(),
+            None => yuv::gray_to_rgb(&self.data),
         };
         crate::yolo::RgbImage::new(self.width, self.height, data)
     }
@@ -170,11 +170,11 @@ impl Frame {
             let jpeg = fixed.as_deref().unwrap_or(bytes);
             if let Ok(Some(p)) = crate::yolo::jpeg::decode_ffmpeg(jpeg) {
                 let data = match &p.chroma {
-                    None => Some(p.y.iter().flat_map(|&v| [v; 3]).collect()),
-                    // libswscale's unscaled converter (4:2:0 / 4:2:2, even height), or
-                    // 4:4:4, where its scaler is within a level of the JFIF tables.
+                    None => Some(yuv::gray_to_rgb(&p.y)),
+                    // libswscale's unscaled converter, or 4:4:4, where its scaler is within
+                    // a level of the JFIF tables.
                     Some(c)
-                        if (c.sx == 2 && matches!(c.sy, 1 | 2) && p.height % 2 == 0)
+                        if yuv::swscale_unscaled(c.sx, c.sy, p.height)
                             || (c.sx, c.sy) == (1, 1) =>
                     {
                         Some(yuv::to_rgb(

@@ -105,6 +105,18 @@ fn swscale_rgb(p: &Planes, range: Range, rgb: &mut [u8]) {
     }
 }
 
+/// Whether libswscale converts a picture of this chroma subsampling and height with its
+/// unscaled converter (YUV420P / YUV422P, even heights), which [`Converter::Ffmpeg`]
+/// reproduces exactly; other pictures go through its scaler.
+pub fn swscale_unscaled(sx: usize, sy: usize, height: usize) -> bool {
+    sx == 2 && matches!(sy, 1 | 2) && height.is_multiple_of(2)
+}
+
+/// Gray samples replicated into RGB, as cv2 shows a gray picture in colour.
+pub fn gray_to_rgb(y: &[u8]) -> Vec<u8> {
+    y.iter().flat_map(|&v| [v; 3]).collect()
+}
+
 /// Interleaved RGB (`width * height * 3` bytes) of `p`, by `converter`'s arithmetic; an
 /// error when a plane has the wrong size.
 pub fn to_rgb(p: &Planes, range: Range, converter: Converter) -> Result<Vec<u8>> {
@@ -122,8 +134,7 @@ pub fn to_rgb(p: &Planes, range: Range, converter: Converter) -> Result<Vec<u8>>
         )));
     }
     let mut rgb = vec![0u8; w * h * 3];
-    // ffmpeg's unscaled path: 4:2:0 and 4:2:2 (its YUV420P / YUV422P), even heights.
-    if converter == Converter::Ffmpeg && p.sx == 2 && matches!(p.sy, 1 | 2) && h % 2 == 0 {
+    if converter == Converter::Ffmpeg && swscale_unscaled(p.sx, p.sy, h) {
         swscale_rgb(p, range, &mut rgb);
         return Ok(rgb);
     }

@@ -185,25 +185,17 @@ pub(super) fn decode(scan: &SeqScan) -> Result<Option<Planes>, String> {
     {
         return Ok(None);
     }
-    let (sx, sy) = (geo.hmax / cb.h, geo.vmax / cb.v);
-    // A chroma plane is the picture's size divided up, as ffmpeg crops it.
-    let chroma_plane = |p: &super::Plane| -> Vec<u8> {
-        let (cw, ch) = (width.div_ceil(sx), height.div_ceil(sy));
-        let mut out = Vec::with_capacity(cw * ch);
-        for y in 0..ch {
-            out.extend_from_slice(&p.data[y * p.stride..y * p.stride + cw]);
-        }
-        out
-    };
+    // Each plane cropped to its real size: the chroma ones are then the picture's size
+    // divided up by the subsampling, rounded up, as ffmpeg crops them.
     Ok(Some(Planes {
         width,
         height,
         y: crop(&planes[0]),
         chroma: Some(Chroma {
-            cb: chroma_plane(&planes[1]),
-            cr: chroma_plane(&planes[2]),
-            sx,
-            sy,
+            cb: crop(&planes[1]),
+            cr: crop(&planes[2]),
+            sx: geo.hmax / cb.h,
+            sy: geo.vmax / cb.v,
         }),
     }))
 }

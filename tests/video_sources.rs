@@ -806,6 +806,18 @@ fn gif_frames_are_what_cv2_reads() {
             assert!(e.to_string().contains("cut.gif"), "{cut}: {e}");
         }
     }
+    // A frame descriptor claiming 65535x65535 pixels (on an 8x6 canvas) is refused before
+    // anything that size is allocated.
+    let mut huge = std::fs::read(dir.join("transparent.gif")).unwrap();
+    let at = huge.iter().position(|&b| b == 0x2c).unwrap();
+    huge[at + 5..at + 9].copy_from_slice(&[0xff; 4]);
+    let e = GifReader::new(huge, "huge.gif")
+        .and_then(drain)
+        .unwrap_err();
+    assert!(
+        e.to_string().contains("huge.gif") && e.to_string().contains("65535x65535"),
+        "{e}"
+    );
     for name in ["opaque.gif", "rules.gif"] {
         let bytes = std::fs::read(dir.join(name)).unwrap();
         common::for_mutants(name, &bytes, 40, 1500, |label, b| {

@@ -150,8 +150,16 @@ impl GifReader {
             Some(p) => p.clone(),
             None => self.dec.global_palette().unwrap_or_default().to_vec(),
         };
-        // The frame's rows (the gif crate deinterlaces them).
-        let mut rows = vec![0u8; self.dec.buffer_size()];
+        // The frame's rows (the gif crate deinterlaces them). Its descriptor may claim up to
+        // 65535x65535 pixels whatever the canvas: refused past the limit before allocating.
+        let size = self.dec.buffer_size();
+        if size as u64 > MAX_FRAME_BYTES {
+            return Err(self.fail(
+                index,
+                format!("a {fw}x{fh} frame, more than {MAX_FRAME_BYTES} pixels"),
+            ));
+        }
+        let mut rows = vec![0u8; size];
         if let Err(e) = self.dec.read_into_buffer(&mut rows) {
             return Err(self.fail(index, e));
         }

@@ -102,6 +102,7 @@ pub const CASES: &[Case] = &[
     ("yolov5s_c3_bottleneck_3x3_128", 128, 128, 3, 1, 1, 40, 40),
     ("yolov5s_c3_bottleneck_3x3_256", 256, 256, 3, 1, 1, 20, 20),
     ("yolov5s_c3_bottleneck_3x3_32", 32, 32, 3, 1, 1, 160, 160),
+    ("yolov5s_1280_c3_bottleneck_3x3_32", 32, 32, 3, 1, 1, 320, 320),
     ("yolov5s_stem_6x6s2", 3, 32, 6, 2, 2, 640, 640),
     ("yolov5s_conv3x3s2_32to64", 32, 64, 3, 2, 1, 320, 320),
     ("yolov5s_conv3x3s2_64to128", 64, 128, 3, 2, 1, 160, 160),

@@ -348,16 +348,19 @@ const BAND_TILES: usize = 52;
 /// Banded, V and M of a band (`(in_c + out_c) * 36 * tiles` floats: 0.7 MB for 52 tiles
 /// of a 64-channel layer) stay in one core's L2 between the input transform, the GEMMs and
 /// the output transform, instead of going to L3 and back between those phases. Bands of
-/// about [`BAND_TILES`] tiles, their count a multiple of `threads` (bands differ by at most
-/// one tile row) and at least two per thread (balance); otherwise 1: the whole map at once,
-/// each phase split over the threads. Measured (`twinchange bench conv --algo
+/// about [`BAND_TILES`] tiles but no fewer than one tile row (wide maps: one row per band),
+/// their count a multiple of `threads` (bands differ by at most one tile row) and at least
+/// two per thread (balance); otherwise 1: the whole map at once, each phase split over the
+/// threads. (Wide maps ran unbanded until session 23, their V and M of the whole map going
+/// through L3: YOLOv5s at 1280, 32->32 on 320x320, 2 threads, `bench conv --case
+/// yolov5s_1280_c3_bottleneck_3x3_32 --act silu --rotate 4`, medians 8.6-9.9 -> 7.6-7.9 ms.) Measured (`twinchange bench conv --algo
 /// winograd_f43`, medians): ResNet-18 layer1 64->64 on 56x56, 1 thread 0.96 -> 0.58 ms, 2
 /// threads 0.40 -> 0.33 (4 bands); YOLOv5s 64->64 on 80x80, 1.71 -> 1.07 and 0.73 -> 0.65
 /// (8 bands); narrower bands (YOLOv5n 64->64 on 40x40 in 4 bands of 27 tiles, 2 threads)
 /// were slower than one.
 fn band_count(t: usize, th: usize, threads: usize) -> usize {
-    let nb = (t / BAND_TILES) / threads * threads;
-    if nb >= 2 * threads && nb <= th { nb } else { 1 }
+    let nb = ((t / BAND_TILES).min(th)) / threads * threads;
+    if nb >= 2 * threads { nb } else { 1 }
 }
 
 impl WinogradF43 {

@@ -362,6 +362,20 @@ fn save_txt_writes_detect_py_labels() {
     let want =
         std::fs::read_to_string(Path::new(ROOT).join("tests/golden/yolo_bus_labels.txt")).unwrap();
     assert!(!dir.join("out/labels/blank.txt").exists());
+    assert_labels_match(&got, &want);
+    let wl: Vec<&str> = want.lines().collect();
+    run(&[]);
+    let plain = std::fs::read_to_string(dir.join("out/labels/bus.txt")).unwrap();
+    for (p, w) in plain.lines().zip(&wl) {
+        let w: Vec<&str> = w.split(' ').collect();
+        assert_eq!(p, w[..5].join(" "));
+    }
+}
+
+/// Label lines `class x y w h conf` of detect.py (`want`) and ours (`got`): the same lines in
+/// the same order, the box numbers as Python's `%g` prints them, the confidence within the
+/// issue's 0.005.
+fn assert_labels_match(got: &str, want: &str) {
     let (gl, wl): (Vec<&str>, Vec<&str>) = (got.lines().collect(), want.lines().collect());
     assert_eq!(gl.len(), wl.len(), "{got}\nvs\n{want}");
     for (g, w) in gl.iter().zip(&wl) {
@@ -371,12 +385,37 @@ fn save_txt_writes_detect_py_labels() {
         let (gc, wc): (f64, f64) = (g[5].parse().unwrap(), w[5].parse().unwrap());
         assert!((gc - wc).abs() <= 0.005, "{gc} vs {wc}");
     }
-    run(&[]);
-    let plain = std::fs::read_to_string(dir.join("out/labels/bus.txt")).unwrap();
-    for (p, w) in plain.lines().zip(&wl) {
-        let w: Vec<&str> = w.split(' ').collect();
-        assert_eq!(p, w[..5].join(" "));
-    }
+}
+
+/// A second real photograph, portrait where bus.jpg is landscape: grace_hopper.jpg (512x600,
+/// letterboxed to 640x576), two people and a tie, against detect.py's own label file
+/// (tests/golden/yolo_grace_hopper_labels.txt, tools/goldens_yolo_labels.py).
+#[test]
+fn grace_hopper_labels_match_detect_py() {
+    let Some(w) = converted_yolov5n() else { return };
+    let dir = std::env::temp_dir().join(format!("twinchange-labels-gh-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let golden = Path::new(ROOT).join("tests/golden");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_twinchange"))
+        .args(["detect", "--weights"])
+        .arg(&w)
+        .arg(golden.join("yolo_grace_hopper.jpg"))
+        .arg("--save-dir")
+        .arg(&dir)
+        .args(["--save-txt", "--save-conf", "--json"])
+        .output()
+        .unwrap();
+    common::assert_ok(&out);
+    let json: serde_json::Value =
+        serde_json::from_str(String::from_utf8(out.stdout).unwrap().trim()).unwrap();
+    assert_eq!(
+        (json["width"].as_u64(), json["height"].as_u64()),
+        (Some(512), Some(600))
+    );
+    let got = std::fs::read_to_string(dir.join("labels/yolo_grace_hopper.txt")).unwrap();
+    let want = std::fs::read_to_string(golden.join("yolo_grace_hopper_labels.txt")).unwrap();
+    assert_labels_match(&got, &want);
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// `motion --detect`, the pipeline's first two stages on a real picture: a clip of bus.jpg

@@ -1,4 +1,5 @@
-"""detect.py's --save-txt label file for bus.jpg (tests/golden/yolo_bus_labels.txt): the
+"""detect.py's --save-txt label files for bus.jpg and grace_hopper.jpg
+(tests/golden/yolo_{bus,grace_hopper}_labels.txt): the
 `yolov5` package's own `detect.run` (7.0.14) with `save_txt=True, save_conf=True` on
 ../shared/data/weights/yolov5n.pt, run offline.
 
@@ -46,8 +47,14 @@ def detect_labels(weights, source, save_conf=True):
 
 
 def make(outdir):
-    text = detect_labels(os.path.join(DATA, "weights", "yolov5n.pt"),
-                         os.path.join(DATA, "images", "bus.jpg"))
-    with open(os.path.join(outdir, "yolo_bus_labels.txt"), "w") as f:
-        f.write(text)
-    print(text, end="")
+    weights = os.path.join(DATA, "weights", "yolov5n.pt")
+    # bus.jpg (landscape 810x1080, letterboxed to 480x640) and grace_hopper.jpg (portrait
+    # 512x600 to 640x576; the US Navy's public-domain photograph, as matplotlib ships it in
+    # mpl-data/sample_data, kept in tests/golden beside its labels).
+    for image, name in [(os.path.join(DATA, "images", "bus.jpg"), "yolo_bus_labels.txt"),
+                        (os.path.join(outdir, "yolo_grace_hopper.jpg"),
+                         "yolo_grace_hopper_labels.txt")]:
+        text = detect_labels(weights, image)
+        with open(os.path.join(outdir, name), "w") as f:
+            f.write(text)
+        print(text, end="")

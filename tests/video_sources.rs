@@ -307,13 +307,20 @@ fn mutated_streams_read_or_fail_clearly() {
 
     let mut mj = jpeg(40);
     mj.extend_from_slice(&jpeg(90));
-    common::for_mutants("mjpeg", &mj, 400, 600, |label, b| {
-        let r = drain(MjpegReader::new(Cursor::new(b.to_vec()), label, 25.0));
-        if let Err(e) = &r {
-            assert!(e.to_string().contains(label), "{label}: {e}");
-        }
-        r.is_ok()
-    });
+    // And a progressive frame beside a three-scan sequential one (the ffmpeg decode of the
+    // coefficient buffer).
+    let golden = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/mjpeg");
+    let mut multi = std::fs::read(golden.join("p422_rst.mjpeg")).unwrap();
+    multi.extend_from_slice(&std::fs::read(golden.join("seq3_q95.mjpeg")).unwrap());
+    for (name, stream, n) in [("mjpeg", &mj, 600), ("multiscan.mjpeg", &multi, 300)] {
+        common::for_mutants(name, stream, 400, n, |label, b| {
+            let r = drain(MjpegReader::new(Cursor::new(b.to_vec()), label, 25.0));
+            if let Err(e) = &r {
+                assert!(e.to_string().contains(label), "{label}: {e}");
+            }
+            r.is_ok()
+        });
+    }
 }
 
 /// A RIFF chunk: id, little-endian size, body, a pad byte if the size is odd.
@@ -833,14 +840,15 @@ fn gif_frames_are_what_cv2_reads() {
 /// Motion JPEG frames in colour as detect.py's `cv2.VideoCapture` reads them from the stream
 /// (the goldens of tools/goldens_mjpeg.py: ffmpeg's IDCT and libswscale's converter, up to
 /// 76 levels from cv2.imread's pixels on these): bit-exact at 4:2:0 and 4:2:2 (two
-/// qualities, restart intervals), gray, within a level at 4:4:4; a frame without Huffman
-/// tables the same; the kept file stays the JPEG, decoded as an image.
+/// qualities, restart intervals), gray, progressive (with successive approximation and
+/// restarts) and in three sequential scans, within a level at 4:4:4; a baseline frame
+/// without Huffman tables the same; the kept file stays the JPEG, decoded as an image.
 #[test]
 fn mjpeg_frames_are_what_cv2_videocapture_reads() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/mjpeg");
     let gold: serde_json::Map<String, serde_json::Value> =
         serde_json::from_str(&std::fs::read_to_string(dir.join("cv2.json")).unwrap()).unwrap();
-    assert_eq!(gold.len(), 8);
+    assert_eq!(gold.len(), 12);
     // An AVI recorded by cv2.VideoWriter: every frame as VideoCapture reads it back.
     let avi = std::fs::read(dir.join("writer.avi")).unwrap();
     let mut r = AviReader::new(Cursor::new(avi), "writer.avi", 10.0).unwrap();
@@ -887,8 +895,11 @@ fn mjpeg_frames_are_what_cv2_videocapture_reads() {
                 want["fnv1a64"].as_str().unwrap(),
                 "{name}"
             );
-            let stripped = first(common::strip_dht(&bytes), name);
-            assert_eq!(stripped.video_rgb().unwrap().data, got.data, "{name}");
+            // AVI1 frames leave out the default tables, which only baseline files use.
+            if !twinchange::yolo::jpeg::is_multiscan(&bytes) {
+                let stripped = first(common::strip_dht(&bytes), name);
+                assert_eq!(stripped.video_rgb().unwrap().data, got.data, "{name}");
+            }
         }
         // The kept file is the JPEG itself, which an image reader decodes as libjpeg does.
         assert_eq!(&f.kept_file().unwrap().0[..], &bytes[..]);

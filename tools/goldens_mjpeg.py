@@ -7,7 +7,11 @@ a Motion JPEG stream (ffmpeg's MJPEG decoder and libswscale: what detect.py dete
 goldens_jpeg's synthetic picture (no shared data is copied), cropped to 116x82 (even sizes,
 which take libswscale's unscaled converter) and saved by Pillow as baseline JPEGs at 4:2:0
 and 4:2:2 (qualities 30 and 95), 4:4:4 and gray; `rst.jpg` is cv2.imwrite's 4:2:0 with a
-restart interval of 3 MCUs. Each is also written as a one-frame `.mjpeg` stream, which is
+restart interval of 3 MCUs; `p420_q95`, `p422_rst` (a restart interval of 2 MCUs,
+jpegtran's `-restart 2B`), `p_gray` and `seq3_q95` are jpegtran's lossless
+re-codings of those as progressive files (libjpeg's default progression, with successive
+approximation) and as three sequential single-component scans (needs jpegtran, as
+tools/goldens_jpeg.py). Each is also written as a one-frame `.mjpeg` stream, which is
 what cv2.VideoCapture reads. `writer.avi`: three shifted copies of the picture recorded by
 cv2.VideoWriter (fourcc MJPG), as a camera script records them; `frames` lists each frame's
 hash.
@@ -19,6 +23,8 @@ scaler converts, within a level of twinchange's) VideoCapture's pixels are also 
 """
 import json
 import os
+import shutil
+import subprocess
 
 import numpy as np
 
@@ -44,6 +50,24 @@ def make(outdir):
     cv2.imwrite(os.path.join(d, "rst.jpg"), src[:, :, ::-1],
                 [cv2.IMWRITE_JPEG_QUALITY, 90, cv2.IMWRITE_JPEG_RST_INTERVAL, 3])
     files += ["s444_q90.jpg", "gray.jpg", "rst.jpg"]
+    # Progressive and multi-scan frames, re-coded losslessly by jpegtran from the baseline
+    # ones: libjpeg's default progression (spectral selection and successive approximation),
+    # with restart intervals, gray, and the three components in three sequential scans.
+    jt = os.environ.get("JPEGTRAN") or shutil.which("jpegtran")
+    if not jt:
+        raise SystemExit("goldens_mjpeg: jpegtran not found (see tools/goldens_jpeg.py)")
+    seq3 = os.path.join(d, "seq3.scans")
+    with open(seq3, "w") as f:
+        f.write("0;\n1;\n2;\n")
+    for out, base, args in [("p420_q95.jpg", "s420_q95.jpg", ["-progressive"]),
+                            ("p422_rst.jpg", "s422_q30.jpg", ["-progressive", "-restart", "2B"]),
+                            ("p_gray.jpg", "gray.jpg", ["-progressive"]),
+                            ("seq3_q95.jpg", "s420_q95.jpg", ["-scans", seq3])]:
+        with open(os.path.join(d, out), "wb") as f:
+            subprocess.run([jt, "-copy", "none", *args, os.path.join(d, base)], stdout=f,
+                           check=True)
+        files.append(out)
+    os.remove(seq3)
     gold = {}
     for name in files:
         path = os.path.join(d, name)

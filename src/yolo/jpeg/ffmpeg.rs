@@ -1,11 +1,14 @@
-//! A baseline JPEG decoded as ffmpeg's MJPEG decoder (libavcodec/mjpegdec.c) decodes it,
+//! A JPEG decoded as ffmpeg's MJPEG decoder (libavcodec/mjpegdec.c) decodes it,
 //! which is what `cv2.VideoCapture` reads from a Motion JPEG video: the DC predictor starts
 //! at 1024 (the level shift carried in the coefficient, `4 << bits`), the coefficients are
 //! 16-bit, the IDCT is ffmpeg's "simple" integer IDCT (`simple_idct_template.c`, 8-bit:
 //! 14-bit weights, row pass with a DC-only shortcut and shift 11, column pass shift 20, each
 //! sample clipped) and the output is the component planes at their own sampling, cropped to
 //! the picture: no upsampling, no colour conversion (libswscale does those, see
-//! `video::yuv`).
+//! `video::yuv`). Single-scan files are decoded here block by block; progressive and
+//! multi-scan ones go through `multiscan.rs`'s coefficient buffer and
+//! `Coefs::finish_ffmpeg`, which gives the same blocks ffmpeg's progressive path IDCTs at
+//! EOI.
 
 use super::SeqScan;
 
@@ -140,7 +143,6 @@ pub(super) fn idct_put(block: &mut [i16; 64], out: &mut [u8], stride: usize) {
 /// not take (four components).
 pub(super) fn decode(scan: &SeqScan) -> Result<Option<Planes>, String> {
     let (comps, geo) = (scan.comps, &scan.geo);
-    let (width, height) = (geo.width, geo.height);
     if comps.len() != 1 && comps.len() != 3 {
         return Ok(None);
     }
@@ -160,6 +162,21 @@ pub(super) fn decode(scan: &SeqScan) -> Result<Option<Planes>, String> {
         let stride = p.stride;
         idct_put(&mut block, &mut p.data[y0 * stride + x0..], stride);
     })?;
+    Ok(output(geo, comps, planes))
+}
+
+/// `ff_mjpeg_decode_frame`'s output: the component planes (whole blocks, as decoded) cropped
+/// to the picture; `None` where the frame has no ffmpeg YUV / gray pixel format this path
+/// takes (four components, or chroma planes sampled differently).
+pub(super) fn output(
+    geo: &super::Geometry,
+    comps: &[super::Comp],
+    planes: Vec<super::Plane>,
+) -> Option<Planes> {
+    let (width, height) = (geo.width, geo.height);
+    if comps.len() != 1 && comps.len() != 3 {
+        return None;
+    }
     let crop = |p: &super::Plane| -> Vec<u8> {
         let mut out = Vec::with_capacity(p.w * p.h);
         for y in 0..p.h {
@@ -168,12 +185,12 @@ pub(super) fn decode(scan: &SeqScan) -> Result<Option<Planes>, String> {
         out
     };
     if geo.single {
-        return Ok(Some(Planes {
+        return Some(Planes {
             width,
             height,
             y: crop(&planes[0]),
             chroma: None,
-        }));
+        });
     }
     // The chroma planes' subsampling relative to the luma: ffmpeg's yuvj4xxp formats have
     // both chroma planes alike and the luma at the maximum factors.
@@ -183,11 +200,11 @@ pub(super) fn decode(scan: &SeqScan) -> Result<Option<Planes>, String> {
         || !geo.hmax.is_multiple_of(cb.h)
         || !geo.vmax.is_multiple_of(cb.v)
     {
-        return Ok(None);
+        return None;
     }
     // Each plane cropped to its real size: the chroma ones are then the picture's size
     // divided up by the subsampling, rounded up, as ffmpeg crops them.
-    Ok(Some(Planes {
+    Some(Planes {
         width,
         height,
         y: crop(&planes[0]),
@@ -197,5 +214,5 @@ pub(super) fn decode(scan: &SeqScan) -> Result<Option<Planes>, String> {
             sx: geo.hmax / cb.h,
             sy: geo.vmax / cb.v,
         }),
-    }))
+    })
 }

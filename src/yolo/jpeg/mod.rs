@@ -509,11 +509,11 @@ pub fn decode_as(data: &[u8], cmyk: Cmyk) -> Result<Option<(usize, usize, Vec<u8
     }
 }
 
-/// A baseline single-scan YCbCr or gray JPEG as ffmpeg's MJPEG decoder outputs it (what
-/// `cv2.VideoCapture` reads from a Motion JPEG video; see `ffmpeg.rs`): its planes before
-/// upsampling and colour conversion. `Ok(None)` for the files this path does not take
-/// (progressive, multi-scan, four components, RGB-coded, non-integral sampling, and what
-/// [`decode`] does not take), which the caller decodes as an image.
+/// A YCbCr or gray JPEG (sequential or progressive) as ffmpeg's MJPEG decoder outputs it
+/// (what `cv2.VideoCapture` reads from a Motion JPEG video; see `ffmpeg.rs`): its planes
+/// before upsampling and colour conversion. `Ok(None)` for the files this path does not take
+/// (four components, RGB-coded, non-integral sampling, and what [`decode`] does not take),
+/// which the caller decodes as an image.
 pub fn decode_ffmpeg(data: &[u8]) -> Result<Option<FfmpegPlanes>, String> {
     match decode_to(data, None)? {
         Some(Decoded::Planes(p)) => Ok(Some(p)),
@@ -558,12 +558,7 @@ fn decode_to(data: &[u8], cmyk: Option<Cmyk>) -> Result<Option<Decoded>, String>
             // ("Premature end of JPEG file") and outputs what the scans coded, and so do we
             // (a cut that leaves coefficients approximate meets the smoothing check).
             return match multi {
-                Some(c) => c
-                    .finish(Colour {
-                        adobe_transform,
-                        cmyk,
-                    })
-                    .map(|o| o.map(|(w, h, rgb)| Decoded::Rgb(w, h, rgb))),
+                Some(c) => finish_multi(c, ffmpeg, adobe_transform, cmyk),
                 None => Err("truncated JPEG: no image data".into()),
             };
         };
@@ -572,12 +567,7 @@ fn decode_to(data: &[u8], cmyk: Option<Cmyk>) -> Result<Option<Decoded>, String>
             0xD8 | 0x01 | 0xD0..=0xD7 => continue,
             0xD9 => {
                 return match multi {
-                    Some(c) => c
-                        .finish(Colour {
-                            adobe_transform,
-                            cmyk,
-                        })
-                        .map(|o| o.map(|(w, h, rgb)| Decoded::Rgb(w, h, rgb))),
+                    Some(c) => finish_multi(c, ffmpeg, adobe_transform, cmyk),
                     None => Err("JPEG without image data".into()),
                 };
             }
@@ -720,9 +710,6 @@ fn decode_to(data: &[u8], cmyk: Option<Cmyk>) -> Result<Option<Decoded>, String>
                     named.push((ci, td, ta));
                 }
                 if progressive || ns != comps.len() || multi.is_some() {
-                    if ffmpeg {
-                        return Ok(None);
-                    }
                     let coefs = match &mut multi {
                         Some(c) => c,
                         None => {
@@ -751,11 +738,7 @@ fn decode_to(data: &[u8], cmyk: Option<Cmyk>) -> Result<Option<Decoded>, String>
                     restart,
                 };
                 if ffmpeg {
-                    let rgb_coded = adobe_transform == Some(0)
-                        || (adobe_transform.is_none()
-                            && comps.len() == 3
-                            && comps.iter().map(|c| c.id).eq(*b"RGB"));
-                    if rgb_coded {
+                    if rgb_coded(adobe_transform, &comps) {
                         return Ok(None);
                     }
                     return ffmpeg::decode(&scan).map(|o| o.map(Decoded::Planes));
@@ -771,6 +754,35 @@ fn decode_to(data: &[u8], cmyk: Option<Cmyk>) -> Result<Option<Decoded>, String>
             _ => {}
         }
     }
+}
+
+/// Whether a three-component frame codes RGB, not YCbCr (Adobe transform 0, or no Adobe
+/// marker and components named 'R', 'G', 'B'): ffmpeg outputs those as GBR planes, which the
+/// ffmpeg path does not take.
+fn rgb_coded(adobe_transform: Option<u8>, comps: &[Comp]) -> bool {
+    adobe_transform == Some(0)
+        || (adobe_transform.is_none() && comps.len() == 3 && comps.iter().map(|c| c.id).eq(*b"RGB"))
+}
+
+/// The image of a progressive or multi-scan file after its last scan: RGB as libjpeg makes
+/// it, or (`ffmpeg`) ffmpeg's planes.
+fn finish_multi(
+    c: multiscan::Coefs,
+    ffmpeg: bool,
+    adobe_transform: Option<u8>,
+    cmyk: Cmyk,
+) -> Result<Option<Decoded>, String> {
+    if ffmpeg {
+        if rgb_coded(adobe_transform, c.comps()) {
+            return Ok(None);
+        }
+        return Ok(c.finish_ffmpeg().map(Decoded::Planes));
+    }
+    c.finish(Colour {
+        adobe_transform,
+        cmyk,
+    })
+    .map(|o| o.map(|(w, h, rgb)| Decoded::Rgb(w, h, rgb)))
 }
 
 /// One sequential-mode block: the DC difference (added to the component's predictor) and

@@ -218,6 +218,55 @@ impl Coefs {
         planes_to_rgb(planes, &self.comps, &geo, colour).map(Some)
     }
 
+    /// The frame's components.
+    pub fn comps(&self) -> &[Comp] {
+        &self.comps
+    }
+
+    /// The image after its last scan as ffmpeg's MJPEG decoder outputs it (`ffmpeg.rs`): the
+    /// planes of the blocks as mjpegdec.c leaves them, dequantised into 16 bits (progressive
+    /// scans add `q << Al` per refinement, which is the same sum), the DC on the predictor
+    /// that starts at 1024 in every scan, and each block through ffmpeg's simple IDCT once
+    /// the scans are done (`mjpeg_idct_scan_progressive_ac` at EOI; a non-interleaved
+    /// sequential scan puts its blocks as it goes, the same values). A component no DC scan
+    /// reached keeps ffmpeg's zeroed blocks. No smoothing: ffmpeg has none. `None` for what
+    /// the ffmpeg path does not take ([`super::ffmpeg::output`]).
+    pub fn finish_ffmpeg(self) -> Option<super::FfmpegPlanes> {
+        let geo = self.geo;
+        let mut planes = geo.planes(&self.comps);
+        let mut block = [0i16; 64];
+        for ((c, buf), p) in self.comps.iter().zip(&self.bufs).zip(planes.iter_mut()) {
+            let q = buf.q.unwrap_or([0; 64]);
+            let dc0: i32 = if buf.bits[0] >= 0 { 1024 } else { 0 };
+            let (bw, bh) = geo.comp_blocks(c);
+            let stride = p.stride;
+            for y in 0..bh.min(buf.bh) {
+                for x in 0..bw.min(buf.bw) {
+                    let at = (y * buf.bw + x) * 64;
+                    let coef = &buf.data[at..at + 64];
+                    let dc = dc0.wrapping_add(i32::from(coef[0]).wrapping_mul(q[0]));
+                    // Sequential scans saturate the DC (`av_clip_int16`); progressive ones
+                    // keep the low 16 bits of the sum.
+                    block[0] = if self.progressive {
+                        dc as i16
+                    } else {
+                        dc.clamp(i32::from(i16::MIN), i32::from(i16::MAX)) as i16
+                    };
+                    for k in 1..64 {
+                        block[k] = i32::from(coef[k]).wrapping_mul(q[k]) as i16;
+                    }
+                    super::ffmpeg::idct_put(
+                        &mut block,
+                        &mut p.data[(y * 8) * stride + x * 8..],
+                        stride,
+                    );
+                }
+            }
+        }
+        drop(self.bufs);
+        super::ffmpeg::output(&geo, &self.comps, planes)
+    }
+
     /// jdcoefct.c `smoothing_ok`: every component latched with nonzero first quantisers,
     /// every DC at least partly known, and some of the first AC coefficients approximate.
     fn smoothing(&self) -> bool {

@@ -298,9 +298,14 @@ fn winograd_min_channels() -> usize {
 /// bench conv --case yolov5s_conv3x3s2 --act silu --rotate 4 --algo direct|winograd_s2`, Zen 3
 /// VM): 128->256 and 128->128 on 80x80, 256->512 and 256->256 on 40x40 0.71-0.83x of direct;
 /// 64->128 on 160x160 1.03x (and its direct form chains to the 1x1 before it), yolov5n's
-/// 64->128 on 80x80 0.93-0.97x, 32->64 on 320x320 1.26-1.49x.
+/// 64->128 on 80x80 0.93-0.97x, 32->64 on 320x320 1.26-1.49x. 64-channel inputs joined in
+/// session 23 (the 160x160 one is past [`WINOGRAD_S2_MAX_TILES`] and stays direct anyway):
+/// Zen 2 VM, 2 threads, three interleaved rounds, medians, ResNet-18 layer2 64->128 on 56x56
+/// (`--act relu`) 0.80-0.98 ms vs 0.92-1.03 direct, yolov5n's 64->128 on 80x80 (`--act
+/// silu`) 1.50-1.77 vs 1.73-1.93; inside yolov5n (`bench yolo --profile`) 1.62 vs 1.90-2.11
+/// ms, its 64->64 on 80x80 1.00-1.03 vs 1.00-1.06.
 /// `TWINCHANGE_WINOGRAD_S2_MIN_CHANNELS` overrides it, for measurements.
-pub const WINOGRAD_S2_MIN_CHANNELS: usize = 128;
+pub const WINOGRAD_S2_MIN_CHANNELS: usize = 64;
 
 /// Fewest 4x4 output tiles on which the automatic choice runs [`ConvAlgo::WinogradS2`];
 /// smaller maps run `direct`. Measured (interleaved minima, `bench conv --act relu|silu
@@ -1147,7 +1152,7 @@ mod tests {
         };
         let wide = ConvAlgo::auto(&g(WINOGRAD_S2_MIN_CHANNELS, 1));
         assert_eq!(wide, ConvAlgo::WinogradS2);
-        assert_eq!(ConvAlgo::auto(&g(64, 1)), ConvAlgo::Direct);
+        assert_eq!(ConvAlgo::auto(&g(32, 1)), ConvAlgo::Direct);
         assert_eq!(ConvAlgo::auto(&g(256, 0)), ConvAlgo::Direct);
         assert_eq!(ConvAlgo::pick(wide, 40, 40), ConvAlgo::WinogradS2);
         assert_eq!(ConvAlgo::pick(wide, 20, 15), ConvAlgo::WinogradS2);

@@ -8,7 +8,7 @@ use clap::{Parser, Subcommand};
 #[command(
     name = "twinchange",
     version,
-    about = "Geometric change detection for digital twins: DMD motion, YOLOv5 detection, PoseFromShape pose, pose-change log"
+    about = "Geometric change detection for digital twins: DMD motion, YOLOv5 detection, PoseFromShape pose, CAD views and scene rendering"
 )]
 struct Cli {
     /// Worker threads (default: TWINCHANGE_THREADS, else all cores).

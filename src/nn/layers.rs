@@ -300,10 +300,12 @@ fn winograd_min_channels() -> usize {
 /// 64->128 on 160x160 1.03x (and its direct form chains to the 1x1 before it), yolov5n's
 /// 64->128 on 80x80 0.93-0.97x, 32->64 on 320x320 1.26-1.49x. 64-channel inputs joined in
 /// session 23 (the 160x160 one is past [`WINOGRAD_S2_MAX_TILES`] and stays direct anyway):
-/// Zen 2 VM, 2 threads, three interleaved rounds, medians, ResNet-18 layer2 64->128 on 56x56
-/// (`--act relu`) 0.80-0.98 ms vs 0.92-1.03 direct, yolov5n's 64->128 on 80x80 (`--act
-/// silu`) 1.50-1.77 vs 1.73-1.93; inside yolov5n (`bench yolo --profile`) 1.62 vs 1.90-2.11
-/// ms, its 64->64 on 80x80 1.00-1.03 vs 1.00-1.06.
+/// Zen 2 VM, 2 threads, three interleaved rounds, medians (`bench conv --case
+/// resnet18_layer2_conv3x3s2 --act relu --rotate 4 --algo direct|winograd_s2`) 0.80-0.98 ms
+/// vs 0.92-1.03 direct, (`--case yolov5n_conv3x3s2_64to128 --act silu`) 1.50-1.77 vs
+/// 1.73-1.93; inside yolov5n (`bench yolo --weights yolov5n.safetensors --profile` with
+/// `TWINCHANGE_WINOGRAD_S2_MIN_CHANNELS=64|128`) 1.62 vs 1.90-2.11 ms, its 64->64 on 80x80
+/// 1.00-1.03 vs 1.00-1.06.
 /// `TWINCHANGE_WINOGRAD_S2_MIN_CHANNELS` overrides it, for measurements.
 pub const WINOGRAD_S2_MIN_CHANNELS: usize = 64;
 

@@ -176,3 +176,43 @@ fn folded_upsamples_match_the_network_as_written() {
     let mut plain = YoloModel::from_weights_as_written(&wts).unwrap();
     assert!(max_rel_err(&a, plain.forward(&x).unwrap()) == 0.0);
 }
+
+/// The named configurations are ultralytics' models: their BN-folded parameter counts are
+/// those of `DetectionModel(yolov5?.yaml).fuse()` with 80 classes (counted with the `yolov5`
+/// package: n 1,867,405, s 7,225,885, m 21,172,173, l 46,533,693, x 86,705,005). Counted from
+/// the state-dict shapes (conv weights plus one bias per output channel, the Detect convs as
+/// stored); for n and s also by the built model.
+#[test]
+fn named_configurations_have_ultralytics_parameter_counts() {
+    use twinchange::yolo::random::{named_yaml, state_dict_shapes};
+    use twinchange::yolo::spec::ModelSpec;
+    for (name, want) in [
+        ("n", 1_867_405usize),
+        ("s", 7_225_885),
+        ("m", 21_172_173),
+        ("l", 46_533_693),
+        ("x", 86_705_005),
+    ] {
+        let yaml = named_yaml(name, 80).unwrap();
+        let spec = ModelSpec::parse(&yaml).unwrap();
+        let fused: usize = state_dict_shapes(&spec)
+            .iter()
+            .map(|(k, s)| {
+                let n: usize = s.iter().product();
+                if k.ends_with(".conv.weight") {
+                    n + s[0]
+                } else if k.ends_with(".anchors") || k.contains(".bn.") {
+                    0
+                } else {
+                    n
+                }
+            })
+            .sum();
+        assert_eq!(fused, want, "yolov5{name}");
+        if matches!(name, "n" | "s") {
+            let m = YoloModel::from_weights(&random_weights(&yaml, 1).unwrap()).unwrap();
+            assert_eq!(m.num_params(), want, "yolov5{name} as built");
+        }
+    }
+    assert!(named_yaml("y", 80).is_err());
+}

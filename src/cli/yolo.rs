@@ -473,7 +473,7 @@ pub struct BenchArgs {
     /// Converted weights; without it, seeded random weights of --config.
     #[arg(long)]
     pub weights: Option<PathBuf>,
-    /// Configuration of the random weights: n, s, m, v5n, v5s.
+    /// Configuration of the random weights: n, s, m, l, x (v6+), v5n, v5s (v5.0).
     #[arg(long, default_value = "n")]
     pub config: String,
     /// Input size, repeatable: 640 (square) or HxW such as 640x480; one case each.

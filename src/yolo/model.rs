@@ -850,7 +850,9 @@ impl YoloModel {
         self.detect.no
     }
 
-    /// Number of weights (after BN folding).
+    /// Number of weights (after BN folding): the network's, as ultralytics counts a fused
+    /// model (a product split by [`YoloModel::fold_upsamples`] keeps one bias, in the part
+    /// that is not upsampled).
     pub fn num_params(&self) -> usize {
         let head: usize = self
             .detect
@@ -858,11 +860,13 @@ impl YoloModel {
             .iter()
             .map(|&c| (c + 1) * self.detect.na * self.detect.no)
             .sum();
-        head + self
+        let convs: usize = self
             .convs
             .iter()
-            .map(|c| c.c2 * (c.c1 * c.kh * c.kw + 1))
-            .sum::<usize>()
+            .enumerate()
+            .map(|(i, c)| c.c2 * (c.c1 * c.kh * c.kw + usize::from(!self.folded.contains(&i))))
+            .sum();
+        head + convs
     }
 
     /// Bytes of weights the engine holds (packed and transformed forms).

@@ -65,17 +65,20 @@ fn head() -> Value {
     ])
 }
 
-/// Named configurations: `n` and `s` (v6+), `v5n` / `v5s` (v5.0 Focus/SPP).
+/// Named configurations: `n`, `s`, `m`, `l`, `x` (v6+: ultralytics' `yolov5?.yaml` depth and
+/// width multiples), `v5n` / `v5s` (v5.0 Focus/SPP).
 pub fn named_yaml(name: &str, nc: usize) -> Result<Value> {
     Ok(match name {
         "n" | "yolov5n" => yaml_v6(0.33, 0.25, nc),
         "s" | "yolov5s" => yaml_v6(0.33, 0.50, nc),
         "m" | "yolov5m" => yaml_v6(0.67, 0.75, nc),
+        "l" | "yolov5l" => yaml_v6(1.0, 1.0, nc),
+        "x" | "yolov5x" => yaml_v6(1.33, 1.25, nc),
         "v5n" => yaml_v5(0.33, 0.25, nc),
         "v5s" => yaml_v5(0.33, 0.50, nc),
         _ => {
             return Err(Error::invalid(format!(
-                "unknown YOLOv5 configuration {name:?} (n, s, m, v5n, v5s)"
+                "unknown YOLOv5 configuration {name:?} (n, s, m, l, x, v5n, v5s)"
             )));
         }
     })

@@ -28,22 +28,37 @@ SIZES = [(640, 640), (640, 480)]
 ROUNDS = 5
 
 
-def _torch_models():
+# Depth and width multiples of the random-weight models (ultralytics' yolov5?.yaml).
+MULTIPLES = {"yolov5s": (0.33, 0.50), "yolov5m": (0.67, 0.75), "yolov5l": (1.0, 1.0),
+             "yolov5x": (1.33, 1.25)}
+
+
+def _torch_models(names):
     import torch
     import goldens_yolo as g
     DetectionModel = g.yolov5_modules()
     models = {}
-    pt = os.path.join(DATA, "weights", "yolov5n.pt")
-    if os.path.exists(pt):
-        ck = torch.load(pt, map_location="cpu", weights_only=False)
-        models["yolov5n"] = (ck.get("ema") or ck["model"]).float().fuse().eval()
-    m = DetectionModel(g.yaml_v6(0.33, 0.50), ch=3).eval()
-    g.random_state(m, 0)
-    models["yolov5s"] = m.fuse().eval()
+    for name in names:
+        if name == "yolov5n":
+            pt = os.path.join(DATA, "weights", "yolov5n.pt")
+            if os.path.exists(pt):
+                ck = torch.load(pt, map_location="cpu", weights_only=False)
+                models[name] = (ck.get("ema") or ck["model"]).float().fuse().eval()
+            continue
+        m = DetectionModel(g.yaml_v6(*MULTIPLES[name]), ch=3).eval()
+        g.random_state(m, 0)
+        models[name] = m.fuse().eval()
     return models
 
 
 def run(ctx, threads):
+    return compare(ctx, threads, ["yolov5n", "yolov5s"], SIZES, ROUNDS)
+
+
+def compare(ctx, threads, names, sizes, rounds, min_seconds=1.0, iters=None):
+    """Rows for the models `names` at the input sizes `sizes`, the engines taking turns over
+    `rounds` rounds (one with `--quick`); ours runs at least `min_seconds` per round, torch
+    and onnxruntime `iters` timed runs (default: `Ctx.stats_ms`'), after as many warm-ups."""
     import numpy as np
     import torch
     import onnxruntime as ort
@@ -52,22 +67,27 @@ def run(ctx, threads):
     tmp = tempfile.mkdtemp(prefix="twinchange-bench-yolo-")
     src = {}
     pt = os.path.join(DATA, "weights", "yolov5n.pt")
-    if os.path.exists(pt):
+    if "yolov5n" in names and os.path.exists(pt):
         st = os.path.join(tmp, "yolov5n.safetensors")
         ck = export_yolov5.load_checkpoint(pt)
         tensors, meta = export_yolov5.extract(ck, "yolov5n.pt")
         export_yolov5.save_safetensors(st, tensors, meta)
         src["yolov5n"] = ["--weights", st]
-    src["yolov5s"] = ["--config", "s"]
+    for name in names:
+        if name in MULTIPLES:
+            src[name] = ["--config", name[len("yolov5"):]]
     # The memory target (yolov5s at 640): --low-memory (one packed weight copy, no Winograd)
     # in a process of its own; the default policy's peak RSS comes from the timed rounds
     # below (each case runs in its own process).
-    lowmem = ctx.ours(["yolo", "--config", "s", "--imgsz", "640x640", "--low-memory"], threads)
+    lowmem = {}
+    if "yolov5s" in names:
+        lowmem = ctx.ours(["yolo", "--config", "s", "--imgsz", "640x640", "--low-memory"],
+                          threads)
 
-    models = _torch_models()
+    models = _torch_models(names)
     cases = []
     for name, model in models.items():
-        for h, w in SIZES:
+        for h, w in sizes:
             case = f"{name}_{h}x{w}"
             x = torch.rand(1, 3, h, w)
             onnx_path = os.path.join(tmp, f"{case}.onnx")
@@ -83,15 +103,18 @@ def run(ctx, threads):
     # The three engines take turns on each case, ROUNDS times over (this machine's speed
     # drifts by 20-40% over tens of seconds: one block per engine would compare different
     # minutes). Each engine's figure is the median of its per-round medians.
-    rounds = 1 if ctx.quick else ROUNDS
+    rounds = 1 if ctx.quick else rounds
     # (median, fastest) per round, per case and engine; our peak RSS per case.
     times = {c[3]: {"ours": [], "torch": [], "onnxruntime": []} for c in cases}
     rss = {}
-    min_s = "0.5" if ctx.quick else "1"
+    min_s = "0.5" if ctx.quick else str(min_seconds)
+    timing = {"warmup": iters, "iters": iters, "min_seconds": 0.0} if iters else {}
     for rnd in range(rounds):
         for name, h, w, case, model, x, sess in cases:
             def run_ours():
                 args = ["yolo", *src[name], "--imgsz", f"{h}x{w}", "--min-seconds", min_s]
+                if iters:
+                    args += ["--iters", str(iters)]
                 r = ctx.ours(args, threads).get(case)
                 times[case]["ours"].append(
                     (r["median_ms"], r["min_ms"]) if r else (float("nan"),) * 2)
@@ -100,12 +123,12 @@ def run(ctx, threads):
 
             def run_torch():
                 with torch.no_grad():
-                    times[case]["torch"].append(ctx.stats_ms(lambda: model(x)))
+                    times[case]["torch"].append(ctx.stats_ms(lambda: model(x), **timing))
 
             def run_ort():
                 xn = x.numpy()
                 times[case]["onnxruntime"].append(
-                    ctx.stats_ms(lambda: sess.run(["output0"], {"images": xn})))
+                    ctx.stats_ms(lambda: sess.run(["output0"], {"images": xn}), **timing))
 
             order = [run_ours, run_torch, run_ort]
             for f in order if rnd % 2 == 0 else order[::-1]:
@@ -123,8 +146,9 @@ def run(ctx, threads):
                        f"of the minima "
                        f"{lo['ours'] / lo['onnxruntime']:.2f}x onnxruntime, "
                        f"{lo['ours'] / lo['torch']:.2f}x torch")
-        if name == "yolov5s":
+        if name in MULTIPLES:
             row["note"] += "; random weights (no checkpoint)"
+        if name == "yolov5s":
             if (h, w) == (640, 640):
                 lm = lowmem.get(case, {})
                 if rss.get(case) and lm.get("peak_rss_mb"):

@@ -3,7 +3,8 @@
 
     .venv/bin/python tools/ort_profile.py yolov5s [--threads 2] [--runs 40] [--imgsz 640x640] [--top 40]
 
-MODEL: yolov5n (the shared checkpoint), yolov5s (the seeded random weights of bench_yolo.py),
+MODEL: yolov5n (the shared checkpoint), yolov5s, yolov5m, yolov5l, yolov5x (the seeded random
+weights of bench_yolo.py),
 resnet18 (torchvision, 224x224). The model is exported to ONNX as in the benchmarks (opset 17,
 all graph optimisations, the same thread settings) and run `--runs` times with onnxruntime's
 profiler; the table gives each node's median kernel time over the runs (ms), its op and output
@@ -20,13 +21,17 @@ import tempfile
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 
+# The random-weight YOLOv5 models of bench_yolo.py.
+MULTIPLES = ("yolov5s", "yolov5m", "yolov5l", "yolov5x")
+
+
 def _model(name, imgsz):
     import torch
 
-    if name in ("yolov5n", "yolov5s"):
+    if name == "yolov5n" or name in MULTIPLES:
         import bench_yolo
 
-        models = bench_yolo._torch_models()
+        models = bench_yolo._torch_models([name])
         if name not in models:
             raise SystemExit(f"{name}: not available (yolov5n needs ../shared/data/weights/yolov5n.pt)")
         h, w = imgsz
@@ -35,7 +40,7 @@ def _model(name, imgsz):
         import torchvision
 
         return torchvision.models.resnet18(weights=None).eval(), torch.rand(1, 3, 224, 224)
-    raise SystemExit(f"unknown model {name!r} (yolov5n, yolov5s, resnet18)")
+    raise SystemExit(f"unknown model {name!r} (yolov5n, yolov5s/m/l/x, resnet18)")
 
 
 def main():

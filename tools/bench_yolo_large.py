@@ -1,5 +1,5 @@
 """The larger YOLOv5 models at 640x640: twinchange vs torch vs onnxruntime, same weights, same
-threads (not in bench_compare.py's default areas: about 10 minutes at 2 threads).
+threads (not in bench_compare.py's default areas: about 5 minutes at 2 threads).
 
     .venv/bin/python tools/bench_compare.py --threads 2 yolo_large
 

@@ -427,6 +427,24 @@ impl Conv2d {
         )
     }
 
+    /// Count (when profiling) the multiply-adds of the products `algo` runs for `n` outputs
+    /// of `oh x ow`: Winograd's one per point, tile, input and output channel (F(4,3) 36
+    /// points per 4x4 tile, F(2,3) 16 per 2x2, the stride-2 form 81 per 4x4), the others one
+    /// per tap and output value.
+    fn count_products(&self, algo: ConvAlgo, n: usize, oh: usize, ow: usize) {
+        let g = &self.geom;
+        crate::nn::profile::products(algo.name(), || {
+            let io = (g.in_c * g.out_c * n) as u64;
+            let t4 = (oh.div_ceil(4) * ow.div_ceil(4)) as u64;
+            match algo {
+                ConvAlgo::WinogradF43 | ConvAlgo::WinogradF43T => 36 * io * t4,
+                ConvAlgo::WinogradF23T => 16 * io * (oh.div_ceil(2) * ow.div_ceil(2)) as u64,
+                ConvAlgo::WinogradS2 => 81 * io * t4,
+                _ => io * (g.kh * g.kw * oh * ow) as u64,
+            }
+        });
+    }
+
     /// `W^T` packed for [`ConvAlgo::Im2colT`] (built at first use).
     fn small_wt(&self) -> &kernels::PackedB {
         let g = &self.geom;
@@ -594,12 +612,14 @@ impl Conv2d {
             let _span = crate::nn::profile::span(|| {
                 self.span_label(h, w, &format!("{} (batch)", picked.name()))
             });
+            self.count_products(picked, n, oh, ow);
             self.wino_t(picked)
                 .forward_batch(g, x.data(), n, h, w, oh, ow, out.data_mut(), &ep);
             return Ok(());
         }
         if n > 1 && self.auto && picked == ConvAlgo::Im2colT {
             let _span = crate::nn::profile::span(|| self.span_label(h, w, "im2col_t (batch)"));
+            self.count_products(picked, n, oh, ow);
             conv::im2col_t::forward_batch(
                 g,
                 self.small_wt(),
@@ -739,6 +759,8 @@ impl Conv2d {
                 self.span_label(mh, mw, "direct (chained)")
             )
         });
+        prev.count_products(prev_algo, 1, mh, mw);
+        self.count_products(ConvAlgo::Direct, 1, oh, ow);
         let prev_ep = Epilogue {
             bias: prev.bias.as_deref(),
             act: act_prev,
@@ -784,6 +806,7 @@ impl Conv2d {
         };
         let algo = self.algo_for(oh, ow);
         let _span = crate::nn::profile::span(|| self.span_label(h, w, algo.name()));
+        self.count_products(algo, 1, oh, ow);
         match algo {
             ConvAlgo::Direct1x1 => conv::direct_1x1::forward(&self.packed, xb, ohw, ob, &ep),
             ConvAlgo::WinogradF43 => {
@@ -950,6 +973,7 @@ impl Linear {
             ));
         }
         out.resize(&[n, self.out_f]);
+        crate::nn::profile::products("linear", || (n * self.in_f * self.out_f) as u64);
         let xd = x.data();
         let od = out.data_mut();
         if n <= GEMV_MAX_BATCH {

@@ -14,6 +14,8 @@ static PASSES: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::
 
 /// Per label: seconds in the current pass, calls, and the totals of finished passes.
 static ROWS: Mutex<Vec<Row>> = Mutex::new(Vec::new());
+/// Per algorithm: the multiply-adds its products (GEMMs) ran while recording ([`products`]).
+static PRODUCTS: Mutex<Vec<(&'static str, u64)>> = Mutex::new(Vec::new());
 
 struct Row {
     label: String,
@@ -25,6 +27,7 @@ struct Row {
 /// Switch recording on or off (and clear what was recorded).
 pub fn set_enabled(on: bool) {
     ROWS.lock().unwrap_or_else(|e| e.into_inner()).clear();
+    PRODUCTS.lock().unwrap_or_else(|e| e.into_inner()).clear();
     PASSES.store(0, Ordering::Relaxed);
     ON.store(on, Ordering::Relaxed);
 }
@@ -71,6 +74,36 @@ pub fn span(label: impl FnOnce() -> String) -> Option<Span> {
     } else {
         None
     }
+}
+
+/// Count `macs()` multiply-adds run by the products (GEMMs) of algorithm `algo` when
+/// profiling is on: a Winograd algorithm's in its transformed domain (one per point, tile,
+/// input and output channel), so the report says what the kernels execute, not what a
+/// direct convolution would.
+#[inline]
+pub fn products(algo: &'static str, macs: impl FnOnce() -> u64) {
+    if enabled() {
+        let m = macs();
+        let mut p = PRODUCTS.lock().unwrap_or_else(|e| e.into_inner());
+        match p.iter_mut().find(|(a, _)| *a == algo) {
+            Some((_, t)) => *t += m,
+            None => p.push((algo, m)),
+        }
+    }
+}
+
+/// Multiply-adds per pass by algorithm (see [`products`]), most first, over the passes
+/// closed so far.
+pub fn products_per_pass() -> Vec<(&'static str, f64)> {
+    let passes = PASSES.load(Ordering::Relaxed).max(1) as f64;
+    let mut out: Vec<(&'static str, f64)> = PRODUCTS
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .iter()
+        .map(|&(a, m)| (a, m as f64 / passes))
+        .collect();
+    out.sort_by(|a, b| b.1.total_cmp(&a.1));
+    out
 }
 
 /// Close the current pass: every row's time in it becomes one sample (rows that did not
@@ -120,9 +153,11 @@ pub fn take() -> Vec<(String, f64, u64)> {
 }
 
 /// Print the recorded rows to stderr: each row's median time per pass, its share of the
-/// sum of medians, and its calls per pass.
+/// sum of medians, and its calls per pass; then the multiply-adds of the products per pass,
+/// by algorithm.
 pub fn print() {
     let rows = take();
+    let products = products_per_pass();
     let total: f64 = rows.iter().map(|r| r.1).sum();
     eprintln!(
         "  per-layer time (median ms per pass, share of the sum of medians, calls per pass):"
@@ -136,6 +171,19 @@ pub fn print() {
         );
     }
     eprintln!("  {:>8.3} ms sum of medians", 1e3 * total);
+    if !products.is_empty() {
+        let sum: f64 = products.iter().map(|p| p.1).sum();
+        let each: Vec<String> = products
+            .iter()
+            .map(|(a, m)| format!("{a} {:.0} M", m / 1e6))
+            .collect();
+        eprintln!(
+            "  products per pass (multiply-adds the kernels run; Winograd's in its domain): {}; total {:.0} M ({:.0} MFLOP)",
+            each.join(", "),
+            sum / 1e6,
+            2.0 * sum / 1e6
+        );
+    }
 }
 
 #[cfg(test)]
@@ -171,10 +219,18 @@ mod tests {
         // "c" runs in the fourth and fifth passes only (take() closes the fifth).
         add("a", 1.1);
         add("c", 3.0);
+        products("test products", || 4);
         end_pass();
         add("c", 3.0);
+        products("test products", || 6);
         let rows = take();
+        // Ten multiply-adds over the five passes (take() closed the fifth).
+        let per = products_per_pass();
         set_enabled(false);
+        assert!(per.contains(&("test products", 2.0)), "{per:?}");
+        products("test products", || {
+            unreachable!("not called while profiling is off")
+        });
         let get = |l: &str| rows.iter().find(|r| r.0 == l).cloned().unwrap();
         // a: 1.0, 1.2, 9.0, 1.1, 0 -> 1.1; b: 0.5 x 3, 0, 0 -> 0.5; c: 0, 0, 0, 3, 3 -> 0.
         assert!((get("a").1 - 1.1).abs() < 1e-12, "{rows:?}");

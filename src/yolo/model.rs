@@ -1250,6 +1250,7 @@ impl YoloModel {
             if cells == 0 {
                 continue;
             }
+            crate::nn::profile::products("detect head", || (cells * c * na * no) as u64);
             // SAFETY: as above (read-only, disjoint from the output).
             let x: &[f32] =
                 unsafe { std::slice::from_raw_parts(self.slot_ptrs[slot].0.add(o), c * cells) };

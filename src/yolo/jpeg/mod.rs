@@ -279,10 +279,123 @@ fn range_limit(x: i64) -> u8 {
     (t + 128).clamp(0, 255) as u8
 }
 
-/// `jpeg_idct_islow`: dequantise and inverse-DCT one block (natural order) into `out`. As
-/// jidctint.c: 64-bit intermediates (`JLONG`), a 32-bit workspace (`int`), so a corrupt
-/// file's huge coefficients wrap where libjpeg's do instead of overflowing.
+/// `jpeg_idct_islow`: dequantise and inverse-DCT one block (natural order) into `out`,
+/// bit for bit as jidctint.c. Blocks whose dequantised coefficients and pass-1 workspace stay
+/// within [`IDCT_I32_MAX`] (every block of an ordinary photograph) run in 32-bit lanes, eight
+/// columns (then rows) at once ([`idct_i32`]); others take [`idct_islow_ref`]'s 64-bit
+/// arithmetic.
 fn idct_islow(coef: &[i32; 64], q: &[i32; 64], out: &mut [u8], stride: usize) {
+    assert!(out.len() >= 7 * stride + 8, "IDCT output block");
+    let mut done = false;
+    idct_i32(coef, q, out, stride, &mut done);
+    if !done {
+        idct_islow_ref(coef, q, out, stride);
+    }
+}
+
+/// Largest magnitude of an IDCT pass's inputs for which its 32-bit form cannot overflow:
+/// with inputs of at most 2^13 - 1 the largest intermediate, the odd part's `tmp2`
+/// (`x3 * 3.072 - (x5 + x3) * 2.562 - (x7 + x3) * 1.961 + (x7 + x5 + x3 + x1) * 1.175`, in
+/// units of 2^-13), stays under 1.13e9, and an output with its rounding under 1.4e9, both
+/// below 2^31. Ordinary 8-bit data is far inside it: a block's dequantised DC is at most
+/// 1024 in magnitude, its workspace a few thousand.
+const IDCT_I32_MAX: i32 = 8191;
+
+crate::nn::conv::multiversion! {
+    /// [`idct_islow`] in 32-bit lanes: `done` is left false, with nothing written, when a
+    /// dequantised coefficient or the pass-1 workspace leaves [`IDCT_I32_MAX`] (the caller
+    /// then runs [`idct_islow_ref`]).
+    fn idct_i32 => idct_i32_body(
+        coef: &[i32; 64], q: &[i32; 64], out: &mut [u8], stride: usize, done: &mut bool,
+    )
+}
+
+/// The largest magnitude in `v`, branch-free (so that it vectorises).
+#[inline(always)]
+fn max_abs(v: &[i32; 64]) -> u32 {
+    v.iter().fold(0u32, |m, x| m.max(x.unsigned_abs()))
+}
+
+#[inline(always)]
+fn idct_i32_body(coef: &[i32; 64], q: &[i32; 64], out: &mut [u8], stride: usize, done: &mut bool) {
+    // Coefficients are 16-bit and quantisers at most 65535: the products fit in 32 bits.
+    let d: [i32; 64] = std::array::from_fn(|i| coef[i].wrapping_mul(q[i]));
+    if max_abs(&d) > IDCT_I32_MAX as u32 {
+        return;
+    }
+    let mut ws = [0i32; 64];
+    idct_pass_i32(&d, &mut ws, (CONST_BITS - PASS1_BITS) as u32);
+    if max_abs(&ws) > IDCT_I32_MAX as u32 {
+        return;
+    }
+    // Rows as lanes: wt[i][r] = ws[r][i].
+    let mut wt = [0i32; 64];
+    for r in 0..8 {
+        for i in 0..8 {
+            wt[i * 8 + r] = ws[r * 8 + i];
+        }
+    }
+    let mut o = [0i32; 64];
+    idct_pass_i32(&wt, &mut o, (CONST_BITS + PASS1_BITS + 3) as u32);
+    let mut px = [0u8; 64];
+    for (p, &v) in px.iter_mut().zip(&o) {
+        // range_limit in 32 bits.
+        let t = ((v & 1023) ^ 512) - 512;
+        *p = (t + 128).clamp(0, 255) as u8;
+    }
+    // px[k][r] is row r, column k.
+    for r in 0..8 {
+        let row = &mut out[r * stride..r * stride + 8];
+        for (k, o) in row.iter_mut().enumerate() {
+            *o = px[k * 8 + r];
+        }
+    }
+    *done = true;
+}
+
+/// One 1-D islow IDCT pass in 32-bit arithmetic over eight lanes: `src[i * 8 + l]` is input
+/// `i` of lane `l`, `dst[k * 8 + l]` output `k`, descaled by `n` bits. The same sums as
+/// jidctint.c's passes (with its zero-AC shortcuts, which give the same values, left out).
+#[inline(always)]
+fn idct_pass_i32(src: &[i32; 64], dst: &mut [i32; 64], n: u32) {
+    let f = |c: i64| c as i32;
+    let round = 1i32 << (n - 1);
+    for l in 0..8 {
+        let x = |i: usize| src[i * 8 + l];
+        let (z2, z3) = (x(2), x(6));
+        let z1 = (z2 + z3) * f(F_0_541);
+        let tmp2 = z1 + z3 * -f(F_1_847);
+        let tmp3 = z1 + z2 * f(F_0_765);
+        let tmp0 = (x(0) + x(4)) << CONST_BITS;
+        let tmp1 = (x(0) - x(4)) << CONST_BITS;
+        let (t10, t13, t11, t12) = (tmp0 + tmp3, tmp0 - tmp3, tmp1 + tmp2, tmp1 - tmp2);
+        let (a0, a1, a2, a3) = (x(7), x(5), x(3), x(1));
+        let (z1, z2, z3, z4) = (a0 + a3, a1 + a2, a0 + a2, a1 + a3);
+        let z5 = (z3 + z4) * f(F_1_175);
+        let z1 = z1 * -f(F_0_899);
+        let z2 = z2 * -f(F_2_562);
+        let z3 = z3 * -f(F_1_961) + z5;
+        let z4 = z4 * -f(F_0_390) + z5;
+        let o0 = a0 * f(F_0_298) + z1 + z3;
+        let o1 = a1 * f(F_2_053) + z2 + z4;
+        let o2 = a2 * f(F_3_072) + z2 + z3;
+        let o3 = a3 * f(F_1_501) + z1 + z4;
+        let out = |v: i32| (v + round) >> n;
+        dst[l] = out(t10 + o3);
+        dst[7 * 8 + l] = out(t10 - o3);
+        dst[8 + l] = out(t11 + o2);
+        dst[6 * 8 + l] = out(t11 - o2);
+        dst[2 * 8 + l] = out(t12 + o1);
+        dst[5 * 8 + l] = out(t12 - o1);
+        dst[3 * 8 + l] = out(t13 + o0);
+        dst[4 * 8 + l] = out(t13 - o0);
+    }
+}
+
+/// `jpeg_idct_islow` as jidctint.c computes it: 64-bit intermediates (`JLONG`), a 32-bit
+/// workspace (`int`), so a corrupt file's huge coefficients wrap where libjpeg's do instead of
+/// overflowing.
+fn idct_islow_ref(coef: &[i32; 64], q: &[i32; 64], out: &mut [u8], stride: usize) {
     let mut ws = [0i32; 64];
     for c in 0..8 {
         let d = |r: usize| coef[r * 8 + c] as i64 * q[r * 8 + c] as i64;
@@ -1251,4 +1364,49 @@ pub(crate) fn with_default_huffman(jpeg: &[u8]) -> Option<Vec<u8>> {
     out.extend_from_slice(dht);
     out.extend_from_slice(&jpeg[sos..]);
     Some(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::rng::SplitMix64;
+
+    /// The 32-bit IDCT gives jidctint.c's samples (the 64-bit reference) on blocks of every
+    /// kind: sparse and dense, magnitudes up to the 32-bit bound and past it (where it hands
+    /// over to the reference), 8- and 16-bit quantisers, corrupt-file extremes.
+    #[test]
+    fn idct_i32_matches_the_reference() {
+        let mut r = SplitMix64::new(99);
+        let mut fast = 0;
+        for case in 0..20_000 {
+            let (qmax, cmax, density) = match case % 5 {
+                0 => (16, 64, 0.1),
+                1 => (99, 1024, 0.3),
+                2 => (255, 2047, 0.05),
+                3 => (255, 200, 1.0),
+                _ => (65535, 32767, 0.02),
+            };
+            let q: [i32; 64] = std::array::from_fn(|_| 1 + (r.next_u64() % qmax) as i32);
+            let coef: [i32; 64] = std::array::from_fn(|i| {
+                let on = i == 0 || (r.next_u64() % 1000) as f64 / 1000.0 < density;
+                if on {
+                    let m = (r.next_u64() % (2 * cmax + 1)) as i32 - cmax as i32;
+                    m / (1 + (i as i32) / 4)
+                } else {
+                    0
+                }
+            });
+            let stride = 11;
+            let mut want = vec![7u8; 8 * stride];
+            let mut got = want.clone();
+            idct_islow_ref(&coef, &q, &mut want, stride);
+            idct_islow(&coef, &q, &mut got, stride);
+            assert_eq!(got, want, "case {case}: coef {coef:?} q {q:?}");
+            // How many took the 32-bit path.
+            let mut done = false;
+            idct_i32(&coef, &q, &mut got, stride, &mut done);
+            fast += usize::from(done);
+        }
+        assert!(fast > 3_000, "{fast} blocks on the 32-bit path");
+    }
 }

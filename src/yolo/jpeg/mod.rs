@@ -286,6 +286,9 @@ fn range_limit(x: i64) -> u8 {
 /// arithmetic.
 fn idct_islow(coef: &[i32; 64], q: &[i32; 64], out: &mut [u8], stride: usize) {
     assert!(out.len() >= 7 * stride + 8, "IDCT output block");
+    // What the 32-bit dequantisation relies on (JCOEF is 16-bit, DQT entries 8 or 16).
+    debug_assert!(coef.iter().all(|&c| c == c as i16 as i32));
+    debug_assert!(q.iter().all(|&v| (0..=65535).contains(&v)));
     let mut done = false;
     idct_i32(coef, q, out, stride, &mut done);
     if !done {

@@ -4,10 +4,9 @@
     .venv/bin/python tools/ort_profile.py yolov5s [--threads 2] [--runs 40] [--imgsz 640x640] [--top 40]
 
 MODEL: yolov5n (the shared checkpoint), yolov5s, yolov5m, yolov5l, yolov5x (the seeded random
-weights of bench_yolo.py),
-resnet18 (torchvision, 224x224). The model is exported to ONNX as in the benchmarks (opset 17,
-all graph optimisations, the same thread settings) and run `--runs` times with onnxruntime's
-profiler; the table gives each node's median kernel time over the runs (ms), its op and output
+weights of bench_yolo.py), resnet18 (torchvision, 224x224). The model is exported to ONNX as in
+the benchmarks (opset 17, all graph optimisations, the same thread settings) and run `--runs`
+times with onnxruntime's profiler; the table gives each node's median kernel time over the runs (ms), its op and output
 shape, then the totals per op type. Medians, because shared machines are noisy.
 """
 

@@ -6,8 +6,9 @@
 MODEL: yolov5n (the shared checkpoint), yolov5s, yolov5m, yolov5l, yolov5x (the seeded random
 weights of bench_yolo.py), resnet18 (torchvision, 224x224). The model is exported to ONNX as in
 the benchmarks (opset 17, all graph optimisations, the same thread settings) and run `--runs`
-times with onnxruntime's profiler; the table gives each node's median kernel time over the runs (ms), its op and output
-shape, then the totals per op type. Medians, because shared machines are noisy.
+times with onnxruntime's profiler; the table gives each node's median kernel time over the runs
+(ms), its op and output shape, then the totals per op type. Medians, because shared machines
+are noisy.
 """
 
 import argparse

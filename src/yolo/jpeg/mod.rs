@@ -38,6 +38,10 @@ struct Huffman {
     vals: Vec<u8>,
     /// 9-bit lookahead: (length, symbol), length 0 = slow path.
     fast: Vec<(u8, u8)>,
+    /// 9-bit lookahead of a whole AC coefficient, where its code and extra bits fit in
+    /// nine: (bits of both, zero run, value), bits 0 = not there (longer, or an EOB / ZRL
+    /// symbol).
+    fast_ac: Vec<(u8, u8, i16)>,
 }
 
 impl Huffman {
@@ -82,6 +86,25 @@ impl Huffman {
             }
             code <<= 1;
         }
+        h.fast_ac = h
+            .fast
+            .iter()
+            .enumerate()
+            .map(|(look, &(len, rs))| {
+                let (run, s) = (rs >> 4, (rs & 15) as u32);
+                if len == 0 || s == 0 || len as u32 + s > 9 {
+                    return (0, 0, 0);
+                }
+                let v = ((look >> (9 - len as u32 - s)) & ((1 << s) - 1)) as i32;
+                // receive_extend: s <= 8 bits, so the value fits JCOEF's 16 bits.
+                let v = if v < (1 << (s - 1)) {
+                    v - (1 << s) + 1
+                } else {
+                    v
+                };
+                (len + s as u8, run, v as i16)
+            })
+            .collect();
         Ok(h)
     }
 }
@@ -917,6 +940,19 @@ fn decode_block(
     coef[0] = *pred as i16 as i32;
     let mut k = 1;
     while k < 64 {
+        // A coefficient whose code and extra bits lie in the next nine: one lookup (the same
+        // bits consumed, the same value, as the steps below).
+        let (t, run, v) = ac.fast_ac[bits.peek(9)? as usize];
+        if t != 0 {
+            bits.skip(t as u32);
+            k += run as usize;
+            if k > 63 {
+                return Err("corrupt JPEG: coefficient index out of range".into());
+            }
+            coef[ZIGZAG[k]] = v as i32;
+            k += 1;
+            continue;
+        }
         let rs = bits.decode(ac)?;
         let (r, s) = ((rs >> 4) as usize, (rs & 15) as u32);
         if s == 0 {

@@ -17,10 +17,15 @@
 //! sampling, and progressive files libjpeg would smooth) return `Ok(None)` and the caller
 //! decodes them with the `image` crate.
 
+mod colour;
 mod ffmpeg;
 mod multiscan;
+mod pipeline;
 
 pub use ffmpeg::Planes as FfmpegPlanes;
+
+pub(crate) use colour::YccTables;
+use colour::planes_to_rgb;
 
 const ZIGZAG: [usize; 64] = [
     0, 1, 8, 16, 9, 2, 3, 10, 17, 24, 32, 25, 18, 11, 4, 5, 12, 19, 26, 33, 40, 48, 41, 34, 27, 20,
@@ -30,17 +35,21 @@ const ZIGZAG: [usize; 64] = [
 
 const TRUNCATED: &str = "truncated JPEG: the entropy-coded data ends before the image is complete";
 
+/// Bits of [`Huffman`]'s lookahead tables: codes up to this long (and AC coefficients whose
+/// code and extra bits fit in it) decode with one lookup.
+const LOOKAHEAD: u32 = 10;
+
 #[derive(Clone, Default)]
 struct Huffman {
     maxcode: [i32; 18],
     valptr: [i32; 17],
     mincode: [i32; 17],
     vals: Vec<u8>,
-    /// 9-bit lookahead: (length, symbol), length 0 = slow path.
+    /// [`LOOKAHEAD`]-bit lookahead: (length, symbol), length 0 = slow path.
     fast: Vec<(u8, u8)>,
-    /// 9-bit lookahead of a whole AC coefficient, where its code and extra bits fit in
-    /// nine: (bits of both, zero run, value), bits 0 = not there (longer, or an EOB / ZRL
-    /// symbol).
+    /// [`LOOKAHEAD`]-bit lookahead of a whole AC coefficient, where its code and extra bits
+    /// fit in it: (bits of both, zero run, value), bits 0 = not there (longer, or an EOB /
+    /// ZRL symbol).
     fast_ac: Vec<(u8, u8, i16)>,
 }
 
@@ -48,7 +57,7 @@ impl Huffman {
     fn new(counts: &[u8; 16], vals: Vec<u8>) -> Result<Huffman, String> {
         let mut h = Huffman {
             vals,
-            fast: vec![(0, 0); 512],
+            fast: vec![(0, 0); 1 << LOOKAHEAD],
             ..Default::default()
         };
         let mut code = 0i32;
@@ -72,12 +81,12 @@ impl Huffman {
         // Lookahead table.
         let mut code = 0u32;
         let mut idx = 0usize;
-        for len in 1..=9u32 {
+        for len in 1..=LOOKAHEAD {
             for _ in 0..counts[len as usize - 1] {
-                let shift = 9 - len;
+                let shift = LOOKAHEAD - len;
                 for fill in 0..(1u32 << shift) {
                     let e = ((code << shift) | fill) as usize;
-                    if e < 512 {
+                    if e < 1 << LOOKAHEAD {
                         h.fast[e] = (len as u8, h.vals[idx]);
                     }
                 }
@@ -92,10 +101,10 @@ impl Huffman {
             .enumerate()
             .map(|(look, &(len, rs))| {
                 let (run, s) = (rs >> 4, (rs & 15) as u32);
-                if len == 0 || s == 0 || len as u32 + s > 9 {
+                if len == 0 || s == 0 || len as u32 + s > LOOKAHEAD {
                     return (0, 0, 0);
                 }
-                let v = ((look >> (9 - len as u32 - s)) & ((1 << s) - 1)) as i32;
+                let v = ((look >> (LOOKAHEAD - len as u32 - s)) & ((1 << s) - 1)) as i32;
                 // receive_extend: s <= 8 bits, so the value fits JCOEF's 16 bits.
                 let v = if v < (1 << (s - 1)) {
                     v - (1 << s) + 1
@@ -202,21 +211,24 @@ impl<'a> Bits<'a> {
 
     #[inline]
     fn decode(&mut self, h: &Huffman) -> Result<u8, String> {
-        let look = self.peek(9)? as usize;
+        let look = self.peek(LOOKAHEAD)? as usize;
         let (len, sym) = h.fast[look];
         if len > 0 {
             self.skip(len as u32);
             return Ok(sym);
         }
-        let mut code = self.bits(9)?;
-        let mut len = 9usize;
-        while len < 17 && code > h.maxcode[len] {
-            code = (code << 1) | self.bits(1)?;
+        // A longer code: the shortest length whose codes it does not exceed (jdhuff.c's
+        // `jpeg_huff_decode`, on the next 16 bits at once instead of bit by bit).
+        let next16 = self.peek(16)? as i32;
+        let mut len = LOOKAHEAD as usize;
+        while len <= 16 && next16 >> (16 - len) > h.maxcode[len] {
             len += 1;
         }
         if len > 16 {
             return Err("corrupt JPEG: bad Huffman code".into());
         }
+        let code = next16 >> (16 - len);
+        self.skip(len as u32);
         let i = h.valptr[len] + code - h.mincode[len];
         h.vals
             .get(i as usize)
@@ -504,104 +516,6 @@ struct Plane {
     stride: usize,
     w: usize,
     h: usize,
-}
-
-impl Plane {
-    #[inline]
-    fn at(&self, x: usize, y: usize) -> i32 {
-        self.data[y * self.stride + x] as i32
-    }
-}
-
-/// Upsample one plane to `out_w x out_h` like libjpeg-turbo's jdsample.c.
-fn upsample(
-    p: &Plane,
-    hr: usize,
-    vr: usize,
-    out_w: usize,
-    out_h: usize,
-) -> Result<Vec<u8>, String> {
-    let mut out = vec![0u8; out_w * out_h];
-    let dw = p.w;
-    let row_clamped = |y: isize| -> usize { y.clamp(0, p.h as isize - 1) as usize };
-    match (hr, vr) {
-        (1, 1) => {
-            for y in 0..out_h {
-                out[y * out_w..(y + 1) * out_w]
-                    .copy_from_slice(&p.data[y * p.stride..y * p.stride + out_w]);
-            }
-        }
-        (2, 1) if dw > 2 => {
-            let mut row = vec![0u8; 2 * dw];
-            for y in 0..out_h {
-                let r = &p.data[y * p.stride..y * p.stride + dw];
-                row[0] = r[0];
-                row[1] = ((r[0] as i32 * 3 + r[1] as i32 + 2) >> 2) as u8;
-                for c in 1..dw - 1 {
-                    let v = r[c] as i32 * 3;
-                    row[2 * c] = ((v + r[c - 1] as i32 + 1) >> 2) as u8;
-                    row[2 * c + 1] = ((v + r[c + 1] as i32 + 2) >> 2) as u8;
-                }
-                let l = dw - 1;
-                row[2 * l] = ((r[l] as i32 * 3 + r[l - 1] as i32 + 1) >> 2) as u8;
-                row[2 * l + 1] = r[l];
-                out[y * out_w..(y + 1) * out_w].copy_from_slice(&row[..out_w]);
-            }
-        }
-        (2, 2) if dw > 2 => {
-            let mut row = vec![0u8; 2 * dw];
-            // Column sums of this row (x3) and its nearer neighbour row, then the
-            // horizontal triangle over them.
-            let mut cs = vec![0i32; dw];
-            for oy in 0..out_h {
-                let y = oy / 2;
-                let other = if oy % 2 == 0 {
-                    row_clamped(y as isize - 1)
-                } else {
-                    row_clamped(y as isize + 1)
-                };
-                let cur = &p.data[y * p.stride..y * p.stride + dw];
-                let oth = &p.data[other * p.stride..other * p.stride + dw];
-                for ((d, &a), &b) in cs.iter_mut().zip(cur).zip(oth) {
-                    *d = a as i32 * 3 + b as i32;
-                }
-                row[0] = ((cs[0] * 4 + 8) >> 4) as u8;
-                row[1] = ((cs[0] * 3 + cs[1] + 7) >> 4) as u8;
-                for (w, o) in cs.windows(3).zip(row[2..].chunks_exact_mut(2)) {
-                    let t = w[1] * 3;
-                    o[0] = ((t + w[0] + 8) >> 4) as u8;
-                    o[1] = ((t + w[2] + 7) >> 4) as u8;
-                }
-                let (l, this, last) = (dw - 1, cs[dw - 1], cs[dw - 2]);
-                row[2 * l] = ((this * 3 + last + 8) >> 4) as u8;
-                row[2 * l + 1] = ((this * 4 + 7) >> 4) as u8;
-                out[oy * out_w..(oy + 1) * out_w].copy_from_slice(&row[..out_w]);
-            }
-        }
-        (1, 2) => {
-            for oy in 0..out_h {
-                let y = oy / 2;
-                let (other, bias) = if oy % 2 == 0 {
-                    (row_clamped(y as isize - 1), 1)
-                } else {
-                    (row_clamped(y as isize + 1), 2)
-                };
-                for x in 0..out_w {
-                    out[oy * out_w + x] = ((p.at(x, y) * 3 + p.at(x, other) + bias) >> 2) as u8;
-                }
-            }
-        }
-        (hr, vr) if hr >= 1 && vr >= 1 => {
-            for oy in 0..out_h {
-                let y = oy / vr;
-                for x in 0..out_w {
-                    out[oy * out_w + x] = p.data[y * p.stride + x / hr];
-                }
-            }
-        }
-        _ => return Err("unsupported sampling".into()),
-    }
-    Ok(out)
 }
 
 fn be16(d: &[u8], i: usize) -> Result<usize, String> {
@@ -940,9 +854,9 @@ fn decode_block(
     coef[0] = *pred as i16 as i32;
     let mut k = 1;
     while k < 64 {
-        // A coefficient whose code and extra bits lie in the next nine: one lookup (the same
+        // A coefficient whose code and extra bits lie in the lookahead: one lookup (the same
         // bits consumed, the same value, as the steps below).
-        let (t, run, v) = ac.fast_ac[bits.peek(9)? as usize];
+        let (t, run, v) = ac.fast_ac[bits.peek(LOOKAHEAD)? as usize];
         if t != 0 {
             bits.skip(t as u32);
             k += run as usize;
@@ -1052,190 +966,220 @@ struct SeqScan<'a> {
     restart: usize,
 }
 
-impl SeqScan<'_> {
-    /// Entropy-decode every block, handing each to `put` with its component's index, its
-    /// top-left sample in that component's plane and its coefficients (natural order, not
-    /// dequantised; the DC is the predictor as a 16-bit JCOEF).
-    fn blocks(&self, mut put: impl FnMut(usize, usize, usize, &[i32; 64])) -> Result<(), String> {
-        let (geo, comps) = (&self.geo, self.comps);
-        for c in comps {
-            if self.dc_tabs[c.td].is_none() || self.ac_tabs[c.ta].is_none() {
-                return Err("JPEG scan uses an undefined Huffman table".into());
+/// Entropy-decoding state of a [`SeqScan`]: the bit reader, the DC predictors and each
+/// component's (DC, AC) tables.
+struct Entropy<'a> {
+    bits: Bits<'a>,
+    pred: Vec<i32>,
+    tables: Vec<(&'a Huffman, &'a Huffman)>,
+}
+
+impl<'a> SeqScan<'a> {
+    /// MCUs per row and MCU rows (a single component's blocks, in non-interleaved order,
+    /// cover its real size only).
+    fn grid(&self) -> (usize, usize) {
+        if self.geo.single {
+            self.geo.comp_blocks(&self.comps[0])
+        } else {
+            (self.geo.mcux, self.geo.mcuy)
+        }
+    }
+
+    /// Coefficients of one MCU row (64 per block, blocks in coding order).
+    fn row_len(&self) -> usize {
+        let per_mcu: usize = self
+            .comps
+            .iter()
+            .map(|c| {
+                let (h, v) = self.geo.samp(c);
+                h * v
+            })
+            .sum();
+        self.grid().0 * per_mcu * 64
+    }
+
+    /// A decoder at the start of the scan's data (checks that its tables exist).
+    fn entropy(&self) -> Result<Entropy<'a>, String> {
+        let mut tables = Vec::with_capacity(self.comps.len());
+        for c in self.comps {
+            match (&self.dc_tabs[c.td], &self.ac_tabs[c.ta]) {
+                (Some(dc), Some(ac)) => tables.push((dc, ac)),
+                _ => return Err("JPEG scan uses an undefined Huffman table".into()),
             }
         }
-        let mut bits = Bits::new(self.data);
-        let mut pred = vec![0i32; comps.len()];
-        let mut coef = [0i32; 64];
-        // Single component: blocks cover its real size only (non-interleaved order).
-        let (bx_n, by_n) = if geo.single {
-            geo.comp_blocks(&comps[0])
-        } else {
-            (geo.mcux, geo.mcuy)
-        };
-        let restart = self.restart;
-        for mcu in 0..bx_n * by_n {
-            if restart > 0 && mcu > 0 && mcu % restart == 0 {
-                bits.restart()?;
-                pred.iter_mut().for_each(|p| *p = 0);
+        Ok(Entropy {
+            bits: Bits::new(self.data),
+            pred: vec![0; self.comps.len()],
+            tables,
+        })
+    }
+
+    /// Entropy-decode MCU row `my` into `out` ([`Self::row_len`] coefficients: natural
+    /// order, not dequantised; the DC is the predictor as a 16-bit JCOEF), handling the
+    /// restart markers inside it.
+    fn decode_row(&self, e: &mut Entropy, my: usize, out: &mut [i32]) -> Result<(), String> {
+        let (bx_n, _) = self.grid();
+        let mut blocks = out.chunks_exact_mut(64);
+        for mx in 0..bx_n {
+            let mcu = my * bx_n + mx;
+            if self.restart > 0 && mcu > 0 && mcu.is_multiple_of(self.restart) {
+                e.bits.restart()?;
+                e.pred.iter_mut().for_each(|p| *p = 0);
             }
-            let (mx, my) = (mcu % bx_n, mcu / bx_n);
-            for (ci, c) in comps.iter().enumerate() {
-                let (h, v) = geo.samp(c);
-                let dc = self.dc_tabs[c.td].as_ref().ok_or("missing DC table")?;
-                let ac = self.ac_tabs[c.ta].as_ref().ok_or("missing AC table")?;
+            for (ci, c) in self.comps.iter().enumerate() {
+                let (h, v) = self.geo.samp(c);
+                let (dc, ac) = e.tables[ci];
+                for _ in 0..h * v {
+                    let coef: &mut [i32; 64] = blocks
+                        .next()
+                        .and_then(|b| b.try_into().ok())
+                        .ok_or("JPEG MCU row buffer")?;
+                    decode_block(&mut e.bits, dc, ac, &mut e.pred[ci], coef)?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Hand each block of MCU row `my` (`coefs` as [`Self::decode_row`] left them) to `put`
+    /// with its component's index and its top-left sample in that component's plane.
+    fn place(
+        &self,
+        my: usize,
+        coefs: &[i32],
+        mut put: impl FnMut(usize, usize, usize, &[i32; 64]),
+    ) {
+        let (bx_n, _) = self.grid();
+        let mut blocks = coefs.chunks_exact(64);
+        for mx in 0..bx_n {
+            for (ci, c) in self.comps.iter().enumerate() {
+                let (h, v) = self.geo.samp(c);
                 for by in 0..v {
                     for bx in 0..h {
-                        decode_block(&mut bits, dc, ac, &mut pred[ci], &mut coef)?;
-                        put(ci, (mx * h + bx) * 8, (my * v + by) * 8, &coef);
+                        let Some(b) = blocks.next().and_then(|b| b.try_into().ok()) else {
+                            return;
+                        };
+                        put(ci, (mx * h + bx) * 8, (my * v + by) * 8, b);
                     }
                 }
             }
         }
-        bits.complete()
     }
 
-    /// Decode to RGB as libjpeg-turbo does.
+    /// Entropy-decode every block, handing each to `put` as [`Self::place`] does.
+    fn blocks(&self, mut put: impl FnMut(usize, usize, usize, &[i32; 64])) -> Result<(), String> {
+        let mut e = self.entropy()?;
+        let mut row = vec![0i32; self.row_len()];
+        for my in 0..self.grid().1 {
+            self.decode_row(&mut e, my, &mut row)?;
+            self.place(my, &row, &mut put);
+        }
+        e.bits.complete()
+    }
+
+    /// Decode to RGB as libjpeg-turbo does. With more than one worker thread, a large frame
+    /// is decoded by two at once: one entropy-decodes MCU rows into a small ring of
+    /// coefficient rows while the other inverse-transforms them and emits the RGB rows they
+    /// complete ([`pipeline`]).
     fn decode(&self, colour: Colour) -> Result<(usize, usize, Vec<u8>), String> {
-        let mut planes = self.geo.planes(self.comps);
-        self.blocks(|ci, x0, y0, coef| {
-            let p = &mut planes[ci];
-            let stride = p.stride;
-            let q = &self.qt[self.comps[ci].tq];
-            idct_islow(coef, q, &mut p.data[y0 * stride + x0..], stride);
-        })?;
-        planes_to_rgb(planes, self.comps, &self.geo, colour)
-    }
-}
-
-/// Upsample the decoded sample planes and convert them to RGB as libjpeg-turbo does.
-fn planes_to_rgb(
-    planes: Vec<Plane>,
-    comps: &[Comp],
-    geo: &Geometry,
-    colour: Colour,
-) -> Result<(usize, usize, Vec<u8>), String> {
-    let adobe_transform = colour.adobe_transform;
-    let (width, height, hmax, vmax) = (geo.width, geo.height, geo.hmax, geo.vmax);
-    let mut rgb = vec![0u8; width * height * 3];
-    if geo.single {
-        let p = &planes[0];
-        for y in 0..height {
-            for x in 0..width {
-                let v = p.data[y * p.stride + x];
-                rgb[(y * width + x) * 3..(y * width + x) * 3 + 3].copy_from_slice(&[v, v, v]);
+        let (width, height) = (self.geo.width, self.geo.height);
+        let rows = colour::Rows::new(self.comps, &self.geo, colour)?;
+        let mut e = self.entropy()?;
+        let mut rgb = vec![0u8; width * height * 3];
+        let mut out = Emitter {
+            scan: self,
+            planes: self.geo.planes(self.comps),
+            rows,
+            rgb: &mut rgb,
+            next: 0,
+            emitted: 0,
+        };
+        let n = self.grid().1;
+        if rayon::current_num_threads() > 1 && n >= 4 && width * height >= pipeline_min_pixels() {
+            pipeline::run(self, &mut e, &mut out)?;
+        } else {
+            let mut row = vec![0i32; self.row_len()];
+            for my in 0..n {
+                self.decode_row(&mut e, my, &mut row)?;
+                out.consume(&row);
             }
         }
-        return Ok((width, height, rgb));
+        e.bits.complete()?;
+        debug_assert_eq!(out.emitted, height);
+        Ok((width, height, rgb))
     }
-    let mut full = Vec::with_capacity(3);
-    for (ci, c) in comps.iter().enumerate() {
-        if hmax % c.h != 0 || vmax % c.v != 0 {
-            return Err("unsupported JPEG sampling factors".into());
-        }
-        full.push(upsample(
-            &planes[ci],
-            hmax / c.h,
-            vmax / c.v,
-            width,
-            height,
-        )?);
-    }
-    drop(planes);
-    if comps.len() == 4 {
-        return Ok((width, height, cmyk_to_rgb(&full, width * height, colour)));
-    }
-    let is_rgb = adobe_transform == Some(0)
-        || (adobe_transform.is_none()
-            && comps[0].id == b'R'
-            && comps[1].id == b'G'
-            && comps[2].id == b'B');
-    if is_rgb {
-        for i in 0..width * height {
-            rgb[3 * i] = full[0][i];
-            rgb[3 * i + 1] = full[1][i];
-            rgb[3 * i + 2] = full[2][i];
-        }
-        return Ok((width, height, rgb));
-    }
-    let t = YccTables::new();
-    let n = width * height;
-    let px = rgb.chunks_exact_mut(3).zip(&full[0][..n]);
-    for ((o, &y), (&cb, &cr)) in px.zip(full[1][..n].iter().zip(&full[2][..n])) {
-        o.copy_from_slice(&t.rgb(y, cb, cr));
-    }
-    Ok((width, height, rgb))
 }
 
-/// jdcolor.c `build_ycc_rgb_table` (SCALEBITS 16): R = Y + cr_r[Cr], B = Y + cb_b[Cb],
-/// G = Y + ((cb_g[Cb] + cr_g[Cr]) >> 16) (`cb_g` carries the rounding half).
-pub(crate) struct YccTables {
-    cr_r: [i32; 256],
-    cb_b: [i32; 256],
-    cr_g: [i32; 256],
-    cb_g: [i32; 256],
+/// Frames smaller than this (pixels) decode on one thread: the second would save less than
+/// it costs to start.
+const PIPELINE_MIN_PIXELS: usize = 1 << 16;
+
+#[cfg(not(test))]
+fn pipeline_min_pixels() -> usize {
+    PIPELINE_MIN_PIXELS
 }
 
-impl YccTables {
-    pub(crate) fn new() -> YccTables {
-        const ONE_HALF: i32 = 1 << 15;
-        let fix = |x: f64| (x * 65536.0 + 0.5) as i32;
-        let mut t = YccTables {
-            cr_r: [0; 256],
-            cb_b: [0; 256],
-            cr_g: [0; 256],
-            cb_g: [0; 256],
+#[cfg(test)]
+thread_local! {
+    /// [`PIPELINE_MIN_PIXELS`], lowered by tests on their own thread to send the small
+    /// fixture files through the two-thread path.
+    static MIN_PIXELS: std::cell::Cell<usize> = const { std::cell::Cell::new(PIPELINE_MIN_PIXELS) };
+}
+
+#[cfg(test)]
+fn pipeline_min_pixels() -> usize {
+    MIN_PIXELS.with(|m| m.get())
+}
+
+/// The second half of decoding a [`SeqScan`]: inverse-transforms decoded MCU rows, in
+/// order, into the sample planes and writes each RGB row once the sample rows it reads
+/// (its own and one beyond) are there.
+struct Emitter<'s, 'o> {
+    scan: &'s SeqScan<'s>,
+    planes: Vec<Plane>,
+    rows: colour::Rows,
+    rgb: &'o mut [u8],
+    /// MCU rows consumed.
+    next: usize,
+    /// RGB rows written.
+    emitted: usize,
+}
+
+impl Emitter<'_, '_> {
+    /// Take MCU row `self.next` (its coefficients).
+    fn consume(&mut self, coefs: &[i32]) {
+        let (scan, planes) = (self.scan, &mut self.planes);
+        let my = self.next;
+        scan.place(my, coefs, |ci, x0, y0, coef| {
+            let p = &mut planes[ci];
+            let stride = p.stride;
+            let q = &scan.qt[scan.comps[ci].tq];
+            idct_islow(coef, q, &mut p.data[y0 * stride + x0..], stride);
+        });
+        self.next += 1;
+        let geo = &scan.geo;
+        let (width, height) = (geo.width, geo.height);
+        let last = self.next == scan.grid().1;
+        // A single component is not upsampled: its rows are final as they are decoded.
+        // Otherwise an output row may read the first sample row of the MCU row below.
+        let mcu_rows = if geo.single { 8 } else { 8 * geo.vmax };
+        let ready = if last {
+            height
+        } else if geo.single {
+            (self.next * mcu_rows).min(height)
+        } else {
+            (my * mcu_rows).min(height)
         };
-        for i in 0..256 {
-            let x = i as i32 - 128;
-            t.cr_r[i] = (fix(1.40200) * x + ONE_HALF) >> 16;
-            t.cb_b[i] = (fix(1.77200) * x + ONE_HALF) >> 16;
-            t.cr_g[i] = -fix(0.71414) * x;
-            t.cb_g[i] = -fix(0.34414) * x + ONE_HALF;
-        }
-        t
-    }
-
-    /// One pixel, clamped as libjpeg's range limit does.
-    #[inline(always)]
-    pub(crate) fn rgb(&self, y: u8, cb: u8, cr: u8) -> [u8; 3] {
-        let (y, cb, cr) = (y as i32, cb as usize, cr as usize);
-        let clamp = |v: i32| v.clamp(0, 255) as u8;
-        [
-            clamp(y + self.cr_r[cr]),
-            clamp(y + ((self.cb_g[cb] + self.cr_g[cr]) >> 16)),
-            clamp(y + self.cb_b[cb]),
-        ]
-    }
-}
-
-/// The four upsampled planes of a CMYK or YCCK file as RGB. The colour space is libjpeg's
-/// (`jdapimin.c` `default_decompress_parms`): YCCK where an Adobe marker's transform is not
-/// 0, CMYK otherwise; YCCK becomes CMYK by `ycck_cmyk_convert` (255 - the YCbCr -> RGB
-/// result, K passed through), and CMYK becomes RGB as `colour.cmyk` says.
-fn cmyk_to_rgb(full: &[Vec<u8>], n: usize, colour: Colour) -> Vec<u8> {
-    let ycck = colour.adobe_transform.is_some_and(|t| t != 0);
-    let t = ycck.then(YccTables::new);
-    let mut rgb = vec![0u8; n * 3];
-    for (i, o) in rgb.chunks_exact_mut(3).enumerate() {
-        let (a, b, c, k) = (full[0][i], full[1][i], full[2][i], full[3][i] as i32);
-        let cmy = match &t {
-            Some(t) => t.rgb(a, b, c).map(|v| 255 - v),
-            None => [a, b, c],
-        };
-        for (d, &v) in o.iter_mut().zip(&cmy) {
-            let v = v as i32;
-            *d = match colour.cmyk {
-                Cmyk::Cv2 => (k - (((255 - v) * k) >> 8)) as u8,
-                Cmyk::Pil => {
-                    // Un-inverted ("CMYK;I") with or without an Adobe marker: nk = 255 - K.
-                    let (v, nk) = (255 - v, k);
-                    let t = v * nk + 128;
-                    (nk - (((t >> 8) + t) >> 8)).clamp(0, 255) as u8
-                }
-            };
+        while self.emitted < ready {
+            let y = self.emitted;
+            self.rows.row(
+                &self.planes,
+                y,
+                &mut self.rgb[3 * width * y..3 * width * (y + 1)],
+            );
+            self.emitted += 1;
         }
     }
-    rgb
 }
 
 /// (class and id, code counts per length, symbols) of the four tables of ITU-T T.81 Annex
@@ -1447,5 +1391,50 @@ mod tests {
             fast += usize::from(done);
         }
         assert!(fast > 3_000, "{fast} blocks on the 32-bit path");
+    }
+
+    /// The two-thread decoding of a sequential scan gives the one-thread bytes, and the same
+    /// error for a damaged file (without hanging): every sequential fixture (all sampling
+    /// kinds, restart markers, gray, CMYK), cut at many points and with bytes flipped.
+    #[test]
+    fn two_threads_decode_what_one_does() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/jpeg");
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        let two = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let mut r = SplitMix64::new(7);
+        let mut files = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            let bytes = std::fs::read(&path).unwrap();
+            if path.extension().is_none_or(|e| e != "jpg") || is_multiscan(&bytes) {
+                continue;
+            }
+            files += 1;
+            let mut variants = vec![bytes.clone()];
+            for k in 1..12 {
+                variants.push(bytes[..bytes.len() * k / 12].to_vec());
+            }
+            for _ in 0..8 {
+                let mut b = bytes.clone();
+                let at = bytes.len() / 4 + (r.next_u64() as usize) % (bytes.len() * 3 / 4);
+                b[at] ^= 1 << (r.next_u64() % 8);
+                variants.push(b);
+            }
+            for (i, v) in variants.iter().enumerate() {
+                let a = one.install(|| decode(v));
+                let b = two.install(|| {
+                    MIN_PIXELS.with(|m| m.set(0));
+                    decode(v)
+                });
+                assert_eq!(a, b, "{} variant {i}", path.display());
+            }
+        }
+        assert!(files >= 8, "{files} sequential fixtures");
     }
 }

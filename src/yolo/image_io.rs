@@ -129,7 +129,15 @@ impl RgbImage {
         if let Some(o) = orientation {
             img.apply_orientation(o);
         }
-        Ok(Self::from_dynamic(&img))
+        Ok(match img {
+            // Already what cv2 gives (every JPEG the decoder here takes): no copy.
+            DynamicImage::ImageRgb8(b) => RgbImage {
+                width: b.width() as usize,
+                height: b.height() as usize,
+                data: b.into_raw(),
+            },
+            other => Self::from_dynamic(&other),
+        })
     }
 
     /// Convert any decoded image to 8-bit RGB the way cv2.imread(IMREAD_COLOR) does.

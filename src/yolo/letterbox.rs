@@ -119,58 +119,124 @@ fn linear_coeffs(ssize: usize, dsize: usize, clamp: bool) -> (Vec<i64>, Vec<[i32
     (ofs, al)
 }
 
-/// `cv2.resize(src, (dw, dh), interpolation=cv2.INTER_LINEAR)` for 3-channel 8-bit images,
-/// bit-exact with OpenCV's fixed-point path.
-pub fn resize_linear(src: &[u8], sw: usize, sh: usize, dw: usize, dh: usize) -> Vec<u8> {
-    const CN: usize = 3;
-    let mut dst = vec![0u8; dw * dh * CN];
-    if dw == 0 || dh == 0 || sw == 0 || sh == 0 {
-        return dst;
+/// `cv2.resize(src, (dw, dh), interpolation=cv2.INTER_LINEAR)` of a 3-channel 8-bit
+/// image, one destination row at a time, bit-exact with OpenCV's fixed-point path.
+struct Resize<'a> {
+    src: &'a [u8],
+    sw: usize,
+    dw: usize,
+    kind: ResizeKind,
+}
+
+enum ResizeKind {
+    /// Same size: the source rows as they are.
+    Copy,
+    /// OpenCV switches INTER_LINEAR to INTER_AREA for an exact 2x downscale.
+    Area2,
+    Linear {
+        /// Per destination column: the byte offsets of its two source pixels and weights.
+        xs: Vec<(usize, usize, [i32; 2])>,
+        /// Per destination row: its two source rows and weights.
+        ys: Vec<(usize, usize, [i32; 2])>,
+    },
+}
+
+/// Scratch rows of one thread's [`Resize::row`] calls.
+#[derive(Default)]
+struct ResizeRows {
+    out: Vec<u8>,
+    h0: Vec<i32>,
+    h1: Vec<i32>,
+}
+
+const CN: usize = 3;
+
+impl<'a> Resize<'a> {
+    fn new(src: &'a [u8], sw: usize, sh: usize, dw: usize, dh: usize) -> Resize<'a> {
+        let kind = if sw == dw && sh == dh {
+            ResizeKind::Copy
+        } else if sw == 2 * dw && sh == 2 * dh {
+            ResizeKind::Area2
+        } else {
+            let (xo, xa) = linear_coeffs(sw, dw, true);
+            let (yo, ya) = linear_coeffs(sh, dh, false);
+            let xs = xo
+                .iter()
+                .zip(xa)
+                .map(|(&s0, a)| {
+                    let s0 = s0 as usize;
+                    (s0 * CN, (s0 + 1).min(sw - 1) * CN, a)
+                })
+                .collect();
+            let ys = yo
+                .iter()
+                .zip(ya)
+                .map(|(&y, b)| {
+                    let clamp = |y: i64| y.clamp(0, sh as i64 - 1) as usize;
+                    (clamp(y), clamp(y + 1), b)
+                })
+                .collect();
+            ResizeKind::Linear { xs, ys }
+        };
+        Resize { src, sw, dw, kind }
     }
-    if sw == 2 * dw && sh == 2 * dh {
-        // OpenCV switches INTER_LINEAR to INTER_AREA for an exact 2x downscale.
-        dst.par_chunks_mut(dw * CN)
-            .enumerate()
-            .for_each(|(y, row)| {
-                let r0 = &src[(2 * y) * sw * CN..];
-                let r1 = &src[(2 * y + 1) * sw * CN..];
+
+    /// Destination row `y` (`3 * dw` bytes), in `rows.out` or borrowed from the source.
+    fn row<'r>(&'r self, y: usize, rows: &'r mut ResizeRows) -> &'r [u8] {
+        let (sw, dw, src) = (self.sw, self.dw, self.src);
+        let n = dw * CN;
+        let src_row = |sy: usize| &src[sy * sw * CN..(sy + 1) * sw * CN];
+        match &self.kind {
+            ResizeKind::Copy => src_row(y),
+            ResizeKind::Area2 => {
+                rows.out.resize(n, 0);
+                let (r0, r1) = (src_row(2 * y), src_row(2 * y + 1));
                 for x in 0..dw {
                     for c in 0..CN {
                         let i = 2 * x * CN + c;
                         let s = r0[i] as u32 + r0[i + CN] as u32 + r1[i] as u32 + r1[i + CN] as u32;
-                        row[x * CN + c] = ((s + 2) >> 2) as u8;
+                        rows.out[x * CN + c] = ((s + 2) >> 2) as u8;
                     }
                 }
-            });
-        return dst;
-    }
-    let (xo, xa) = linear_coeffs(sw, dw, true);
-    let (yo, ya) = linear_coeffs(sh, dh, false);
-    let hrow = |sy: usize, out: &mut [i32]| {
-        let row = &src[sy * sw * CN..(sy + 1) * sw * CN];
-        for x in 0..dw {
-            let s0 = xo[x] as usize;
-            let s1 = (s0 + 1).min(sw - 1);
-            let [a0, a1] = xa[x];
-            for c in 0..CN {
-                out[x * CN + c] = row[s0 * CN + c] as i32 * a0 + row[s1 * CN + c] as i32 * a1;
+                &rows.out
+            }
+            ResizeKind::Linear { xs, ys } => {
+                let hrow = |sy: usize, out: &mut Vec<i32>| {
+                    out.resize(n, 0);
+                    let row = src_row(sy);
+                    for (o, &(s0, s1, [a0, a1])) in out.chunks_exact_mut(CN).zip(xs) {
+                        for c in 0..CN {
+                            o[c] = row[s0 + c] as i32 * a0 + row[s1 + c] as i32 * a1;
+                        }
+                    }
+                };
+                let (sy0, sy1, [b0, b1]) = ys[y];
+                hrow(sy0, &mut rows.h0);
+                hrow(sy1, &mut rows.h1);
+                rows.out.resize(n, 0);
+                for ((o, &h0), &h1) in rows.out.iter_mut().zip(&rows.h0).zip(&rows.h1) {
+                    let v = (((b0 * (h0 >> 4)) >> 16) + ((b1 * (h1 >> 4)) >> 16) + 2) >> 2;
+                    *o = v.clamp(0, 255) as u8;
+                }
+                &rows.out
             }
         }
-    };
-    dst.par_chunks_mut(dw * CN).enumerate().for_each_init(
-        || (vec![0i32; dw * CN], vec![0i32; dw * CN]),
-        |(h0, h1), (y, row)| {
-            let sy0 = yo[y].clamp(0, sh as i64 - 1) as usize;
-            let sy1 = (yo[y] + 1).clamp(0, sh as i64 - 1) as usize;
-            hrow(sy0, h0);
-            hrow(sy1, h1);
-            let [b0, b1] = ya[y];
-            for i in 0..dw * CN {
-                let v = (((b0 * (h0[i] >> 4)) >> 16) + ((b1 * (h1[i] >> 4)) >> 16) + 2) >> 2;
-                row[i] = v.clamp(0, 255) as u8;
-            }
-        },
-    );
+    }
+}
+
+/// `cv2.resize(src, (dw, dh), interpolation=cv2.INTER_LINEAR)` for 3-channel 8-bit images,
+/// bit-exact with OpenCV's fixed-point path.
+pub fn resize_linear(src: &[u8], sw: usize, sh: usize, dw: usize, dh: usize) -> Vec<u8> {
+    let mut dst = vec![0u8; dw * dh * CN];
+    if dw == 0 || dh == 0 || sw == 0 || sh == 0 {
+        return dst;
+    }
+    let r = Resize::new(src, sw, sh, dw, dh);
+    dst.par_chunks_mut(dw * CN)
+        .enumerate()
+        .for_each_init(ResizeRows::default, |rows, (y, out)| {
+            out.copy_from_slice(r.row(y, rows));
+        });
     dst
 }
 
@@ -203,14 +269,70 @@ pub fn letterbox(
 pub fn to_tensor(hwc: &[u8], w: usize, h: usize, out: &mut Tensor) {
     out.resize(&[1, 3, h, w]);
     let plane = w * h;
+    let lut = unit_lut();
     let d = out.data_mut();
     let (r, rest) = d.split_at_mut(plane);
     let (g, b) = rest.split_at_mut(plane);
     for (i, px) in hwc.chunks_exact(3).enumerate().take(plane) {
-        r[i] = px[0] as f32 / 255.0;
-        g[i] = px[1] as f32 / 255.0;
-        b[i] = px[2] as f32 / 255.0;
+        r[i] = lut[px[0] as usize];
+        g[i] = lut[px[1] as usize];
+        b[i] = lut[px[2] as usize];
     }
+}
+
+/// `v as f32 / 255.0` for every byte (the same division, made once).
+fn unit_lut() -> [f32; 256] {
+    std::array::from_fn(|v| v as f32 / 255.0)
+}
+
+/// [`letterbox`] then [`to_tensor`] in one parallel pass over the output rows, without
+/// the intermediate images: the same values.
+pub fn letterbox_tensor(
+    img: &RgbImage,
+    new_shape: [usize; 2],
+    auto: bool,
+    stride: usize,
+    out: &mut Tensor,
+) -> Result<LetterboxInfo> {
+    let info = letterbox_geometry(img.width, img.height, new_shape, auto, stride, true)?;
+    let (ow, oh) = (info.out_w, info.out_h);
+    out.resize(&[1, 3, oh, ow]);
+    let r = Resize::new(&img.data, img.width, img.height, info.unpad_w, info.unpad_h);
+    let lut = unit_lut();
+    let pad = lut[114];
+    let (left, top, uw, uh) = (info.left, info.top, info.unpad_w, info.unpad_h);
+    let d = out.data_mut();
+    let (pr, rest) = d.split_at_mut(ow * oh);
+    let (pg, pb) = rest.split_at_mut(ow * oh);
+    pr.par_chunks_mut(ow)
+        .zip(pg.par_chunks_mut(ow))
+        .zip(pb.par_chunks_mut(ow))
+        .enumerate()
+        .with_min_len(8)
+        .for_each_init(ResizeRows::default, |rows, (y, ((rr, gg), bb))| {
+            if y < top || y >= top + uh {
+                for p in [rr, gg, bb] {
+                    p.fill(pad);
+                }
+                return;
+            }
+            let src = r.row(y - top, rows);
+            for p in [&mut *rr, &mut *gg, &mut *bb] {
+                p[..left].fill(pad);
+                p[left + uw..].fill(pad);
+            }
+            let px = src.chunks_exact(CN);
+            let dst = rr[left..left + uw]
+                .iter_mut()
+                .zip(&mut gg[left..left + uw])
+                .zip(&mut bb[left..left + uw]);
+            for (((r, g), b), px) in dst.zip(px) {
+                *r = lut[px[0] as usize];
+                *g = lut[px[1] as usize];
+                *b = lut[px[2] as usize];
+            }
+        });
+    Ok(info)
 }
 
 #[cfg(test)]
@@ -243,6 +365,41 @@ mod tests {
         // dh = 0.5 -> top round(0.4) = 0, bottom round(0.6) = 1.
         let g = letterbox_geometry(640, 639, [640, 640], false, 32, false).unwrap();
         assert_eq!((g.top, g.out_h), (0, 640));
+    }
+
+    /// The fused letterbox gives the tensor of [`letterbox`] and [`to_tensor`]: downscales,
+    /// upscales, the exact 2x downscale, no resize, padding on either axis, thin images.
+    #[test]
+    fn fused_letterbox_matches_the_two_steps() {
+        let mut r = crate::nn::rng::SplitMix64::new(3);
+        let cases = [
+            (810, 1080, [640, 640], true),
+            (810, 1080, [640, 640], false),
+            (1280, 1280, [640, 640], false),
+            (640, 480, [640, 640], true),
+            (333, 217, [640, 640], false),
+            (17, 9, [320, 320], true),
+            (1, 1, [64, 64], false),
+            (5000, 3, [640, 640], true),
+        ];
+        for (w, h, shape, auto) in cases {
+            let data: Vec<u8> = (0..w * h * 3).map(|_| r.next_u64() as u8).collect();
+            let img = RgbImage::new(w, h, data).unwrap();
+            let (buf, want_info) = letterbox(&img, shape, auto, 32).unwrap();
+            let mut want = Tensor::new();
+            to_tensor(&buf, want_info.out_w, want_info.out_h, &mut want);
+            let mut got = Tensor::new();
+            let info = letterbox_tensor(&img, shape, auto, 32, &mut got).unwrap();
+            assert_eq!(info, want_info, "{w}x{h}");
+            assert_eq!(got.shape(), want.shape(), "{w}x{h}");
+            assert!(
+                got.data()
+                    .iter()
+                    .zip(want.data())
+                    .all(|(a, b)| a.to_bits() == b.to_bits()),
+                "{w}x{h} {shape:?} auto {auto}"
+            );
+        }
     }
 
     #[test]

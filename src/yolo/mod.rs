@@ -95,9 +95,7 @@ impl Detector {
     pub fn preprocess(&mut self, img: &RgbImage, opt: &DetectOptions) -> Result<LetterboxInfo> {
         let stride = self.model.max_stride();
         let shape = letterbox::check_img_size(opt.imgsz, stride)?;
-        let (buf, info) = letterbox::letterbox(img, shape, opt.rect, stride)?;
-        letterbox::to_tensor(&buf, info.out_w, info.out_h, &mut self.input);
-        Ok(info)
+        letterbox::letterbox_tensor(img, shape, opt.rect, stride, &mut self.input)
     }
 
     /// Detect objects in `img`.

@@ -55,7 +55,11 @@ impl Rows {
         let mut bufs = Vec::new();
         if space != Space::Gray {
             for c in comps {
-                if c.h == 0 || c.v == 0 || !geo.hmax.is_multiple_of(c.h) || !geo.vmax.is_multiple_of(c.v) {
+                if c.h == 0
+                    || c.v == 0
+                    || !geo.hmax.is_multiple_of(c.h)
+                    || !geo.vmax.is_multiple_of(c.v)
+                {
                     return Err("unsupported JPEG sampling factors".into());
                 }
                 let (hr, vr) = (geo.hmax / c.h, geo.vmax / c.v);

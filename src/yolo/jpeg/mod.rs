@@ -3,9 +3,10 @@
 //! ultralytics) sees: the accurate integer IDCT (`jidctint.c`, with its range-limit table),
 //! "fancy" triangular chroma upsampling (`jdsample.c`: h2v1, h2v2, h1v2; integral box
 //! otherwise) with the edge rows duplicated, and the fixed-point YCbCr -> RGB tables of
-//! `jdcolor.c`. A single-scan file is decoded block by block straight into sample planes;
-//! progressive and multi-scan sequential files go through a coefficient buffer
-//! (`multiscan.rs`).
+//! `jdcolor.c`. A single-scan file is decoded MCU row by MCU row: entropy decoding, then the
+//! IDCT into sample planes and the RGB rows those complete (`colour.rs`), on two threads at
+//! once where the pool has them (`pipeline.rs`); progressive and multi-scan sequential files
+//! go through a coefficient buffer (`multiscan.rs`).
 //!
 //! Four-component files (CMYK, and YCCK by the Adobe marker) decode to libjpeg's CMYK samples,
 //! made RGB as OpenCV or as Pillow does ([`Cmyk`]).
@@ -839,7 +840,8 @@ fn finish_multi(
 }
 
 /// One sequential-mode block: the DC difference (added to the component's predictor) and
-/// the AC run/size codes, into `coef` in natural order.
+/// the AC run/size codes, into `coef` in natural order; `coef` must be all zeros (only the
+/// coded coefficients are written).
 fn decode_block(
     bits: &mut Bits,
     dc: &Huffman,
@@ -847,7 +849,7 @@ fn decode_block(
     pred: &mut i32,
     coef: &mut [i32; 64],
 ) -> Result<(), String> {
-    coef.fill(0);
+    debug_assert!(coef.iter().all(|&c| c == 0));
     let s = bits.decode(dc)? as u32;
     *pred = pred.wrapping_add(bits.receive_extend(s)?);
     // Coefficients are libjpeg's 16-bit JCOEF (the predictor is an int).
@@ -1014,9 +1016,9 @@ impl<'a> SeqScan<'a> {
         })
     }
 
-    /// Entropy-decode MCU row `my` into `out` ([`Self::row_len`] coefficients: natural
-    /// order, not dequantised; the DC is the predictor as a 16-bit JCOEF), handling the
-    /// restart markers inside it.
+    /// Entropy-decode MCU row `my` into `out` ([`Self::row_len`] coefficients, all zero on
+    /// entry: natural order, not dequantised; the DC is the predictor as a 16-bit JCOEF),
+    /// handling the restart markers inside it.
     fn decode_row(&self, e: &mut Entropy, my: usize, out: &mut [i32]) -> Result<(), String> {
         let (bx_n, _) = self.grid();
         let mut blocks = out.chunks_exact_mut(64);
@@ -1073,6 +1075,7 @@ impl<'a> SeqScan<'a> {
         for my in 0..self.grid().1 {
             self.decode_row(&mut e, my, &mut row)?;
             self.place(my, &row, &mut put);
+            row.fill(0);
         }
         e.bits.complete()
     }
@@ -1102,6 +1105,7 @@ impl<'a> SeqScan<'a> {
             for my in 0..n {
                 self.decode_row(&mut e, my, &mut row)?;
                 out.consume(&row);
+                row.fill(0);
             }
         }
         e.bits.complete()?;

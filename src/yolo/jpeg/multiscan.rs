@@ -160,6 +160,7 @@ impl Coefs {
                             let (Some(dc), Some(ac)) = (dc, ac) else {
                                 unreachable!("tables checked above")
                             };
+                            block.fill(0);
                             decode_block(&mut bits, dc, ac, &mut pred[si], &mut block)?;
                             for (c, &b) in coef.iter_mut().zip(&block) {
                                 *c = b as i16;

@@ -59,10 +59,12 @@ pub(super) fn run(scan: &SeqScan, e: &mut Entropy, out: &mut Emitter) -> Result<
             if em.next >= produced.load(Ordering::Acquire) {
                 break;
             }
-            let slot = slots[em.next % RING]
+            let mut slot = slots[em.next % RING]
                 .lock()
                 .unwrap_or_else(PoisonError::into_inner);
             em.consume(&slot);
+            // Zeroed here, off the producer's path (it writes coded coefficients only).
+            slot.fill(0);
             drop(slot);
             consumed.store(em.next, Ordering::Release);
         }

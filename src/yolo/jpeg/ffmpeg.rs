@@ -146,23 +146,46 @@ pub(super) fn decode(scan: &SeqScan) -> Result<Option<Planes>, String> {
     if comps.len() != 1 && comps.len() != 3 {
         return Ok(None);
     }
-    let mut planes = geo.planes(comps);
-    let mut block = [0i16; 64];
-    scan.blocks(|ci, x0, y0, coef| {
-        let q = &scan.qt[comps[ci].tq];
-        // mjpegdec.c: the DC dequantised onto the predictor that starts at 1024 and
-        // saturated to 16 bits; the ACs dequantised into 16 bits.
-        let dc = (i64::from(coef[0]) * i64::from(q[0]) + 1024)
-            .clamp(i64::from(i16::MIN), i64::from(i16::MAX));
-        block[0] = dc as i16;
-        for k in 1..64 {
-            block[k] = coef[k].wrapping_mul(q[k]) as i16;
-        }
-        let p = &mut planes[ci];
-        let stride = p.stride;
-        idct_put(&mut block, &mut p.data[y0 * stride + x0..], stride);
-    })?;
-    Ok(output(geo, comps, planes))
+    let mut rows = Rows {
+        scan,
+        planes: geo.planes(comps),
+        next: 0,
+    };
+    scan.run(&mut rows)?;
+    Ok(output(geo, comps, rows.planes))
+}
+
+/// The MCU rows of a frame, each block through ffmpeg's IDCT into the planes.
+struct Rows<'s> {
+    scan: &'s SeqScan<'s>,
+    planes: Vec<super::Plane>,
+    next: usize,
+}
+
+impl super::McuRows for Rows<'_> {
+    fn taken(&self) -> usize {
+        self.next
+    }
+
+    fn take(&mut self, coefs: &[i32]) {
+        let (scan, planes) = (self.scan, &mut self.planes);
+        let mut block = [0i16; 64];
+        scan.place(self.next, coefs, |ci, x0, y0, coef| {
+            let q = &scan.qt[scan.comps[ci].tq];
+            // mjpegdec.c: the DC dequantised onto the predictor that starts at 1024 and
+            // saturated to 16 bits; the ACs dequantised into 16 bits.
+            let dc = (i64::from(coef[0]) * i64::from(q[0]) + 1024)
+                .clamp(i64::from(i16::MIN), i64::from(i16::MAX));
+            block[0] = dc as i16;
+            for k in 1..64 {
+                block[k] = coef[k].wrapping_mul(q[k]) as i16;
+            }
+            let p = &mut planes[ci];
+            let stride = p.stride;
+            idct_put(&mut block, &mut p.data[y0 * stride + x0..], stride);
+        });
+        self.next += 1;
+    }
 }
 
 /// `ff_mjpeg_decode_frame`'s output: the component planes (whole blocks, as decoded) cropped

@@ -1068,26 +1068,30 @@ impl<'a> SeqScan<'a> {
         }
     }
 
-    /// Entropy-decode every block, handing each to `put` as [`Self::place`] does.
-    fn blocks(&self, mut put: impl FnMut(usize, usize, usize, &[i32; 64])) -> Result<(), String> {
+    /// Entropy-decode every MCU row, in order, into `sink`: with more than one worker thread
+    /// and a large frame, on two at once (entropy decoding on one, `sink` on the other:
+    /// [`pipeline`]).
+    fn run(&self, sink: &mut impl McuRows) -> Result<(), String> {
         let mut e = self.entropy()?;
-        let mut row = vec![0i32; self.row_len()];
-        for my in 0..self.grid().1 {
-            self.decode_row(&mut e, my, &mut row)?;
-            self.place(my, &row, &mut put);
-            row.fill(0);
+        let n = self.grid().1;
+        let (width, height) = (self.geo.width, self.geo.height);
+        if rayon::current_num_threads() > 1 && n >= 4 && width * height >= pipeline_min_pixels() {
+            pipeline::run(self, &mut e, sink)?;
+        } else {
+            let mut row = vec![0i32; self.row_len()];
+            for my in 0..n {
+                self.decode_row(&mut e, my, &mut row)?;
+                sink.take(&row);
+                row.fill(0);
+            }
         }
         e.bits.complete()
     }
 
-    /// Decode to RGB as libjpeg-turbo does. With more than one worker thread, a large frame
-    /// is decoded by two at once: one entropy-decodes MCU rows into a small ring of
-    /// coefficient rows while the other inverse-transforms them and emits the RGB rows they
-    /// complete ([`pipeline`]).
+    /// Decode to RGB as libjpeg-turbo does.
     fn decode(&self, colour: Colour) -> Result<(usize, usize, Vec<u8>), String> {
         let (width, height) = (self.geo.width, self.geo.height);
         let rows = colour::Rows::new(self.comps, &self.geo, colour)?;
-        let mut e = self.entropy()?;
         let mut rgb = vec![0u8; width * height * 3];
         let mut out = Emitter {
             scan: self,
@@ -1097,21 +1101,18 @@ impl<'a> SeqScan<'a> {
             next: 0,
             emitted: 0,
         };
-        let n = self.grid().1;
-        if rayon::current_num_threads() > 1 && n >= 4 && width * height >= pipeline_min_pixels() {
-            pipeline::run(self, &mut e, &mut out)?;
-        } else {
-            let mut row = vec![0i32; self.row_len()];
-            for my in 0..n {
-                self.decode_row(&mut e, my, &mut row)?;
-                out.consume(&row);
-                row.fill(0);
-            }
-        }
-        e.bits.complete()?;
+        self.run(&mut out)?;
         debug_assert_eq!(out.emitted, height);
         Ok((width, height, rgb))
     }
+}
+
+/// What takes a scan's decoded MCU rows, in order ([`SeqScan::run`]).
+trait McuRows: Send {
+    /// MCU rows taken so far.
+    fn taken(&self) -> usize;
+    /// Take MCU row [`Self::taken`]: its coefficients, as [`SeqScan::decode_row`] left them.
+    fn take(&mut self, coefs: &[i32]);
 }
 
 /// Frames smaller than this (pixels) decode on one thread: the second would save less than
@@ -1149,9 +1150,12 @@ struct Emitter<'s, 'o> {
     emitted: usize,
 }
 
-impl Emitter<'_, '_> {
-    /// Take MCU row `self.next` (its coefficients).
-    fn consume(&mut self, coefs: &[i32]) {
+impl McuRows for Emitter<'_, '_> {
+    fn taken(&self) -> usize {
+        self.next
+    }
+
+    fn take(&mut self, coefs: &[i32]) {
         let (scan, planes) = (self.scan, &mut self.planes);
         let my = self.next;
         scan.place(my, coefs, |ci, x0, y0, coef| {
@@ -1397,9 +1401,10 @@ mod tests {
         assert!(fast > 3_000, "{fast} blocks on the 32-bit path");
     }
 
-    /// The two-thread decoding of a sequential scan gives the one-thread bytes, and the same
-    /// error for a damaged file (without hanging): every sequential fixture (all sampling
-    /// kinds, restart markers, gray, CMYK), cut at many points and with bytes flipped.
+    /// The two-thread decoding of a sequential scan gives the one-thread bytes, libjpeg's and
+    /// ffmpeg's, and the same error for a damaged file (without hanging): every sequential
+    /// fixture (all sampling kinds, restart markers, gray, CMYK), cut at many points and with
+    /// bytes flipped.
     #[test]
     fn two_threads_decode_what_one_does() {
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/jpeg");
@@ -1431,10 +1436,10 @@ mod tests {
                 variants.push(b);
             }
             for (i, v) in variants.iter().enumerate() {
-                let a = one.install(|| decode(v));
+                let a = one.install(|| (decode(v), decode_ffmpeg(v)));
                 let b = two.install(|| {
                     MIN_PIXELS.with(|m| m.set(0));
-                    decode(v)
+                    (decode(v), decode_ffmpeg(v))
                 });
                 assert_eq!(a, b, "{} variant {i}", path.display());
             }

@@ -1,15 +1,15 @@
 //! A sequential scan decoded by two threads at once: the producer entropy-decodes MCU rows
-//! (inherently serial) into a ring of [`RING`] coefficient rows, and the consumer
-//! inverse-transforms them, upsamples and converts the rows they complete to RGB (the
-//! [`Emitter`]). Each MCU row is consumed exactly once, in order, under the emitter's lock,
-//! so the output is the same bytes as one thread's.
+//! (inherently serial) into a ring of [`RING`] coefficient rows, and the consumer hands them
+//! to the sink ([`McuRows`]: the IDCT, and for RGB output the upsampling and colour
+//! conversion of the rows they complete). Each MCU row is taken exactly once, in order,
+//! under the sink's lock, so the output is the same bytes as one thread's.
 //!
 //! Progress never depends on both halves running: when the ring is full the producer
 //! consumes a row itself (if the consumer is not at it), and a consumer that starts only
 //! after the producer ended (one free worker) drains what is left. A failed or panicking half
 //! raises `stop`, which ends the other's waits.
 
-use super::{Emitter, Entropy, SeqScan};
+use super::{Entropy, McuRows, SeqScan};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Mutex, PoisonError};
 
@@ -43,30 +43,31 @@ fn backoff(spins: &mut u32) {
     *spins += 1;
 }
 
-/// Decode every MCU row of `scan` from `e` through `out` (which has consumed none yet).
-pub(super) fn run(scan: &SeqScan, e: &mut Entropy, out: &mut Emitter) -> Result<(), String> {
+/// Decode every MCU row of `scan` from `e` into `out` (which has taken none yet).
+pub(super) fn run(scan: &SeqScan, e: &mut Entropy, out: &mut impl McuRows) -> Result<(), String> {
     let n = scan.grid().1;
     let len = scan.row_len();
     let slots: Vec<Mutex<Vec<i32>>> = (0..RING).map(|_| Mutex::new(vec![0; len])).collect();
-    // Rows in the ring so far, and rows consumed (`out.next`, published).
+    // Rows in the ring so far, and rows consumed (`out.taken()`, published).
     let produced = AtomicUsize::new(0);
     let consumed = AtomicUsize::new(0);
     let stop = AtomicBool::new(false);
     let out = Mutex::new(out);
     // Consume up to `max` of the rows produced and not yet consumed.
-    let drain = |em: &mut Emitter, max: usize| {
+    let drain = |em: &mut dyn McuRows, max: usize| {
         for _ in 0..max {
-            if em.next >= produced.load(Ordering::Acquire) {
+            let next = em.taken();
+            if next >= produced.load(Ordering::Acquire) {
                 break;
             }
-            let mut slot = slots[em.next % RING]
+            let mut slot = slots[next % RING]
                 .lock()
                 .unwrap_or_else(PoisonError::into_inner);
-            em.consume(&slot);
+            em.take(&slot);
             // Zeroed here, off the producer's path (it writes coded coefficients only).
             slot.fill(0);
             drop(slot);
-            consumed.store(em.next, Ordering::Release);
+            consumed.store(next + 1, Ordering::Release);
         }
     };
     let (res, ()) = rayon::join(
@@ -79,7 +80,7 @@ pub(super) fn run(scan: &SeqScan, e: &mut Entropy, out: &mut Emitter) -> Result<
                         return Err("JPEG decoding stopped".to_string());
                     }
                     match out.try_lock() {
-                        Ok(mut em) => drain(&mut em, 1),
+                        Ok(mut em) => drain(&mut **em, 1),
                         Err(_) => backoff(&mut spins),
                     }
                 }
@@ -99,8 +100,8 @@ pub(super) fn run(scan: &SeqScan, e: &mut Entropy, out: &mut Emitter) -> Result<
             loop {
                 let done = {
                     let mut em = out.lock().unwrap_or_else(PoisonError::into_inner);
-                    drain(&mut em, usize::MAX);
-                    em.next == n
+                    drain(&mut **em, usize::MAX);
+                    em.taken() == n
                 };
                 if done {
                     break;

@@ -122,6 +122,7 @@ impl Huffman {
 struct Bits<'a> {
     data: &'a [u8],
     pos: usize,
+    /// The next `n` bits of the stream in its low bits (what lies above them is stale).
     acc: u64,
     n: u32,
     marker: bool,
@@ -143,7 +144,7 @@ impl<'a> Bits<'a> {
         }
     }
 
-    #[inline]
+    #[inline(always)]
     fn fill(&mut self, need: u32) -> Result<(), String> {
         while self.n < need {
             let byte = if self.marker {
@@ -179,6 +180,26 @@ impl<'a> Bits<'a> {
         Ok(())
     }
 
+    /// Top the buffer up towards 57 bits from plain data bytes (stopping, without error, at
+    /// a 0xFF byte, a marker or the end, which [`Self::fill`] then handles one byte at a
+    /// time): one refill serves several codes.
+    #[inline(always)]
+    fn refill(&mut self) {
+        if self.marker {
+            return;
+        }
+        while self.n <= 56 {
+            match self.data.get(self.pos) {
+                Some(&b) if b != 0xFF => {
+                    self.acc = (self.acc << 8) | b as u64;
+                    self.n += 8;
+                    self.pos += 1;
+                }
+                _ => break,
+            }
+        }
+    }
+
     /// Whether every bit decoding consumed came from the data (none of the zeros `fill`
     /// appended past its end): checked when a scan ends.
     fn complete(&self) -> Result<(), String> {
@@ -188,19 +209,20 @@ impl<'a> Bits<'a> {
         Ok(())
     }
 
-    #[inline]
+    #[inline(always)]
     fn peek(&mut self, k: u32) -> Result<u32, String> {
         self.fill(k)?;
         Ok(((self.acc >> (self.n - k)) & ((1u64 << k) - 1)) as u32)
     }
 
-    #[inline]
+    /// Drop the next `k` bits (they stay in `acc` above the `n` valid ones, which every read
+    /// masks off).
+    #[inline(always)]
     fn skip(&mut self, k: u32) {
         self.n -= k;
-        self.acc &= (1u64 << self.n) - 1;
     }
 
-    #[inline]
+    #[inline(always)]
     fn bits(&mut self, k: u32) -> Result<i32, String> {
         if k == 0 {
             return Ok(0);
@@ -210,7 +232,7 @@ impl<'a> Bits<'a> {
         Ok(v as i32)
     }
 
-    #[inline]
+    #[inline(always)]
     fn decode(&mut self, h: &Huffman) -> Result<u8, String> {
         let look = self.peek(LOOKAHEAD)? as usize;
         let (len, sym) = h.fast[look];
@@ -237,7 +259,7 @@ impl<'a> Bits<'a> {
             .ok_or_else(|| "corrupt JPEG: bad Huffman code".to_string())
     }
 
-    #[inline]
+    #[inline(always)]
     fn receive_extend(&mut self, s: u32) -> Result<i32, String> {
         if s == 0 {
             return Ok(0);
@@ -850,12 +872,19 @@ fn decode_block(
     coef: &mut [i32; 64],
 ) -> Result<(), String> {
     debug_assert!(coef.iter().all(|&c| c == 0));
+    if bits.n < 32 {
+        bits.refill();
+    }
     let s = bits.decode(dc)? as u32;
     *pred = pred.wrapping_add(bits.receive_extend(s)?);
     // Coefficients are libjpeg's 16-bit JCOEF (the predictor is an int).
     coef[0] = *pred as i16 as i32;
     let mut k = 1;
     while k < 64 {
+        if bits.n < 26 {
+            // Room for a lookahead and the longest extra bits.
+            bits.refill();
+        }
         // A coefficient whose code and extra bits lie in the lookahead: one lookup (the same
         // bits consumed, the same value, as the steps below).
         let (t, run, v) = ac.fast_ac[bits.peek(LOOKAHEAD)? as usize];

@@ -141,12 +141,16 @@ enum ResizeKind {
     },
 }
 
-/// Scratch rows of one thread's [`Resize::row`] calls.
+/// Scratch rows of one thread's [`Resize::row`] calls: the output row and the two
+/// horizontally resized source rows, tagged with their source row so that the next output
+/// row reuses them where it reads the same (as OpenCV's row buffer does).
 #[derive(Default)]
 struct ResizeRows {
     out: Vec<u8>,
     h0: Vec<i32>,
     h1: Vec<i32>,
+    t0: Option<usize>,
+    t1: Option<usize>,
 }
 
 const CN: usize = 3;
@@ -211,8 +215,19 @@ impl<'a> Resize<'a> {
                     }
                 };
                 let (sy0, sy1, [b0, b1]) = ys[y];
-                hrow(sy0, &mut rows.h0);
-                hrow(sy1, &mut rows.h1);
+                if rows.t0 != Some(sy0) {
+                    if rows.t1 == Some(sy0) {
+                        std::mem::swap(&mut rows.h0, &mut rows.h1);
+                        rows.t0 = rows.t1.take();
+                    } else {
+                        hrow(sy0, &mut rows.h0);
+                        rows.t0 = Some(sy0);
+                    }
+                }
+                if rows.t1 != Some(sy1) {
+                    hrow(sy1, &mut rows.h1);
+                    rows.t1 = Some(sy1);
+                }
                 rows.out.resize(n, 0);
                 for ((o, &h0), &h1) in rows.out.iter_mut().zip(&rows.h0).zip(&rows.h1) {
                     let v = (((b0 * (h0 >> 4)) >> 16) + ((b1 * (h1 >> 4)) >> 16) + 2) >> 2;
@@ -367,8 +382,9 @@ mod tests {
         assert_eq!((g.top, g.out_h), (0, 640));
     }
 
-    /// The fused letterbox gives the tensor of [`letterbox`] and [`to_tensor`]: downscales,
-    /// upscales, the exact 2x downscale, no resize, padding on either axis, thin images.
+    /// The fused letterbox gives the tensor of [`letterbox`] and [`to_tensor`], and the
+    /// resize's reused source rows what fresh ones give: downscales, upscales, the exact 2x
+    /// downscale, no resize, padding on either axis, thin images.
     #[test]
     fn fused_letterbox_matches_the_two_steps() {
         let mut r = crate::nn::rng::SplitMix64::new(3);
@@ -386,6 +402,13 @@ mod tests {
             let data: Vec<u8> = (0..w * h * 3).map(|_| r.next_u64() as u8).collect();
             let img = RgbImage::new(w, h, data).unwrap();
             let (buf, want_info) = letterbox(&img, shape, auto, 32).unwrap();
+            // Rows reused between output rows give what fresh ones do.
+            let (uw, uh) = (want_info.unpad_w, want_info.unpad_h);
+            let resized = resize_linear(&img.data, w, h, uw, uh);
+            let r = Resize::new(&img.data, w, h, uw, uh);
+            for (y, row) in resized.chunks_exact(uw * CN).enumerate() {
+                assert_eq!(r.row(y, &mut ResizeRows::default()), row, "{w}x{h} row {y}");
+            }
             let mut want = Tensor::new();
             to_tensor(&buf, want_info.out_w, want_info.out_h, &mut want);
             let mut got = Tensor::new();

@@ -15,7 +15,10 @@ enum Space {
     /// Three components coded as RGB (Adobe transform 0, or components named R, G, B).
     Rgb,
     Ycc,
-    /// Four components: CMYK, or YCCK where an Adobe marker's transform is not 0.
+    /// Four components, in libjpeg's colour space (`jdapimin.c` `default_decompress_parms`):
+    /// YCCK where an Adobe marker's transform is not 0, CMYK otherwise. YCCK becomes CMYK by
+    /// `ycck_cmyk_convert` (255 - the YCbCr -> RGB result, K passed through), CMYK becomes
+    /// RGB as the reader ([`Cmyk`]) does.
     Cmyk {
         ycck: bool,
     },

@@ -84,25 +84,47 @@ fn swscale_coefficients(range: Range) -> [i64; 6] {
 }
 
 /// libswscale's unscaled 4:2:0 / 4:2:2 to RGB24 as its SSSE3 code computes it: 16-bit
-/// lanes, each product `(a * b) >> 16`, sums saturated to 0..=255.
+/// lanes, each product `(a * b) >> 16`, sums saturated to 0..=255. (In 32 bits here: the
+/// products stay under 2^26.) Rows in parallel.
 fn swscale_rgb(p: &Planes, range: Range, rgb: &mut [u8]) {
-    let [cy, oy, vr, ub, ug, vg] = swscale_coefficients(range);
+    let [cy, oy, vr, ub, ug, vg] = swscale_coefficients(range).map(|c| c as i32);
+    let mul = |a: i32, b: i32| (a * b) >> 16;
+    let sat = |v: i32| v.clamp(0, 255) as u8;
+    for_pixels(p, rgb, |y, cb, cr| {
+        let (u, v) = (i32::from(cb) * 8 - 1024, i32::from(cr) * 8 - 1024);
+        let y = mul(i32::from(y) * 8 - oy, cy);
+        [
+            sat(y + mul(v, vr)),
+            sat(y + mul(u, ug) + mul(v, vg)),
+            sat(y + mul(u, ub)),
+        ]
+    });
+}
+
+/// Fill `rgb` with `f(y, cb, cr)` of every pixel of `p` (each pixel with the chroma sample
+/// of its block), rows in parallel.
+fn for_pixels(p: &Planes, rgb: &mut [u8], f: impl Fn(u8, u8, u8) -> [u8; 3] + Sync) {
+    use rayon::prelude::*;
     let (w, cw) = (p.width, p.width.div_ceil(p.sx));
-    let mul = |a: i64, b: i64| (a * b) >> 16;
-    let sat = |v: i64| v.clamp(0, 255) as u8;
-    for (yy, row) in rgb.chunks_exact_mut(w * 3).enumerate() {
-        let (ys, cs) = (&p.y[yy * w..(yy + 1) * w], (yy / p.sy) * cw);
-        for (x, px) in row.chunks_exact_mut(3).enumerate() {
-            let u = i64::from(p.cb[cs + x / p.sx]) * 8 - 1024;
-            let v = i64::from(p.cr[cs + x / p.sx]) * 8 - 1024;
-            let y = mul(i64::from(ys[x]) * 8 - oy, cy);
-            px.copy_from_slice(&[
-                sat(y + mul(v, vr)),
-                sat(y + mul(u, ug) + mul(v, vg)),
-                sat(y + mul(u, ub)),
-            ]);
-        }
+    if w == 0 {
+        return;
     }
+    // Each column's chroma sample, once.
+    let cx: Vec<usize> = (0..w).map(|x| x / p.sx).collect();
+    rgb.par_chunks_mut(w * 3)
+        .enumerate()
+        .with_min_len(16)
+        .for_each(|(yy, row)| {
+            let cs = (yy / p.sy) * cw;
+            let (ys, cb, cr) = (
+                &p.y[yy * w..(yy + 1) * w],
+                &p.cb[cs..cs + cw],
+                &p.cr[cs..cs + cw],
+            );
+            for ((px, &y), &c) in row.chunks_exact_mut(3).zip(ys).zip(&cx) {
+                px.copy_from_slice(&f(y, cb[c], cr[c]));
+            }
+        });
 }
 
 /// Whether libswscale converts a picture of this chroma subsampling and height with its
@@ -138,26 +160,20 @@ pub fn to_rgb(p: &Planes, range: Range, converter: Converter) -> Result<Vec<u8>>
         swscale_rgb(p, range, &mut rgb);
         return Ok(rgb);
     }
-    let full = (range == Range::Full).then(crate::yolo::jpeg::YccTables::new);
-    let sat = |v: i32| (v >> SHIFT).clamp(0, 255) as u8;
-    for (yy, row) in rgb.chunks_exact_mut(w * 3).enumerate() {
-        let (ys, cs) = (&p.y[yy * w..(yy + 1) * w], (yy / p.sy) * cw);
-        for (x, px) in row.chunks_exact_mut(3).enumerate() {
-            let (cb, cr) = (p.cb[cs + x / p.sx], p.cr[cs + x / p.sx]);
-            let out = match &full {
-                Some(t) => t.rgb(ys[x], cb, cr),
-                None => {
-                    let (u, v) = (i32::from(cb) - 128, i32::from(cr) - 128);
-                    let y = (i32::from(ys[x]) - 16).max(0) * CY + (1 << (SHIFT - 1));
-                    [
-                        sat(y + CVR * v),
-                        sat(y + CVG * v + CUG * u),
-                        sat(y + CUB * u),
-                    ]
-                }
-            };
-            px.copy_from_slice(&out);
-        }
+    if range == Range::Full {
+        let t = crate::yolo::jpeg::YccTables::new();
+        for_pixels(p, &mut rgb, |y, cb, cr| t.rgb(y, cb, cr));
+    } else {
+        let sat = |v: i32| (v >> SHIFT).clamp(0, 255) as u8;
+        for_pixels(p, &mut rgb, |y, cb, cr| {
+            let (u, v) = (i32::from(cb) - 128, i32::from(cr) - 128);
+            let y = (i32::from(y) - 16).max(0) * CY + (1 << (SHIFT - 1));
+            [
+                sat(y + CVR * v),
+                sat(y + CVG * v + CUG * u),
+                sat(y + CUB * u),
+            ]
+        });
     }
     Ok(rgb)
 }
@@ -165,6 +181,77 @@ pub fn to_rgb(p: &Planes, range: Range, converter: Converter) -> Result<Vec<u8>>
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The conversions pixel by pixel in 64-bit arithmetic, as first written (the reference
+    /// for the row-parallel 32-bit forms).
+    fn to_rgb_scalar(p: &Planes, range: Range, converter: Converter) -> Vec<u8> {
+        let (w, cw) = (p.width, p.width.div_ceil(p.sx));
+        let mut rgb = vec![0u8; w * p.height * 3];
+        let swscale = converter == Converter::Ffmpeg && swscale_unscaled(p.sx, p.sy, p.height);
+        let [cy, oy, vr, ub, ug, vg] = swscale_coefficients(range);
+        let mul = |a: i64, b: i64| (a * b) >> 16;
+        let sat = |v: i64| v.clamp(0, 255) as u8;
+        let t = crate::yolo::jpeg::YccTables::new();
+        for (yy, row) in rgb.chunks_exact_mut(w * 3).enumerate() {
+            let (ys, cs) = (&p.y[yy * w..(yy + 1) * w], (yy / p.sy) * cw);
+            for (x, px) in row.chunks_exact_mut(3).enumerate() {
+                let (cb, cr) = (p.cb[cs + x / p.sx], p.cr[cs + x / p.sx]);
+                let out = if swscale {
+                    let u = i64::from(cb) * 8 - 1024;
+                    let v = i64::from(cr) * 8 - 1024;
+                    let y = mul(i64::from(ys[x]) * 8 - oy, cy);
+                    [
+                        sat(y + mul(v, vr)),
+                        sat(y + mul(u, ug) + mul(v, vg)),
+                        sat(y + mul(u, ub)),
+                    ]
+                } else if range == Range::Full {
+                    t.rgb(ys[x], cb, cr)
+                } else {
+                    let (u, v) = (i64::from(cb) - 128, i64::from(cr) - 128);
+                    let y = (i64::from(ys[x]) - 16).max(0) * CY as i64 + (1 << (SHIFT - 1));
+                    let s = |v: i64| (v >> SHIFT).clamp(0, 255) as u8;
+                    [
+                        s(y + CVR as i64 * v),
+                        s(y + CVG as i64 * v + CUG as i64 * u),
+                        s(y + CUB as i64 * u),
+                    ]
+                };
+                px.copy_from_slice(&out);
+            }
+        }
+        rgb
+    }
+
+    #[test]
+    fn row_parallel_conversions_match_the_scalar_reference() {
+        let mut r = crate::nn::rng::SplitMix64::new(11);
+        for (w, h) in [(1, 1), (2, 2), (3, 5), (7, 4), (33, 18), (640, 480)] {
+            for (sx, sy) in [(1, 1), (2, 1), (2, 2), (4, 1), (1, 2)] {
+                let (cw, ch) = (usize::div_ceil(w, sx), usize::div_ceil(h, sy));
+                let mut bytes = |n: usize| (0..n).map(|_| r.next_u64() as u8).collect::<Vec<u8>>();
+                let (y, cb, cr) = (bytes(w * h), bytes(cw * ch), bytes(cw * ch));
+                let p = Planes {
+                    y: &y,
+                    cb: &cb,
+                    cr: &cr,
+                    width: w,
+                    height: h,
+                    sx,
+                    sy,
+                };
+                for range in [Range::Limited, Range::Full] {
+                    for conv in [Converter::OpenCv, Converter::Ffmpeg] {
+                        assert_eq!(
+                            to_rgb(&p, range, conv).unwrap(),
+                            to_rgb_scalar(&p, range, conv),
+                            "{w}x{h} {sx}x{sy} {range:?} {conv:?}"
+                        );
+                    }
+                }
+            }
+        }
+    }
 
     #[test]
     fn grey_levels_and_primaries() {

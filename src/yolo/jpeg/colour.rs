@@ -234,6 +234,18 @@ crate::nn::conv::multiversion! {
     fn ycc_to_rgb => ycc_to_rgb_body(y: &[u8], cb: &[u8], cr: &[u8], out: &mut [u8])
 }
 
+/// One pixel in jdcolor.c's arithmetic (each table entry computed, not looked up).
+#[inline(always)]
+fn ycc_pixel(y: u8, cb: u8, cr: u8) -> [u8; 3] {
+    let (y, xb, xr) = (y as i32, cb as i32 - 128, cr as i32 - 128);
+    let clamp = |v: i32| v.clamp(0, 255) as u8;
+    [
+        clamp(y + ((FIX_1_40200 * xr + ONE_HALF) >> 16)),
+        clamp(y + ((ONE_HALF - FIX_0_34414 * xb - FIX_0_71414 * xr) >> 16)),
+        clamp(y + ((FIX_1_77200 * xb + ONE_HALF) >> 16)),
+    ]
+}
+
 #[inline(always)]
 fn ycc_to_rgb_body(y: &[u8], cb: &[u8], cr: &[u8], out: &mut [u8]) {
     const N: usize = 16;
@@ -246,13 +258,10 @@ fn ycc_to_rgb_body(y: &[u8], cb: &[u8], cr: &[u8], out: &mut [u8]) {
         .zip(cr.chunks_exact(N))
         .zip(out.chunks_exact_mut(3 * N))
     {
+        // The channels in separate arrays first (vector lanes), then interleaved.
         let (mut r, mut g, mut b) = ([0u8; N], [0u8; N], [0u8; N]);
         for i in 0..N {
-            let (yy, xb, xr) = (y[i] as i32, cb[i] as i32 - 128, cr[i] as i32 - 128);
-            r[i] = (yy + ((FIX_1_40200 * xr + ONE_HALF) >> 16)).clamp(0, 255) as u8;
-            g[i] =
-                (yy + ((ONE_HALF - FIX_0_34414 * xb - FIX_0_71414 * xr) >> 16)).clamp(0, 255) as u8;
-            b[i] = (yy + ((FIX_1_77200 * xb + ONE_HALF) >> 16)).clamp(0, 255) as u8;
+            [r[i], g[i], b[i]] = ycc_pixel(y[i], cb[i], cr[i]);
         }
         for i in 0..N {
             o[3 * i] = r[i];
@@ -260,9 +269,8 @@ fn ycc_to_rgb_body(y: &[u8], cb: &[u8], cr: &[u8], out: &mut [u8]) {
             o[3 * i + 2] = b[i];
         }
     }
-    let t = YccTables::new();
     for i in full..n {
-        out[3 * i..3 * i + 3].copy_from_slice(&t.rgb(y[i], cb[i], cr[i]));
+        out[3 * i..3 * i + 3].copy_from_slice(&ycc_pixel(y[i], cb[i], cr[i]));
     }
 }
 

@@ -21,9 +21,17 @@ CASES = [
 ]
 
 
+# Rounds of (ours, torch) per case, in reversed order on odd rounds; `--quick`: one.
+ROUNDS = 3
+
+
 def run(ctx, threads):
+    """Each case's figures are the medians of ROUNDS round medians, the engines taking turns
+    (as tools/bench_yolo.py does; this machine's speed drifts over tens of seconds)."""
+    import numpy as np
     import torch
 
+    rounds = 1 if ctx.quick else ROUNDS
     rows = []
     for case, m, n, k, packed in CASES:
         args = ["gemm", "--m", str(m), "--n", str(n), "--k", str(k), "--name", case]
@@ -31,16 +39,30 @@ def run(ctx, threads):
             args.append("--packed")
         if ctx.quick:
             args += ["--seconds", "0.3"]
-        ours = ctx.ours(args, threads)[case]
         a = torch.rand(m, k) * 2 - 1
         b = torch.rand(k, n) * 2 - 1
         c = torch.empty(m, n)
-        t = ctx.median_ms(lambda: torch.matmul(a, b, out=c))
-        gf = 2.0 * m * n * k / (t * 1e-3) / 1e9
+        ours, mins, theirs = [], [], []
+
+        def run_ours():
+            r = ctx.ours(args, threads)[case]
+            ours.append(r["median_ms"])
+            mins.append(r["min_ms"])
+
+        def run_torch():
+            theirs.append(ctx.median_ms(lambda: torch.matmul(a, b, out=c)))
+
+        for rnd in range(rounds):
+            for f in (run_ours, run_torch) if rnd % 2 == 0 else (run_torch, run_ours):
+                f()
+        t, o = float(np.median(theirs)), float(np.median(ours))
+        gf = lambda ms: 2.0 * m * n * k / (ms * 1e-3) / 1e9
+        per = "/".join(f"{x / y:.2f}" for x, y in zip(ours, theirs))
         rows.append({
             "case": case,
-            "ours": ours["median_ms"],
+            "ours": o,
             "torch": t,
-            "note": f"ours {ours['gflops']:.1f} GF/s (min {ours['min_ms']:.3f} ms), torch {gf:.1f} GF/s",
+            "note": f"ours {gf(o):.1f} GF/s (min {min(mins):.3f} ms), torch {gf(t):.1f} GF/s; "
+                    f"ours/torch per round {per}",
         })
     return rows

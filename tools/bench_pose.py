@@ -6,7 +6,8 @@ weights, MultiView, 1024 image / 256 x 12 shape features), same thread count, fl
   shape_12_views      the shape encoder on the 12 views as one N=12 batch
   pose_query_cached   image encoder + MLP + heads with the shape features precomputed
 
-Run via `tools/bench_compare.py pose` (build `cargo build --release` first)."""
+The engines take turns over ROUNDS rounds (see `run`). Run via `tools/bench_compare.py pose`
+(build `cargo build --release` first)."""
 import os
 import sys
 import tempfile
@@ -67,36 +68,85 @@ def _ort_session(model, args, path, threads):
     return lambda: sess.run(None, feeds)
 
 
+# Rounds of (ours, torch, onnxruntime); `--quick`: one.
+ROUNDS = 3
+
+
 def run(ctx, threads):
+    """The engines take turns over ROUNDS rounds, in reversed order on odd rounds (as
+    tools/bench_yolo.py does: this machine's speed drifts by 20-40% over tens of seconds, so
+    one block per engine would compare different minutes). Ours runs every case in one
+    `bench pose` process per round; each figure is the median of that engine's round medians,
+    the note has the per-round ours/onnxruntime ratios, their median (the paired comparison),
+    and the derived targets, taken within each of our runs and then their median."""
+    import numpy as np
     import torch
 
     min_s = "0.5" if ctx.quick else "2.0"
-    ours = ctx.ours(["pose", "--min-seconds", min_s, "--iters", "5"], threads)
-    rows = []
+    rounds = 1 if ctx.quick else ROUNDS
     models = _models()
-    with tempfile.TemporaryDirectory() as tmp:
+    tmp = tempfile.TemporaryDirectory()
+    sessions, notes = {}, {}
+    for case, (model, args) in models.items():
+        try:
+            sessions[case] = _ort_session(model, args, os.path.join(tmp.name, f"{case}.onnx"),
+                                          threads)
+        except Exception as e:  # exporter unavailable: keep the torch column
+            notes[case] = f"onnx export failed: {type(e).__name__}"
+    times = {case: {"ours": [], "torch": [], "onnxruntime": []} for case in models}
+    gflops, base_ms = {}, []
+
+    def run_ours():
+        res = ctx.ours(["pose", "--min-seconds", min_s, "--iters", "5"], threads)
+        for case in models:
+            r = res.get(case)
+            times[case]["ours"].append(r["median_ms"] if r else float("nan"))
+            if r and r.get("gflops"):
+                gflops.setdefault(case, []).append(r["gflops"])
+        # The derived targets compare our own cases within one run.
+        base_ms.append(res["resnet18_224"]["median_ms"] if "resnet18_224" in res
+                       else float("nan"))
+
+    def run_torch():
         for case, (model, args) in models.items():
-            r = ours.get(case)
-            if r is None:
-                continue
             with torch.no_grad():
-                t = ctx.median_ms(lambda: model(*args), warmup=2, iters=5 if case == "shape_12_views" else None)
-            row = {"case": case, "ours": r["median_ms"], "torch": t}
-            try:
-                f = _ort_session(model, args, os.path.join(tmp, f"{case}.onnx"), threads)
-                row["onnxruntime"] = ctx.median_ms(f, warmup=2, iters=5 if case == "shape_12_views" else None)
-            except Exception as e:  # exporter unavailable: keep the torch column
-                row["note"] = f"onnx export failed: {type(e).__name__}"
-            if r.get("gflops"):
-                row.setdefault("note", f"ours {r['gflops']:.1f} GFLOP/s")
-            rows.append(row)
-    # derived targets: cached query vs our ResNet-18, 12-view batch vs 12 x our single image
-    if "resnet18_224" in ours:
-        base = ours["resnet18_224"]["median_ms"]
-        for case, limit in (("pose_query_cached", 1.1), ("shape_12_views", 12.0)):
-            if case in ours:
-                ratio = ours[case]["median_ms"] / base
-                for row in rows:
-                    if row["case"] == case:
-                        row["note"] = (row.get("note", "") + f"; {ratio:.2f}x our resnet18_224 (target <= {limit})").lstrip("; ")
+                times[case]["torch"].append(ctx.median_ms(
+                    lambda: model(*args), warmup=2,
+                    iters=5 if case == "shape_12_views" else None))
+
+    def run_ort():
+        for case, f in sessions.items():
+            times[case]["onnxruntime"].append(ctx.median_ms(
+                f, warmup=2, iters=5 if case == "shape_12_views" else None))
+
+    order = [run_ours, run_torch, run_ort]
+    for rnd in range(rounds):
+        for f in order if rnd % 2 == 0 else order[::-1]:
+            f()
+    tmp.cleanup()
+    limits = {"pose_query_cached": 1.1, "shape_12_views": 12.0}
+    rows = []
+    for case in models:
+        t = times[case]
+        row = {"case": case, "ours": float(np.median(t["ours"])),
+               "torch": float(np.median(t["torch"]))}
+        parts = []
+        if t["onnxruntime"]:
+            row["onnxruntime"] = float(np.median(t["onnxruntime"]))
+            per = [a / b for a, b in zip(t["ours"], t["onnxruntime"])]
+            parts.append(f"ours/onnxruntime per round {'/'.join(f'{q:.2f}' for q in per)} "
+                         f"(median {np.median(per):.2f})")
+        vs_torch = [a / b for a, b in zip(t["ours"], t["torch"])]
+        parts.append(f"ours/torch per round {'/'.join(f'{q:.2f}' for q in vs_torch)}")
+        if case in notes:
+            parts.append(notes[case])
+        if case in gflops:
+            parts.append(f"ours {np.median(gflops[case]):.1f} GFLOP/s")
+        if case in limits:
+            per = [a / b for a, b in zip(t["ours"], base_ms)]
+            parts.append(f"{np.median(per):.2f}x our resnet18_224 "
+                         f"(per round {'/'.join(f'{q:.2f}' for q in per)}; "
+                         f"target <= {limits[case]})")
+        row["note"] = "; ".join(parts)
+        rows.append(row)
     return rows

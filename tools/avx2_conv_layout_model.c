@@ -1,5 +1,5 @@
 /* A C model of a 3x3 stride-2 convolution's GEMM stage in two input layouts, to compare
- * before building a kernel (README, session 11; DEVELOPERS.md). Not part of the build.
+ * before building a kernel (docs/benchmark-history.md, session 11; DEVELOPERS.md). Not part of the build.
  *
  *   gcc -O3 -mavx2 -mfma tools/avx2_conv_layout_model.c -o /tmp/clmodel
  *   /tmp/clmodel C_IN C_OUT OW OH [KC]     e.g. 16 32 160 160, 32 64 80 80, 64 128 40 40 288
@@ -15,7 +15,7 @@
  * Only the multiply-adds: no epilogue, no transposed store, no layout pass. Session 11 on the
  * AMD EPYC Zen 3 VM, best of three passes: 16->32 69.8 vs 91.9, 32->64 81.5 vs 90.9,
  * 64->128 76.2 vs 86.5, 128->256 on 20x20 88.0 vs 88.9. The kernel built from it (branch
- * exp/pixel-major-conv) did not keep that margin in the real layers (README, DEVELOPERS.md). */
+ * exp/pixel-major-conv) did not keep that margin in the real layers (docs/benchmark-history.md, DEVELOPERS.md). */
 #include <immintrin.h>
 #include <stdio.h>
 #include <stdlib.h>

@@ -1,5 +1,5 @@
 /* A C model of the AVX2 6x16 microkernel, to read a new x86-64 machine's ceiling in a minute
- * (README, session 10; DEVELOPERS.md). Not part of the build.
+ * (docs/benchmark-history.md, session 10; DEVELOPERS.md). Not part of the build.
  *
  *   gcc -O3 -mavx2 -mfma tools/avx2_kernel_model.c -o /tmp/kmodel
  *   /tmp/kmodel KC PANELS STRIDE     e.g. 256 24 16 (A in L2), 256 200 16 (A from L3),

@@ -1,5 +1,5 @@
 /* A C model of the AVX2 SiLU epilogue, to compare formulations of e^-x and the division in a
- * minute (README, session 12; `exp_neg` in src/nn/kernels/x86_64/avx2.rs). Not part of the
+ * minute (docs/benchmark-history.md, session 12; `exp_neg` in src/nn/kernels/x86_64/avx2.rs). Not part of the
  * build.
  *
  *   gcc -O3 -mavx2 -mfma tools/avx2_silu_model.c -o /tmp/silumodel -lm && /tmp/silumodel

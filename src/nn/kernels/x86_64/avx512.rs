@@ -1,6 +1,7 @@
 //! AVX-512F family: 16 lanes. Register tile `MR x NR` (`NR = 3 * 16`): 24 zmm
 //! accumulators, 3 B vectors per step and A broadcast straight from memory into the FMA,
-//! which keeps both FMA ports busy with few loads (chosen by measurement, see README).
+//! which keeps both FMA ports busy with few loads (chosen by measurement on the Zen 5 machine of
+//! sessions 1-4).
 
 use crate::nn::kernels::simd::{Simd, exp_neg_parts, family_entries};
 use std::arch::x86_64::*;

@@ -44,10 +44,31 @@ enum Command {
     Bench(cli::bench::BenchCommand),
 }
 
+impl Command {
+    /// Whether the command holds a model's large long-lived buffers, and so wants freed large
+    /// buffers returned to the OS at once (`runtime::release_freed_memory`). The motion and
+    /// rendering commands make and drop the same buffers again and again and keep the C
+    /// allocator's reuse instead (`motion --detect` trims after loading its detector).
+    fn holds_models(&self) -> bool {
+        use cli::bench::BenchCommand;
+        !matches!(
+            self,
+            Command::Motion(_)
+                | Command::MotionEval(_)
+                | Command::RenderViews(_)
+                | Command::RenderScene(_)
+                | Command::Bench(BenchCommand::Dmd(_) | BenchCommand::Render(_))
+        )
+    }
+}
+
 fn main() {
-    twinchange::runtime::release_freed_memory();
     twinchange::runtime::default_sigpipe();
     let cli = Cli::parse();
+    if cli.command.holds_models() {
+        // Before any other thread runs (mallopt).
+        twinchange::runtime::release_freed_memory();
+    }
     let result = twinchange::runtime::init_memory_policy(cli.low_memory.then_some(true))
         .and_then(|_| twinchange::runtime::init_threads(cli.threads))
         .and_then(|threads| match cli.command {

@@ -65,14 +65,30 @@ pub fn low_memory() -> bool {
 /// Make the C allocator return freed large buffers to the OS (glibc): buffers of 128 KiB
 /// and more are always mapped on their own instead of from the heap, whose freed middle
 /// glibc keeps. Without it, the transient buffers of loading a model (conversions, the
-/// unpacked weights) stay resident after they are freed (12 MB for yolov5s). The CLI calls
-/// this once at start; a library user decides for their own process. No-op elsewhere.
+/// unpacked weights) stay resident after they are freed (12 MB for yolov5s), and a yolov5s
+/// pass at 640 peaks 4.7 MB higher (73.6 MB against 68.9). The price is a fresh mapping,
+/// faulted in and zeroed, for every such buffer: code that makes and drops the same buffers
+/// again and again pays it each time (DMD window fits ran 1.5-3x slower under it, the 216
+/// rendered views 10-20%), so the CLI calls this once at start only for the commands that
+/// hold a model's long-lived buffers, and [`trim_freed_memory`] after loading a model where
+/// it does not. A library user decides for their own process. No-op elsewhere.
 pub fn release_freed_memory() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only changes allocator parameters; called before other threads run.
     unsafe {
         libc::mallopt(libc::M_MMAP_THRESHOLD, 128 * 1024);
         libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 20);
+    }
+}
+
+/// Return the C allocator's free memory to the OS now (glibc's `malloc_trim(0)`: the free top
+/// of every arena and the whole free pages inside them), e.g. the transient buffers of loading
+/// a model, under glibc's default policy (see [`release_freed_memory`]). No-op elsewhere.
+pub fn trim_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only hands free pages back; it takes the arenas' locks itself.
+    unsafe {
+        libc::malloc_trim(0);
     }
 }
 

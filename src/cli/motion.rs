@@ -297,7 +297,10 @@ pub fn motion(args: MotionArgs) -> Result<()> {
         },
     };
     let mut detector = match &args.detect {
-        Some(w) => Some(super::yolo::open_detector(w, &det_opt)?),
+        // Loading's transient buffers back to the OS (this command keeps the allocator's
+        // default policy, see `main.rs`).
+        Some(w) => Some(super::yolo::open_detector(w, &det_opt)?)
+            .inspect(|_| twinchange::runtime::trim_freed_memory()),
         None => None,
     };
     for d in [&args.save_masks, &args.save_background, &args.save_events]

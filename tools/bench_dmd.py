@@ -56,29 +56,59 @@ def numpy_dmd(D, r):
     return lam, Psi, b
 
 
+# Rounds of (ours, numpy + PyDMD) for the window fits, in reversed order on odd rounds;
+# `--quick`: one.
+ROUNDS = 3
+
+
 def run(ctx, threads):
+    """The window fits: ours (every case in one `bench dmd` process) and numpy + PyDMD take
+    turns over ROUNDS rounds, as tools/bench_yolo.py does (this machine's speed drifts by
+    20-40% over tens of seconds); each figure is the median of the round medians and the note
+    lists the per-round ours/PyDMD ratios."""
     from pydmd import DMD
     import cv2
     cv2.setNumThreads(threads)
     rows = []
-    ours = ctx.ours(["dmd", "--rank", str(RANK)] + (["--quick"] if ctx.quick else []), threads)
+    rounds = 1 if ctx.quick else ROUNDS
+    ours_runs = []
     with tempfile.TemporaryDirectory() as tmp, threads_limit(threads):
+        windows = []
         for (w, h) in SIZES:
             d = os.path.join(tmp, f"{w}x{h}")
             export(ctx, d, 4 * w, 4 * h, max(WINDOWS))
             _, frames = load_frames(d)
             lo = np.stack([downscale4(f).ravel() for f in frames], axis=1)  # n x m, float64
             for m in WINDOWS:
-                D = np.ascontiguousarray(lo[:, :m])
-                case = f"dmd_fit_{w}x{h}_m{m}"
+                windows.append((f"dmd_fit_{w}x{h}_m{m}", np.ascontiguousarray(lo[:, :m])))
+        theirs = {case: {"numpy": [], "pydmd": []} for case, _ in windows}
+
+        def run_ours():
+            ours_runs.append(ctx.ours(["dmd", "--rank", str(RANK)] + (["--quick"] if ctx.quick else []),
+                                      threads))
+
+        def run_theirs():
+            for case, D in windows:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
-                    t_np = ctx.median_ms(lambda: numpy_dmd(D, RANK))
-                    t_py = ctx.median_ms(lambda: DMD(svd_rank=RANK).fit(D))
-                row = {"case": case, "ours": ours[case]["median_ms"], "numpy": t_np, "pydmd": t_py}
-                if case + "_svd" in ours:
-                    row["note"] = f"ours thin-SVD route {ours[case + '_svd']['median_ms']:.3f} ms"
-                rows.append(row)
+                    theirs[case]["numpy"].append(ctx.median_ms(lambda: numpy_dmd(D, RANK)))
+                    theirs[case]["pydmd"].append(ctx.median_ms(lambda: DMD(svd_rank=RANK).fit(D)))
+
+        for rnd in range(rounds):
+            for f in (run_ours, run_theirs) if rnd % 2 == 0 else (run_theirs, run_ours):
+                f()
+        med = lambda xs: float(np.median(xs))
+        ours = {case: {"median_ms": med([r[case]["median_ms"] for r in ours_runs])}
+                for case in ours_runs[0]}
+        for case, _ in windows:
+            t = theirs[case]
+            mine = [r[case]["median_ms"] for r in ours_runs]
+            per = "/".join(f"{a / b:.2f}" for a, b in zip(mine, t["pydmd"]))
+            row = {"case": case, "ours": ours[case]["median_ms"], "numpy": med(t["numpy"]),
+                   "pydmd": med(t["pydmd"]), "note": f"ours/PyDMD per round {per}"}
+            if case + "_svd" in ours:
+                row["note"] += f"; ours thin-SVD route {ours[case + '_svd']['median_ms']:.3f} ms"
+            rows.append(row)
         # Streaming + quality on the default clip (320x240, 300 frames).
         d = os.path.join(tmp, "clip")
         export(ctx, d, 320, 240, 300)

@@ -69,7 +69,7 @@ pub fn low_memory() -> bool {
 /// pass at 640 peaks 4.7 MB higher (73.6 MB against 68.9). The price is a fresh mapping,
 /// faulted in and zeroed, for every such buffer: code that makes and drops the same buffers
 /// again and again pays it each time (DMD window fits ran 1.5-3x slower under it, the 216
-/// rendered views 10-20%), so the CLI calls this once at start only for the commands that
+/// rendered views 1.3x), so the CLI calls this once at start only for the commands that
 /// hold a model's long-lived buffers, and [`trim_freed_memory`] after loading a model where
 /// it does not. A library user decides for their own process. No-op elsewhere.
 pub fn release_freed_memory() {

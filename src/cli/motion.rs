@@ -297,10 +297,13 @@ pub fn motion(args: MotionArgs) -> Result<()> {
         },
     };
     let mut detector = match &args.detect {
-        // Loading's transient buffers back to the OS (this command keeps the allocator's
-        // default policy, see `main.rs`).
-        Some(w) => Some(super::yolo::open_detector(w, &det_opt)?)
-            .inspect(|_| twinchange::runtime::trim_freed_memory()),
+        Some(w) => {
+            let d = super::yolo::open_detector(w, &det_opt)?;
+            // Loading's transient buffers back to the OS (this command keeps the C
+            // allocator's default policy, see `main.rs`).
+            twinchange::runtime::trim_freed_memory();
+            Some(d)
+        }
         None => None,
     };
     for d in [&args.save_masks, &args.save_background, &args.save_events]

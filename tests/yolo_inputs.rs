@@ -764,3 +764,52 @@ fn detect_reads_videos_frame_by_frame() {
     assert!(!out.status.success());
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// `bench yolo --image` adds a case for the whole detection of that image (named after it,
+/// at its letterboxed size) beside the forward case; an unreadable image is a clear error.
+#[test]
+fn bench_yolo_times_the_detection_of_an_image() {
+    let bench = |image: &Path| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_twinchange"))
+            .args([
+                "--threads",
+                "1",
+                "bench",
+                "yolo",
+                "--config",
+                "n",
+                "--imgsz",
+                "64",
+            ])
+            .args(["--iters", "1", "--min-seconds", "0", "--json", "--image"])
+            .arg(image)
+            .output()
+            .unwrap()
+    };
+    let grace = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/yolo_grace_hopper.jpg");
+    let out = bench(&grace);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let cases: Vec<String> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).unwrap();
+            assert!(v["median_ms"].as_f64().unwrap() > 0.0, "{l}");
+            v["case"].as_str().unwrap().to_string()
+        })
+        .collect();
+    assert_eq!(
+        cases,
+        ["yolov5n_64x64", "yolov5n_detect_yolo_grace_hopper_64x64"]
+    );
+    let out = bench(&Path::new(env!("CARGO_MANIFEST_DIR")).join("Cargo.toml"));
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("Cargo.toml") && err.contains("not a recognised image"),
+        "{err}"
+    );
+}

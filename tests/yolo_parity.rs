@@ -326,6 +326,98 @@ fn random_p6_four_levels_nc4_matches_torch() {
     check_random("n6");
 }
 
+/// `forward_candidates(conf)` against the full output of the same pass: its rows are full
+/// rows, bit for bit and in order, and they include every full row with `obj > conf`
+/// (what NMS keeps past its pre-filter), so NMS gives the same detections on both.
+fn check_candidates(name: &str, m: &mut YoloModel, x: &Tensor, confs: &[f32]) {
+    let full = m.forward(x).unwrap().to_vec();
+    let no = m.no();
+    let rows: Vec<&[f32]> = full.chunks_exact(no).collect();
+    let same = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(p, q)| p.to_bits() == q.to_bits());
+    // What NMS's pre-filter keeps: `obj > conf` (false for a NaN on either side).
+    let passes =
+        |r: &[f32], conf: f32| r[4].partial_cmp(&conf) == Some(std::cmp::Ordering::Greater);
+    for &conf in confs {
+        let cand = m.forward_candidates(x, conf).unwrap().to_vec();
+        assert_eq!(cand.len() % no, 0, "{name} conf {conf}");
+        let mut next = 0;
+        for (i, r) in cand.chunks_exact(no).enumerate() {
+            while next < rows.len() && !same(rows[next], r) {
+                assert!(
+                    !passes(rows[next], conf),
+                    "{name} conf {conf}: full row {next} (obj {}) is not among the candidates",
+                    rows[next][4]
+                );
+                next += 1;
+            }
+            assert!(
+                next < rows.len(),
+                "{name} conf {conf}: candidate row {i} is no full row"
+            );
+            next += 1;
+        }
+        for (j, r) in rows.iter().enumerate().skip(next) {
+            assert!(!passes(r, conf), "{name} conf {conf}: full row {j} missing");
+        }
+        let opt = yolo::nms::NmsOptions {
+            conf,
+            ..Default::default()
+        };
+        assert_eq!(
+            yolo::nms::non_max_suppression(&cand, no, &opt),
+            yolo::nms::non_max_suppression(&full, no, &opt),
+            "{name} conf {conf}: detections"
+        );
+        let kept = full.chunks_exact(no).filter(|r| passes(r, conf)).count();
+        eprintln!(
+            "{name} conf {conf}: {} candidate rows of {}, {kept} past obj > conf",
+            cand.len() / no,
+            rows.len()
+        );
+    }
+}
+
+const CONFS: [f32; 9] = [0.25, 0.001, 0.0, -1.0, 0.5, 0.9, 0.999_999, 1.0, f32::NAN];
+
+#[test]
+fn candidate_rows_are_the_full_rows_nms_keeps_real_checkpoint() {
+    let Some(w) = converted_yolov5n() else { return };
+    let data = data_dir().unwrap();
+    let mut det = Detector::open(&w).unwrap();
+    let bus = data.join("images/bus.jpg");
+    let grace = Path::new(ROOT).join("tests/golden/yolo_grace_hopper.jpg");
+    for (path, rect) in [(&bus, true), (&bus, false), (&grace, true)] {
+        let img = RgbImage::open(path).unwrap();
+        let image = path.file_name().unwrap().to_string_lossy();
+        let opt = DetectOptions {
+            rect,
+            ..Default::default()
+        };
+        det.preprocess(&img, &opt).unwrap();
+        let x = det.input().clone();
+        check_candidates(&format!("{image} rect {rect}"), det.model(), &x, &CONFS);
+    }
+}
+
+#[test]
+fn candidate_rows_are_the_full_rows_nms_keeps_random_weights() {
+    let g = Golden::open();
+    for name in ["n", "v5", "n6"] {
+        let meta = g.meta(&format!("rand_{name}"));
+        let w =
+            yolo::random::random_weights(&meta["yaml"], meta["seed"].as_u64().unwrap()).unwrap();
+        let mut m = YoloModel::from_weights(&w).unwrap();
+        let shape: Vec<usize> = meta["shape"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|d| d.as_u64().unwrap() as usize)
+            .collect();
+        let x = input(7, shape.try_into().unwrap());
+        check_candidates(&format!("random {name}"), &mut m, &x, &CONFS);
+    }
+}
+
 /// `detect --save-txt --save-conf` writes the label file detect.py writes for bus.jpg
 /// (tests/golden/yolo_bus_labels.txt, from the `yolov5` package's own `detect.run`):
 /// the same lines in the same order (lowest confidence first), the box numbers as printed

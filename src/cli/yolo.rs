@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 use twinchange::nn::rng::SplitMix64;
 use twinchange::nn::{Tensor, Weights};
-use twinchange::yolo::{self, DetectOptions, Detector, NmsOptions, RgbImage, YoloModel};
+use twinchange::yolo::{self, DetectOptions, Detector, NmsOptions, RgbImage};
 use twinchange::{Error, Result};
 
 #[derive(clap::Args)]
@@ -479,6 +479,12 @@ pub struct BenchArgs {
     /// Input size, repeatable: 640 (square) or HxW such as 640x480; one case each.
     #[arg(long, default_values_t = ["640".to_string()])]
     pub imgsz: Vec<String>,
+    /// Also time the whole detection of this image per input size, as `detect` runs it:
+    /// letterbox (rect, as detect.py), forward with the head on the candidate cells only,
+    /// NMS at the default thresholds, boxes scaled back (case `NAME_detect_STEM_HxW`, HxW
+    /// the letterboxed size).
+    #[arg(long)]
+    pub image: Option<PathBuf>,
     /// Minimum timed runs per case.
     #[arg(long, default_value_t = 10)]
     pub iters: usize,
@@ -530,11 +536,23 @@ pub fn bench(args: BenchArgs, threads: usize) -> Result<()> {
             )
         }
     };
-    let mut model = YoloModel::from_weights(&w)?;
+    let mut det = yolo::Detector::from_weights(&w)?;
     let rss_loaded = twinchange::bench::rss_bytes();
     drop(w);
-    let stride = model.max_stride();
+    let image = match &args.image {
+        Some(p) => {
+            let img = RgbImage::open(p)?;
+            let stem = p
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| "image".into());
+            Some((img, stem))
+        }
+        None => None,
+    };
+    let stride = det.model().max_stride();
     for s in &args.imgsz {
+        let model = det.model();
         let [h, w] = yolo::letterbox::check_img_size(parse_hw(s)?, stride)?;
         let mut rng = SplitMix64::new(1);
         let x = Tensor::from_vec(&[1, 3, h, w], rng.fill(3 * h * w, 0.0, 1.0))?;
@@ -589,6 +607,63 @@ pub fn bench(args: BenchArgs, threads: usize) -> Result<()> {
                 );
             }
         }
+        if let Some((img, stem)) = &image {
+            bench_detect(&mut det, img, stem, &name, [h, w], &args, threads)?;
+        }
+    }
+    Ok(())
+}
+
+/// The `--image` case of `bench yolo`: [`yolo::Detector::detect`] on `img` at `imgsz`.
+fn bench_detect(
+    det: &mut yolo::Detector,
+    img: &RgbImage,
+    stem: &str,
+    name: &str,
+    imgsz: [usize; 2],
+    args: &BenchArgs,
+    threads: usize,
+) -> Result<()> {
+    let opt = yolo::DetectOptions {
+        imgsz,
+        ..Default::default()
+    };
+    det.preprocess(img, &opt)?;
+    let (_, _, h, w) = det.input().dims4()?;
+    let flops = det.model().flops(h, w);
+    let mut found = det.detect(img, &opt)?.len();
+    let mut err = None;
+    let mut r = twinchange::bench::measure(
+        &format!("{name}_detect_{stem}_{h}x{w}"),
+        threads,
+        flops,
+        2,
+        args.iters,
+        args.min_seconds,
+        || match det.detect(img, &opt) {
+            Ok(d) => found = d.len(),
+            Err(e) => err = Some(e),
+        },
+    );
+    if let Some(e) = err {
+        return Err(e);
+    }
+    r.peak_rss_mb = twinchange::bench::rss_bytes().map(|(_, hwm)| hwm as f64 / 1e6);
+    r.print(args.json);
+    if args.profile {
+        twinchange::nn::profile::set_enabled(true);
+        for _ in 0..20 {
+            det.detect(img, &opt)?;
+            twinchange::nn::profile::end_pass();
+        }
+        twinchange::nn::profile::print();
+        twinchange::nn::profile::set_enabled(false);
+    }
+    if !args.json {
+        eprintln!(
+            "  {}: {found} detections (letterbox, forward with the head on candidate cells, NMS, scaling)",
+            r.case
+        );
     }
     Ok(())
 }

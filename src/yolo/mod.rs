@@ -98,11 +98,16 @@ impl Detector {
         letterbox::letterbox_tensor(img, shape, opt.rect, stride, &mut self.input)
     }
 
+    /// The network input of the last [`Detector::preprocess`] (or detection).
+    pub fn input(&self) -> &Tensor {
+        &self.input
+    }
+
     /// Detect objects in `img`.
     pub fn detect(&mut self, img: &RgbImage, opt: &DetectOptions) -> Result<Vec<Detection>> {
         let info = self.preprocess(img, opt)?;
         let no = self.model.no();
-        let pred = self.model.forward(&self.input)?;
+        let pred = self.model.forward_candidates(&self.input, opt.nms.conf)?;
         let mut raw = nms::non_max_suppression(pred, no, &opt.nms);
         nms::scale_boxes(&mut raw, &info, img.width, img.height);
         let names = &self.model.spec().names;

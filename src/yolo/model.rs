@@ -119,6 +119,14 @@ struct DetectHead {
     heads: Vec<Vec<crate::nn::kernels::PackedB>>,
     /// Per level, the conv's bias `[na * no]`.
     bias: Vec<Vec<f32>>,
+    /// Per level, the objectness rows of the conv (`[na][c]`, row `a` the weights of output
+    /// `a * no + 4`) packed as an A operand: [`YoloModel::forward_candidates`] computes
+    /// every cell's objectness logits with them, in place on the NCHW map.
+    obj: Vec<crate::nn::kernels::PackedA>,
+    /// Per level and anchor, the objectness bias and the largest `|w|` of its weights (the
+    /// rounding bound of the candidate test).
+    obj_bias: Vec<Vec<f32>>,
+    obj_wmax: Vec<Vec<f32>>,
     na: usize,
     no: usize,
     /// Anchors in grid units `[nl][na][2]` as stored in the checkpoint.
@@ -540,6 +548,8 @@ impl YoloModel {
                     let anchors = s.get("anchors", &[nl, *na, 2])?;
                     let mut inputs = Vec::new();
                     let (mut heads, mut biases, mut chans) = (Vec::new(), Vec::new(), Vec::new());
+                    let (mut obj, mut obj_bias, mut obj_wmax) =
+                        (Vec::new(), Vec::new(), Vec::new());
                     for (lvl, (&c, f)) in chs.iter().zip(&l.from).enumerate() {
                         let ls = s.scope(&format!("m.{lvl}"));
                         if let Some((_, shape)) = ls.info("weight")
@@ -571,6 +581,20 @@ impl YoloModel {
                                 })
                                 .collect(),
                         );
+                        let ow: Vec<f32> = (0..*na)
+                            .flat_map(|a| &wt[(a * no + 4) * c..(a * no + 5) * c])
+                            .copied()
+                            .collect();
+                        obj.push(crate::nn::kernels::PackedA::new(*na, c, &ow, c));
+                        obj_wmax.push(
+                            (0..*na)
+                                .map(|a| {
+                                    let r = &ow[a * c..(a + 1) * c];
+                                    r.iter().fold(0.0f32, |m, v| m.max(v.abs()))
+                                })
+                                .collect(),
+                        );
+                        obj_bias.push((0..*na).map(|a| bias[a * no + 4]).collect());
                         biases.push(bias);
                         chans.push(c);
                         inputs.push(src_of(f));
@@ -587,6 +611,9 @@ impl YoloModel {
                         chs: chans,
                         heads,
                         bias: biases,
+                        obj,
+                        obj_bias,
+                        obj_wmax,
                         na: *na,
                         no,
                         anchors,
@@ -1154,10 +1181,26 @@ impl YoloModel {
     /// Returns the decoded head output `[rows, 5 + nc]` (xywh in input pixels, obj, classes),
     /// the tensor ultralytics' Detect returns in eval mode.
     pub fn forward(&mut self, x: &Tensor) -> Result<&[f32]> {
-        crate::runtime::hot(|| self.forward_pass(x))
+        crate::runtime::hot(|| self.forward_pass(x, None))
     }
 
-    fn forward_pass(&mut self, x: &Tensor) -> Result<&[f32]> {
+    /// [`YoloModel::forward`] for detection at confidence threshold `conf`: only the rows of
+    /// the decoded head output whose objectness can exceed `conf`, in their order in the
+    /// full output, with the values the full output has in those rows. Every row that
+    /// ultralytics' `non_max_suppression(conf_thres=conf)` keeps past its `obj > conf`
+    /// pre-filter is among them, so NMS on these rows gives the detections of NMS on the
+    /// full output. The head's products run for the candidate cells only: each cell's
+    /// objectness logits come first, from one small product in place on the NCHW map (`na`
+    /// of the `na * no` outputs), and a cell is a candidate where any anchor's logit, widened
+    /// by the rounding bound of its dot product, reaches the logit of `conf` less the
+    /// sigmoid's error. On real weights and images that is a few hundred of the 25200 rows
+    /// at 640, and the head (8% of yolov5s's multiply-adds, 11% of yolov5n's) nearly
+    /// vanishes; with `conf <= 0` every row is a candidate.
+    pub fn forward_candidates(&mut self, x: &Tensor, conf: f32) -> Result<&[f32]> {
+        crate::runtime::hot(|| self.forward_pass(x, Some(conf)))
+    }
+
+    fn forward_pass(&mut self, x: &Tensor, conf: Option<f32>) -> Result<&[f32]> {
         let (n, c, h, w) = x.dims4()?;
         if n != 1 {
             return Err(Error::shape("YOLOv5 input batch", 1, n));
@@ -1250,19 +1293,37 @@ impl YoloModel {
             if cells == 0 {
                 continue;
             }
-            crate::nn::profile::products("detect head", || (cells * c * na * no) as u64);
             // SAFETY: as above (read-only, disjoint from the output).
             let x: &[f32] =
                 unsafe { std::slice::from_raw_parts(self.slot_ptrs[slot].0.add(o), c * cells) };
             // A = X^T (cells x c), gathered from the NCHW map block by block: each block of
             // cells is packed once and multiplied by the three anchors' weights while it is
-            // in cache, then decoded (the offset tables are kept between passes).
+            // in cache, then decoded (the offset tables are kept between passes). The rows
+            // are every cell, or with `conf` the candidate cells, in order.
             let (rows_off, tap_off) = &mut self.head_offs;
-            rows_off.clear();
-            rows_off.extend(0..cells);
             tap_off.clear();
             tap_off.extend((0..c).map(|ch| ch * cells));
+            rows_off.clear();
+            match conf {
+                None => rows_off.extend(0..cells),
+                Some(conf) => {
+                    crate::nn::profile::products("detect head", || (cells * c * na) as u64);
+                    let d = &self.detect;
+                    let test = ObjTest {
+                        a: &d.obj[l],
+                        bias: &d.obj_bias[l],
+                        wmax: &d.obj_wmax[l],
+                        floor: logit_floor(conf),
+                    };
+                    test.candidates(x, cells, tap_off, threads, rows_off);
+                }
+            }
             let (rows_off, tap_off) = (&*rows_off, &*tap_off);
+            let cells = rows_off.len();
+            if cells == 0 {
+                continue;
+            }
+            crate::nn::profile::products("detect head", || (cells * c * na * no) as u64);
             let blocks = (cells * c * 4)
                 .div_ceil(HEAD_BLOCK_BYTES)
                 .max(if threads > 1 { 2 * threads } else { 1 })
@@ -1308,8 +1369,7 @@ impl YoloModel {
                 for (a, p) in products.into_iter().enumerate() {
                     let aw = anchors[a][0] * s;
                     let ah = anchors[a][1] * s;
-                    for (i, row) in p.c.chunks_exact_mut(no).enumerate() {
-                        let cell = c0 + i;
+                    for (row, &cell) in p.c.chunks_exact_mut(no).zip(&rows_off[c0..c1]) {
                         let (y, xg) = (cell / nx, cell % nx);
                         row[0] = (row[0] * 2.0 + (xg as f32 - 0.5)) * s;
                         row[1] = (row[1] * 2.0 + (y as f32 - 0.5)) * s;
@@ -1326,12 +1386,121 @@ impl YoloModel {
             }
             base += na * cells;
         }
-        Ok(&self.slots[oslot][ooff..ooff + olen])
+        Ok(&self.slots[oslot][ooff..ooff + base * no])
     }
 
     /// Bytes held by activation slots, im2col scratch and the output (for memory reports).
     pub fn activation_bytes(&self) -> usize {
         4 * (self.slots.iter().map(Vec::len).sum::<usize>() + self.scratch.len())
+    }
+}
+
+/// Cells per task of [`ObjTest::candidates`]: their `na` logit rows and sums stay in L1.
+const OBJ_BLOCK_CELLS: usize = 512;
+
+/// Largest error of the Detect head's sigmoid (the SIMD families' `exp`, then `1 / (1 + e)`,
+/// all well under 1e-6) with margin: the candidate test widens `conf` by it.
+const SIGMOID_ERR: f64 = 4e-6;
+
+/// The lowest logit whose sigmoid, as the head computes it, can exceed `conf`: NaN for a
+/// NaN `conf` (no row passes `obj > NaN`), minus infinity where `conf` is within the
+/// sigmoid's error of 0 or below, plus infinity where it is within it of 1 or above (no
+/// sigmoid exceeds 1); rounded down to f32.
+fn logit_floor(conf: f32) -> f32 {
+    if conf.is_nan() {
+        return f32::NAN;
+    }
+    let p = conf as f64 - SIGMOID_ERR;
+    if p <= 0.0 {
+        return f32::NEG_INFINITY;
+    }
+    if p >= 1.0 {
+        return f32::INFINITY;
+    }
+    let l = (p / (1.0 - p)).ln();
+    let f = l as f32;
+    if f as f64 > l { f.next_down() } else { f }
+}
+
+/// The candidate test of [`YoloModel::forward_candidates`] for one level.
+struct ObjTest<'a> {
+    /// The `na` objectness rows of the level's weights.
+    a: &'a crate::nn::kernels::PackedA,
+    bias: &'a [f32],
+    wmax: &'a [f32],
+    floor: f32,
+}
+
+impl ObjTest<'_> {
+    /// The cells of the level's NCHW map `x` (`c = taps.len()` channels of `cells`, channel
+    /// `ch` at `taps[ch]`) where some anchor's objectness logit can reach `floor`, in order,
+    /// into `out`. The logit `v` is computed by a dot product of `c` terms, as the head's
+    /// own product computes it, each with a rounding error below `(c + 1) u` times the sum of
+    /// the terms' magnitudes plus `u |v|` (u = 2^-24, recursive or fused summation, Higham
+    /// 3.1); the two computations differ by at most twice that, which the test widens by
+    /// twice again: `v + tol >= floor` with `tol = (c + 2) 2^-22 (wmax S + |b| + |v|)`, `S`
+    /// the cell's sum of `|x|` over the channels and `wmax` the anchor's largest `|w|`.
+    fn candidates(
+        &self,
+        x: &[f32],
+        cells: usize,
+        taps: &[usize],
+        threads: usize,
+        out: &mut Vec<usize>,
+    ) {
+        let (na, c) = (self.bias.len(), taps.len());
+        if self.floor.is_nan() || na == 0 {
+            return;
+        }
+        if self.floor == f32::NEG_INFINITY {
+            // Every finite logit passes; a NaN one fails as it fails `obj > conf`.
+            out.extend(0..cells);
+            return;
+        }
+        let k = (c + 2) as f32 * (0.25 / (1u64 << 20) as f32);
+        let block = |b: usize| -> Vec<usize> {
+            let (c0, c1) = (b * OBJ_BLOCK_CELLS, ((b + 1) * OBJ_BLOCK_CELLS).min(cells));
+            let n = c1 - c0;
+            let mut v = vec![0.0f32; na * n];
+            let rows = crate::nn::kernels::RowsB {
+                data: &x[c0..],
+                offs: taps,
+                rows: 1,
+                cols: n,
+                row_stride: n,
+            };
+            let ep = crate::nn::Epilogue {
+                bias: Some(self.bias),
+                ..Default::default()
+            };
+            // SAFETY: `v` holds the na x n logits, this task's own.
+            unsafe {
+                crate::nn::kernels::sgemm_packed_rows_serial(self.a, &rows, v.as_mut_ptr(), n, &ep)
+            };
+            let mut s = vec![0.0f32; n];
+            for &t in taps {
+                for (s, xv) in s.iter_mut().zip(&x[t + c0..t + c1]) {
+                    *s += xv.abs();
+                }
+            }
+            (0..n)
+                .filter(|&j| {
+                    (0..na).any(|a| {
+                        let va = v[a * n + j];
+                        let tol = k * (self.wmax[a] * s[j] + self.bias[a].abs() + va.abs());
+                        va + tol >= self.floor
+                    })
+                })
+                .map(|j| c0 + j)
+                .collect()
+        };
+        let blocks = cells.div_ceil(OBJ_BLOCK_CELLS);
+        if blocks > 1 && threads > 1 {
+            let lists: Vec<Vec<usize>> = (0..blocks).into_par_iter().map(block).collect();
+            out.extend(lists.into_iter().flatten());
+        } else {
+            (0..blocks).for_each(|b| out.extend(block(b)));
+        }
     }
 }
 

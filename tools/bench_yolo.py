@@ -8,6 +8,13 @@ Rows (input sizes h x w 640x640 and 640x480):
 - yolov5s: there is no yolov5s checkpoint here, so all three run seeded random weights built
   from the v6+ yaml (depth 0.33, width 0.50): ours with `bench yolo --config s` (seed 0), torch
   and onnxruntime with the same SplitMix64 stream (tools/goldens_yolo.random_state, seed 0).
+- yolov5n_detect_bus_640x480: the whole detection of bus.jpg as detect.py runs it, decoded
+  image in, scaled boxes out: letterbox (rect: 640x480), forward, NMS at conf 0.25 / IoU 0.45,
+  scale_boxes. Ours is `bench yolo --image` (`Detector::detect`: the Detect head runs on the
+  candidate cells only, see `YoloModel::forward_candidates`); torch and onnxruntime run the
+  `yolov5` package's letterbox (cv2), then the network, then its non_max_suppression and
+  scale_boxes on torch tensors (what detect.py does with DetectMultiBackend for a .pt and an
+  .onnx). Every engine's detections are counted as a check.
 ONNX is exported from the same (fused) torch model per input size; onnxruntime runs with
 intra_op_num_threads = threads, inter_op 1, all graph optimisations. The engines take turns
 per case over ROUNDS rounds, in reversed order on odd rounds (so no engine always runs right
@@ -51,6 +58,30 @@ def _torch_models(names):
     return models
 
 
+def _detect_fns(image):
+    """detect.py's path for one image, given the network as a function of the input tensor
+    (the torch model, or onnxruntime's session wrapped to return a tensor): letterbox, the
+    network, non_max_suppression, scale_boxes. Returns the detections tensor."""
+    import cv2
+    import numpy as np
+    import torch
+    import goldens_yolo as g
+    g.yolov5_modules()
+    from yolov5.utils.augmentations import letterbox
+    from yolov5.utils.general import non_max_suppression, scale_boxes
+    im0 = cv2.imread(image)
+
+    def detect(net):
+        im = letterbox(im0, 640, stride=32, auto=True)[0]
+        im = np.ascontiguousarray(im.transpose((2, 0, 1))[::-1])
+        t = torch.from_numpy(im).float() / 255
+        pred = net(t[None])
+        det = non_max_suppression(pred, 0.25, 0.45, None, False, max_det=1000)[0]
+        det[:, :4] = scale_boxes(t.shape[1:], det[:, :4], im0.shape).round()
+        return det
+    return detect
+
+
 def run(ctx, threads):
     return compare(ctx, threads, ["yolov5n", "yolov5s"], SIZES, ROUNDS)
 
@@ -85,6 +116,10 @@ def compare(ctx, threads, names, sizes, rounds, min_seconds=1.0, iters=None):
                           threads)
 
     models = _torch_models(names)
+    bus = os.path.join(DATA, "images", "bus.jpg")
+    detect = None
+    if "yolov5n" in src and (640, 480) in sizes and os.path.exists(bus):
+        detect = _detect_fns(bus)
     cases = []
     for name, model in models.items():
         for h, w in sizes:
@@ -100,41 +135,66 @@ def compare(ctx, threads, names, sizes, rounds, min_seconds=1.0, iters=None):
             so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
             sess = ort.InferenceSession(onnx_path, so, providers=["CPUExecutionProvider"])
             cases.append((name, h, w, case, model, x, sess))
+    sessions = {(name, h, w): sess for name, h, w, _, _, _, sess in cases}
     # The three engines take turns on each case, ROUNDS times over (this machine's speed
     # drifts by 20-40% over tens of seconds: one block per engine would compare different
     # minutes). Each engine's figure is the median of its per-round medians.
     rounds = 1 if ctx.quick else rounds
     # (median, fastest) per round, per case and engine; our peak RSS per case.
     times = {c[3]: {"ours": [], "torch": [], "onnxruntime": []} for c in cases}
+    if detect is not None:
+        times["yolov5n_detect_bus_640x480"] = {"ours": [], "torch": [], "onnxruntime": []}
     rss = {}
     min_s = "0.5" if ctx.quick else str(min_seconds)
     timing = {"warmup": iters, "iters": iters, "min_seconds": 0.0} if iters else {}
     for rnd in range(rounds):
         for name, h, w, case, model, x, sess in cases:
+            with_detect = detect is not None and name == "yolov5n" and (h, w) == (640, 480)
+            dcase = f"{name}_detect_bus_{h}x{w}"
+
             def run_ours():
                 args = ["yolo", *src[name], "--imgsz", f"{h}x{w}", "--min-seconds", min_s]
                 if iters:
                     args += ["--iters", str(iters)]
-                r = ctx.ours(args, threads).get(case)
+                if with_detect:
+                    args += ["--image", bus]
+                res = ctx.ours(args, threads)
+                r = res.get(case)
                 times[case]["ours"].append(
                     (r["median_ms"], r["min_ms"]) if r else (float("nan"),) * 2)
                 if r and r.get("peak_rss_mb"):
                     rss[case] = max(rss.get(case, 0.0), r["peak_rss_mb"])
+                if with_detect:
+                    d = res.get(dcase)
+                    times[dcase]["ours"].append(
+                        (d["median_ms"], d["min_ms"]) if d else (float("nan"),) * 2)
 
             def run_torch():
                 with torch.no_grad():
                     times[case]["torch"].append(ctx.stats_ms(lambda: model(x), **timing))
+                    if with_detect:
+                        f = lambda: detect(model)
+                        times[dcase]["torch"].append(ctx.stats_ms(f, **timing))
 
             def run_ort():
                 xn = x.numpy()
                 times[case]["onnxruntime"].append(
                     ctx.stats_ms(lambda: sess.run(["output0"], {"images": xn}), **timing))
+                if with_detect:
+                    f = lambda: detect(lambda t: torch.from_numpy(
+                        sess.run(["output0"], {"images": t.numpy()})[0]))
+                    times[dcase]["onnxruntime"].append(ctx.stats_ms(f, **timing))
 
             order = [run_ours, run_torch, run_ort]
             for f in order if rnd % 2 == 0 else order[::-1]:
                 f()
     rows = []
-    for name, h, w, case, model, x, sess in cases:
+    order = [(name, h, w, case) for name, h, w, case, *_ in cases]
+    for name, h, w, case, *_ in cases:
+        if f"{name}_detect_bus_{h}x{w}" in times:
+            order.insert(order.index((name, h, w, case)) + 1,
+                         (name, h, w, f"{name}_detect_bus_{h}x{w}"))
+    for name, h, w, case in order:
         t = times[case]
         row = {"case": case, **{k: float(np.median([m for m, _ in v])) for k, v in t.items()}}
         ratios = [a[0] / b[0] for a, b in zip(t["ours"], t["onnxruntime"])]
@@ -146,6 +206,14 @@ def compare(ctx, threads, names, sizes, rounds, min_seconds=1.0, iters=None):
                        f"of the minima "
                        f"{lo['ours'] / lo['onnxruntime']:.2f}x onnxruntime, "
                        f"{lo['ours'] / lo['torch']:.2f}x torch")
+        if "_detect_" in case:
+            with torch.no_grad():
+                found = {"torch": len(detect(models[name])),
+                         "onnxruntime": len(detect(lambda t, s=sessions[(name, h, w)]:
+                                                   torch.from_numpy(s.run(["output0"], {
+                                                       "images": t.numpy()})[0])))}
+            row["note"] += (f"; detections: torch {found['torch']}, onnxruntime "
+                            f"{found['onnxruntime']}")
         if name in MULTIPLES:
             row["note"] += "; random weights (no checkpoint)"
         if name == "yolov5s":

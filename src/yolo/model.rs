@@ -1194,7 +1194,7 @@ impl YoloModel {
     /// of the `na * no` outputs), and a cell is a candidate where any anchor's logit, widened
     /// by the rounding bound of its dot product, reaches the logit of `conf` less the
     /// sigmoid's error. On real weights and images that is a few hundred of the 25200 rows
-    /// at 640, and the head (8% of yolov5s's multiply-adds, 11% of yolov5n's) nearly
+    /// at 640, and the head (7% of yolov5s's multiply-adds, 11% of yolov5n's) nearly
     /// vanishes; with `conf <= 0` every row is a candidate.
     pub fn forward_candidates(&mut self, x: &Tensor, conf: f32) -> Result<&[f32]> {
         crate::runtime::hot(|| self.forward_pass(x, Some(conf)))

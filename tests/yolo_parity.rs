@@ -261,6 +261,17 @@ fn bus_detections_match_ultralytics_square() {
     check_detections("bus_ultralytics_640x640.json", true);
 }
 
+/// The input shape `[n, c, h, w]` a golden's metadata records.
+fn meta_shape(meta: &serde_json::Value) -> [usize; 4] {
+    let shape: Vec<usize> = meta["shape"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| d.as_u64().unwrap() as usize)
+        .collect();
+    shape.try_into().unwrap()
+}
+
 fn check_random(name: &str) {
     let g = Golden::open();
     let meta = g.meta(&format!("rand_{name}"));
@@ -277,16 +288,7 @@ fn check_random(name: &str) {
     );
     let mut m = YoloModel::from_weights(&w).unwrap();
     drop(w);
-    let shape: Vec<usize> = meta["shape"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|d| d.as_u64().unwrap() as usize)
-        .collect();
-    let x = input(
-        meta["input_seed"].as_u64().unwrap(),
-        shape.try_into().unwrap(),
-    );
+    let x = input(meta["input_seed"].as_u64().unwrap(), meta_shape(&meta));
     let y = m.forward(&x).unwrap().to_vec();
     let no = m.no();
     assert_eq!(y.len() / no, meta["rows"].as_u64().unwrap() as usize);
@@ -407,13 +409,7 @@ fn candidate_rows_are_the_full_rows_nms_keeps_random_weights() {
         let w =
             yolo::random::random_weights(&meta["yaml"], meta["seed"].as_u64().unwrap()).unwrap();
         let mut m = YoloModel::from_weights(&w).unwrap();
-        let shape: Vec<usize> = meta["shape"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|d| d.as_u64().unwrap() as usize)
-            .collect();
-        let x = input(7, shape.try_into().unwrap());
+        let x = input(7, meta_shape(&meta));
         check_candidates(&format!("random {name}"), &mut m, &x, &CONFS);
     }
 }

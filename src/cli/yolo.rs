@@ -517,16 +517,16 @@ fn parse_hw(s: &str) -> Result<[usize; 2]> {
     }
 }
 
+/// `p`'s file name without its extension, or `default` (for bench case names).
+fn file_stem(p: &Path, default: &str) -> String {
+    p.file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| default.into())
+}
+
 pub fn bench(args: BenchArgs, threads: usize) -> Result<()> {
     let (w, name) = match &args.weights {
-        Some(p) => {
-            let w = Weights::open(p)?;
-            let stem = p
-                .file_stem()
-                .map(|s| s.to_string_lossy().into_owned())
-                .unwrap_or_else(|| "yolov5".into());
-            (w, stem)
-        }
+        Some(p) => (Weights::open(p)?, file_stem(p, "yolov5")),
         None => {
             let yaml = yolo::random::named_yaml(&args.config, 80)?;
             let n = args.config.trim_start_matches("yolov5");
@@ -540,14 +540,7 @@ pub fn bench(args: BenchArgs, threads: usize) -> Result<()> {
     let rss_loaded = twinchange::bench::rss_bytes();
     drop(w);
     let image = match &args.image {
-        Some(p) => {
-            let img = RgbImage::open(p)?;
-            let stem = p
-                .file_stem()
-                .map(|s| s.to_string_lossy().into_owned())
-                .unwrap_or_else(|| "image".into());
-            Some((img, stem))
-        }
+        Some(p) => Some((RgbImage::open(p)?, file_stem(p, "image"))),
         None => None,
     };
     let stride = det.model().max_stride();
@@ -579,13 +572,7 @@ pub fn bench(args: BenchArgs, threads: usize) -> Result<()> {
         r.peak_rss_mb = twinchange::bench::rss_bytes().map(|(_, hwm)| hwm as f64 / 1e6);
         r.print(args.json);
         if args.profile {
-            twinchange::nn::profile::set_enabled(true);
-            for _ in 0..20 {
-                model.forward(&x)?;
-                twinchange::nn::profile::end_pass();
-            }
-            twinchange::nn::profile::print();
-            twinchange::nn::profile::set_enabled(false);
+            profile_passes(|| model.forward(&x).map(drop))?;
         }
         if !args.json {
             eprintln!(
@@ -651,13 +638,7 @@ fn bench_detect(
     r.peak_rss_mb = twinchange::bench::rss_bytes().map(|(_, hwm)| hwm as f64 / 1e6);
     r.print(args.json);
     if args.profile {
-        twinchange::nn::profile::set_enabled(true);
-        for _ in 0..20 {
-            det.detect(img, &opt)?;
-            twinchange::nn::profile::end_pass();
-        }
-        twinchange::nn::profile::print();
-        twinchange::nn::profile::set_enabled(false);
+        profile_passes(|| det.detect(img, &opt).map(drop))?;
     }
     if !args.json {
         eprintln!(
@@ -666,4 +647,17 @@ fn bench_detect(
         );
     }
     Ok(())
+}
+
+/// `--profile`: 20 passes of `pass` with the profiler on, then its report (to stderr).
+fn profile_passes(mut pass: impl FnMut() -> Result<()>) -> Result<()> {
+    twinchange::nn::profile::set_enabled(true);
+    let run = (0..20).try_for_each(|_| {
+        pass()?;
+        twinchange::nn::profile::end_pass();
+        Ok(())
+    });
+    twinchange::nn::profile::print();
+    twinchange::nn::profile::set_enabled(false);
+    run
 }

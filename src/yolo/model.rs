@@ -1404,8 +1404,9 @@ const SIGMOID_ERR: f64 = 4e-6;
 
 /// The lowest logit whose sigmoid, as the head computes it, can exceed `conf`: NaN for a
 /// NaN `conf` (no row passes `obj > NaN`), minus infinity where `conf` is within the
-/// sigmoid's error of 0 or below, plus infinity where it is within it of 1 or above (no
-/// sigmoid exceeds 1); rounded down to f32.
+/// sigmoid's error of 0 or below, plus infinity where it exceeds 1 by more than that error
+/// (no sigmoid exceeds 1; `conf` 1 keeps a finite floor, a few rows to no effect); rounded
+/// down to f32.
 fn logit_floor(conf: f32) -> f32 {
     if conf.is_nan() {
         return f32::NAN;
@@ -1624,4 +1625,41 @@ unsafe fn run_op(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The candidate threshold: no logit below it has a sigmoid above `conf` (allowing for
+    /// the head's sigmoid error), it is as tight as f32 allows, and the ends behave as
+    /// `obj > conf` does.
+    #[test]
+    fn logit_floor_bounds_the_sigmoid() {
+        let sig = |v: f64| 1.0 / (1.0 + (-v).exp());
+        for conf in [
+            1e-5f32, 1e-4, 0.001, 0.01, 0.1, 0.25, 0.45, 0.5, 0.9, 0.99, 0.9999,
+        ] {
+            let f = logit_floor(conf);
+            assert!(f.is_finite(), "conf {conf}");
+            // Just below the floor no sigmoid (even with its error) exceeds conf ...
+            assert!(
+                sig(f as f64) <= conf as f64 - SIGMOID_ERR + 1e-12,
+                "conf {conf}: {f}"
+            );
+            // ... and the floor is the f32 just below the exact logit.
+            assert!(
+                sig(f.next_up() as f64) > conf as f64 - SIGMOID_ERR,
+                "conf {conf}: {f}"
+            );
+        }
+        assert!(logit_floor(f32::NAN).is_nan());
+        for conf in [0.0f32, -1.0, 1e-7, f32::NEG_INFINITY] {
+            assert_eq!(logit_floor(conf), f32::NEG_INFINITY, "conf {conf}");
+        }
+        assert!(logit_floor(1.0).is_finite());
+        for conf in [1.001f32, 1.5, f32::INFINITY] {
+            assert_eq!(logit_floor(conf), f32::INFINITY, "conf {conf}");
+        }
+    }
 }

@@ -58,7 +58,7 @@ def _torch_models(names):
     return models
 
 
-def _detect_fns(image):
+def _detect_fn(image):
     """detect.py's path for one image, given the network as a function of the input tensor
     (the torch model, or onnxruntime's session wrapped to return a tensor): letterbox, the
     network, non_max_suppression, scale_boxes. Returns the detections tensor."""
@@ -80,6 +80,13 @@ def _detect_fns(image):
         det[:, :4] = scale_boxes(t.shape[1:], det[:, :4], im0.shape).round()
         return det
     return detect
+
+
+def _ort_net(sess):
+    """onnxruntime's session as a function of a torch tensor returning one (what
+    DetectMultiBackend does for an .onnx)."""
+    import torch
+    return lambda t: torch.from_numpy(sess.run(["output0"], {"images": t.numpy()})[0])
 
 
 def run(ctx, threads):
@@ -119,7 +126,7 @@ def compare(ctx, threads, names, sizes, rounds, min_seconds=1.0, iters=None):
     bus = os.path.join(DATA, "images", "bus.jpg")
     detect = None
     if "yolov5n" in src and (640, 480) in sizes and os.path.exists(bus):
-        detect = _detect_fns(bus)
+        detect = _detect_fn(bus)
     cases = []
     for name, model in models.items():
         for h, w in sizes:
@@ -173,28 +180,29 @@ def compare(ctx, threads, names, sizes, rounds, min_seconds=1.0, iters=None):
                 with torch.no_grad():
                     times[case]["torch"].append(ctx.stats_ms(lambda: model(x), **timing))
                     if with_detect:
-                        f = lambda: detect(model)
-                        times[dcase]["torch"].append(ctx.stats_ms(f, **timing))
+                        times[dcase]["torch"].append(
+                            ctx.stats_ms(lambda: detect(model), **timing))
 
             def run_ort():
                 xn = x.numpy()
                 times[case]["onnxruntime"].append(
                     ctx.stats_ms(lambda: sess.run(["output0"], {"images": xn}), **timing))
                 if with_detect:
-                    f = lambda: detect(lambda t: torch.from_numpy(
-                        sess.run(["output0"], {"images": t.numpy()})[0]))
-                    times[dcase]["onnxruntime"].append(ctx.stats_ms(f, **timing))
+                    net = _ort_net(sess)
+                    times[dcase]["onnxruntime"].append(
+                        ctx.stats_ms(lambda: detect(net), **timing))
 
             order = [run_ours, run_torch, run_ort]
             for f in order if rnd % 2 == 0 else order[::-1]:
                 f()
     rows = []
-    order = [(name, h, w, case) for name, h, w, case, *_ in cases]
+    # Each detection row after its forward row.
+    row_cases = []
     for name, h, w, case, *_ in cases:
+        row_cases.append((name, h, w, case))
         if f"{name}_detect_bus_{h}x{w}" in times:
-            order.insert(order.index((name, h, w, case)) + 1,
-                         (name, h, w, f"{name}_detect_bus_{h}x{w}"))
-    for name, h, w, case in order:
+            row_cases.append((name, h, w, f"{name}_detect_bus_{h}x{w}"))
+    for name, h, w, case in row_cases:
         t = times[case]
         row = {"case": case, **{k: float(np.median([m for m, _ in v])) for k, v in t.items()}}
         ratios = [a[0] / b[0] for a, b in zip(t["ours"], t["onnxruntime"])]
@@ -209,9 +217,7 @@ def compare(ctx, threads, names, sizes, rounds, min_seconds=1.0, iters=None):
         if "_detect_" in case:
             with torch.no_grad():
                 found = {"torch": len(detect(models[name])),
-                         "onnxruntime": len(detect(lambda t, s=sessions[(name, h, w)]:
-                                                   torch.from_numpy(s.run(["output0"], {
-                                                       "images": t.numpy()})[0])))}
+                         "onnxruntime": len(detect(_ort_net(sessions[(name, h, w)])))}
             row["note"] += (f"; detections: torch {found['torch']}, onnxruntime "
                             f"{found['onnxruntime']}")
         if name in MULTIPLES:

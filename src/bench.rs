@@ -49,8 +49,19 @@ pub fn measure(
     warmup: usize,
     min_iters: usize,
     min_seconds: f64,
-    mut f: impl FnMut(),
+    f: impl FnMut(),
 ) -> BenchResult {
+    let times = run_times(warmup, min_iters, min_seconds, f);
+    BenchResult::from_times(case, threads, flops, &times)
+}
+
+/// The timed runs of [`measure`], in ms, in the order they ran (at least one).
+pub fn run_times(
+    warmup: usize,
+    min_iters: usize,
+    min_seconds: f64,
+    mut f: impl FnMut(),
+) -> Vec<f64> {
     for _ in 0..warmup {
         f();
     }
@@ -63,24 +74,34 @@ pub fn measure(
         f();
         times.push(t.elapsed().as_secs_f64() * 1e3);
     }
-    times.sort_by(|a, b| a.total_cmp(b));
-    let median_ms = if times.len() % 2 == 1 {
-        times[times.len() / 2]
-    } else {
-        0.5 * (times[times.len() / 2 - 1] + times[times.len() / 2])
-    };
-    BenchResult {
-        case: case.to_string(),
-        threads,
-        median_ms,
-        min_ms: times[0],
-        max_ms: *times.last().unwrap(),
-        gflops: if median_ms > 0.0 {
-            flops / (median_ms * 1e-3) / 1e9
-        } else {
-            0.0
-        },
-        peak_rss_mb: None,
+    times
+}
+
+impl BenchResult {
+    /// The statistics of the run times `times_ms` (for cases that pool the runs of several
+    /// rounds); all NaN for no runs.
+    pub fn from_times(case: &str, threads: usize, flops: f64, times_ms: &[f64]) -> BenchResult {
+        let mut times = times_ms.to_vec();
+        times.sort_by(|a, b| a.total_cmp(b));
+        let n = times.len();
+        let median_ms = match n {
+            0 => f64::NAN,
+            _ if n % 2 == 1 => times[n / 2],
+            _ => 0.5 * (times[n / 2 - 1] + times[n / 2]),
+        };
+        BenchResult {
+            case: case.to_string(),
+            threads,
+            median_ms,
+            min_ms: times.first().copied().unwrap_or(f64::NAN),
+            max_ms: times.last().copied().unwrap_or(f64::NAN),
+            gflops: if median_ms > 0.0 {
+                flops / (median_ms * 1e-3) / 1e9
+            } else {
+                0.0
+            },
+            peak_rss_mb: None,
+        }
     }
 }
 

@@ -765,8 +765,9 @@ fn detect_reads_videos_frame_by_frame() {
     let _ = std::fs::remove_dir_all(&d);
 }
 
-/// `bench yolo --image` adds a case for the whole detection of that image (named after it,
-/// at its letterboxed size) beside the forward case; an unreadable image is a clear error.
+/// `bench yolo --image` adds cases for the whole detection of that image (named after it,
+/// at its letterboxed size; with the candidate head and with the full head) beside the
+/// forward case; an unreadable image is a clear error.
 #[test]
 fn bench_yolo_times_the_detection_of_an_image() {
     let bench = |image: &Path| {
@@ -803,7 +804,11 @@ fn bench_yolo_times_the_detection_of_an_image() {
         .collect();
     assert_eq!(
         cases,
-        ["yolov5n_64x64", "yolov5n_detect_yolo_grace_hopper_64x64"]
+        [
+            "yolov5n_64x64",
+            "yolov5n_detect_yolo_grace_hopper_64x64",
+            "yolov5n_detect_fullhead_yolo_grace_hopper_64x64"
+        ]
     );
     let out = bench(&Path::new(env!("CARGO_MANIFEST_DIR")).join("Cargo.toml"));
     assert!(!out.status.success());

@@ -235,6 +235,7 @@ fn check_detections(reference: &str, square: bool) {
     };
     let got = det.detect(&img, &opt).unwrap();
     eprintln!("{reference}: {got:?}");
+    assert_eq!(got, det.detect_full_head(&img, &opt).unwrap());
     assert_eq!(got.len(), want.len(), "{reference}: number of detections");
     for (g, w) in got.iter().zip(want) {
         assert_eq!(g.class_id as u64, w["class_id"].as_u64().unwrap());

@@ -152,6 +152,7 @@ def compare(ctx, threads, names, sizes, rounds, min_seconds=1.0, iters=None):
     if detect is not None:
         times["yolov5n_detect_bus_640x480"] = {"ours": [], "torch": [], "onnxruntime": []}
     rss = {}
+    fullhead = []  # ours through the full head output, per round (`bench yolo --image`)
     min_s = "0.5" if ctx.quick else str(min_seconds)
     timing = {"warmup": iters, "iters": iters, "min_seconds": 0.0} if iters else {}
     for rnd in range(rounds):
@@ -175,6 +176,8 @@ def compare(ctx, threads, names, sizes, rounds, min_seconds=1.0, iters=None):
                     d = res.get(dcase)
                     times[dcase]["ours"].append(
                         (d["median_ms"], d["min_ms"]) if d else (float("nan"),) * 2)
+                    fh = res.get(f"{name}_detect_fullhead_bus_{h}x{w}")
+                    fullhead.append(fh["median_ms"] if fh else float("nan"))
 
             def run_torch():
                 with torch.no_grad():
@@ -219,7 +222,8 @@ def compare(ctx, threads, names, sizes, rounds, min_seconds=1.0, iters=None):
                 found = {"torch": len(detect(models[name])),
                          "onnxruntime": len(detect(_ort_net(sessions[(name, h, w)])))}
             row["note"] += (f"; detections: torch {found['torch']}, onnxruntime "
-                            f"{found['onnxruntime']}")
+                            f"{found['onnxruntime']}; ours through the full head "
+                            f"{np.median(fullhead):.1f} ms")
         if name in MULTIPLES:
             row["note"] += "; random weights (no checkpoint)"
         if name == "yolov5s":

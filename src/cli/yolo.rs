@@ -482,7 +482,9 @@ pub struct BenchArgs {
     /// Also time the whole detection of this image per input size, as `detect` runs it:
     /// letterbox (rect, as detect.py), forward with the head on the candidate cells only,
     /// NMS at the default thresholds, boxes scaled back (case `NAME_detect_STEM_HxW`, HxW
-    /// the letterboxed size).
+    /// the letterboxed size), then the same through the full head output (case
+    /// `NAME_detect_fullhead_STEM_HxW`), taking turns over three rounds (each case's
+    /// figures: all its rounds' runs).
     #[arg(long)]
     pub image: Option<PathBuf>,
     /// Minimum timed runs per case.
@@ -618,32 +620,62 @@ fn bench_detect(
     det.preprocess(img, &opt)?;
     let (_, _, h, w) = det.input().dims4()?;
     let flops = det.model().flops(h, w);
-    let mut found = det.detect(img, &opt)?.len();
-    let mut err = None;
-    let mut r = twinchange::bench::measure(
-        &format!("{name}_detect_{stem}_{h}x{w}"),
-        threads,
-        flops,
-        2,
-        args.iters,
-        args.min_seconds,
-        || match det.detect(img, &opt) {
-            Ok(d) => found = d.len(),
-            Err(e) => err = Some(e),
-        },
-    );
-    if let Some(e) = err {
-        return Err(e);
+    let found = det.detect(img, &opt)?;
+    if det.detect_full_head(img, &opt)? != found {
+        return Err(Error::invalid(
+            "internal: the candidate head's detections differ from the full head's",
+        ));
     }
-    r.peak_rss_mb = twinchange::bench::rss_bytes().map(|(_, hwm)| hwm as f64 / 1e6);
-    r.print(args.json);
+    // The two forms take turns (this machine class drifts by tens of percent within
+    // minutes); each case's statistics pool its rounds' runs.
+    const ROUNDS: usize = 3;
+    let mut runs: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
+    for _ in 0..ROUNDS {
+        for (full, times) in runs.iter_mut().enumerate() {
+            let mut err = None;
+            let t = twinchange::bench::run_times(
+                1,
+                args.iters.div_ceil(ROUNDS),
+                args.min_seconds / ROUNDS as f64,
+                || {
+                    let d = if full == 1 {
+                        det.detect_full_head(img, &opt)
+                    } else {
+                        det.detect(img, &opt)
+                    };
+                    if let Err(e) = d {
+                        err = Some(e);
+                    }
+                },
+            );
+            if let Some(e) = err {
+                return Err(e);
+            }
+            times.extend(t);
+        }
+    }
+    for (full, times) in runs.iter().enumerate() {
+        let form = if full == 1 {
+            "detect_fullhead"
+        } else {
+            "detect"
+        };
+        let mut r = twinchange::bench::BenchResult::from_times(
+            &format!("{name}_{form}_{stem}_{h}x{w}"),
+            threads,
+            flops,
+            times,
+        );
+        r.peak_rss_mb = twinchange::bench::rss_bytes().map(|(_, hwm)| hwm as f64 / 1e6);
+        r.print(args.json);
+    }
     if args.profile {
         profile_passes(|| det.detect(img, &opt).map(drop))?;
     }
     if !args.json {
         eprintln!(
-            "  {}: {found} detections (letterbox, forward with the head on candidate cells, NMS, scaling)",
-            r.case
+            "  {name}_detect_{stem}_{h}x{w}: {} detections (letterbox, forward with the head on candidate cells, NMS, scaling); the fullhead case: the same through the full head output",
+            found.len()
         );
     }
     Ok(())

@@ -103,11 +103,36 @@ impl Detector {
         &self.input
     }
 
-    /// Detect objects in `img`.
+    /// Detect objects in `img` (the Detect head on the candidate cells only:
+    /// [`YoloModel::forward_candidates`]).
     pub fn detect(&mut self, img: &RgbImage, opt: &DetectOptions) -> Result<Vec<Detection>> {
+        self.detect_with(img, opt, false)
+    }
+
+    /// [`Detector::detect`] through the full head output ([`YoloModel::forward`], as
+    /// ultralytics computes it): the same detections, slower; the reference that tests and
+    /// `bench yolo --image` set beside it.
+    pub fn detect_full_head(
+        &mut self,
+        img: &RgbImage,
+        opt: &DetectOptions,
+    ) -> Result<Vec<Detection>> {
+        self.detect_with(img, opt, true)
+    }
+
+    fn detect_with(
+        &mut self,
+        img: &RgbImage,
+        opt: &DetectOptions,
+        full_head: bool,
+    ) -> Result<Vec<Detection>> {
         let info = self.preprocess(img, opt)?;
         let no = self.model.no();
-        let pred = self.model.forward_candidates(&self.input, opt.nms.conf)?;
+        let pred = if full_head {
+            self.model.forward(&self.input)?
+        } else {
+            self.model.forward_candidates(&self.input, opt.nms.conf)?
+        };
         let mut raw = nms::non_max_suppression(pred, no, &opt.nms);
         nms::scale_boxes(&mut raw, &info, img.width, img.height);
         let names = &self.model.spec().names;

@@ -631,14 +631,14 @@ fn bench_detect(
     const ROUNDS: usize = 3;
     let mut runs: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
     for _ in 0..ROUNDS {
-        for (full, times) in runs.iter_mut().enumerate() {
+        for (full_head, times) in [false, true].into_iter().zip(runs.iter_mut()) {
             let mut err = None;
             let t = twinchange::bench::run_times(
                 1,
                 args.iters.div_ceil(ROUNDS),
                 args.min_seconds / ROUNDS as f64,
                 || {
-                    let d = if full == 1 {
+                    let d = if full_head {
                         det.detect_full_head(img, &opt)
                     } else {
                         det.detect(img, &opt)
@@ -654,12 +654,7 @@ fn bench_detect(
             times.extend(t);
         }
     }
-    for (full, times) in runs.iter().enumerate() {
-        let form = if full == 1 {
-            "detect_fullhead"
-        } else {
-            "detect"
-        };
+    for (form, times) in ["detect", "detect_fullhead"].into_iter().zip(&runs) {
         let mut r = twinchange::bench::BenchResult::from_times(
             &format!("{name}_{form}_{stem}_{h}x{w}"),
             threads,

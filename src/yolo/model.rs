@@ -1459,48 +1459,67 @@ impl ObjTest<'_> {
             return;
         }
         let k = (c + 2) as f32 * (0.25 / (1u64 << 20) as f32);
-        let block = |b: usize| -> Vec<usize> {
+        // Block `b`'s candidates onto `out`; its logits and sums in the thread's scratch.
+        let block = |b: usize, out: &mut Vec<usize>| {
             let (c0, c1) = (b * OBJ_BLOCK_CELLS, ((b + 1) * OBJ_BLOCK_CELLS).min(cells));
             let n = c1 - c0;
-            let mut v = vec![0.0f32; na * n];
-            let rows = crate::nn::kernels::RowsB {
-                data: &x[c0..],
-                offs: taps,
-                rows: 1,
-                cols: n,
-                row_stride: n,
-            };
-            let ep = crate::nn::Epilogue {
-                bias: Some(self.bias),
-                ..Default::default()
-            };
-            // SAFETY: `v` holds the na x n logits, this task's own.
-            unsafe {
-                crate::nn::kernels::sgemm_packed_rows_serial(self.a, &rows, v.as_mut_ptr(), n, &ep)
-            };
-            let mut s = vec![0.0f32; n];
-            for &t in taps {
-                for (s, xv) in s.iter_mut().zip(&x[t + c0..t + c1]) {
-                    *s += xv.abs();
+            crate::nn::layers::with_small_scratch(na * n + n, |buf| {
+                let (v, s) = buf.split_at_mut(na * n);
+                let rows = crate::nn::kernels::RowsB {
+                    data: &x[c0..],
+                    offs: taps,
+                    rows: 1,
+                    cols: n,
+                    row_stride: n,
+                };
+                let ep = crate::nn::Epilogue {
+                    bias: Some(self.bias),
+                    ..Default::default()
+                };
+                // SAFETY: `v` holds the na x n logits, this task's own.
+                unsafe {
+                    crate::nn::kernels::sgemm_packed_rows_serial(
+                        self.a,
+                        &rows,
+                        v.as_mut_ptr(),
+                        n,
+                        &ep,
+                    )
+                };
+                s.fill(0.0);
+                for &t in taps {
+                    for (s, xv) in s.iter_mut().zip(&x[t + c0..t + c1]) {
+                        *s += xv.abs();
+                    }
                 }
-            }
-            (0..n)
-                .filter(|&j| {
-                    (0..na).any(|a| {
-                        let va = v[a * n + j];
-                        let tol = k * (self.wmax[a] * s[j] + self.bias[a].abs() + va.abs());
-                        va + tol >= self.floor
-                    })
-                })
-                .map(|j| c0 + j)
-                .collect()
+                out.extend(
+                    (0..n)
+                        .filter(|&j| {
+                            (0..na).any(|a| {
+                                let va = v[a * n + j];
+                                let tol = k * (self.wmax[a] * s[j] + self.bias[a].abs() + va.abs());
+                                va + tol >= self.floor
+                            })
+                        })
+                        .map(|j| c0 + j),
+                );
+            })
         };
         let blocks = cells.div_ceil(OBJ_BLOCK_CELLS);
         if blocks > 1 && threads > 1 {
-            let lists: Vec<Vec<usize>> = (0..blocks).into_par_iter().map(block).collect();
+            // One contiguous run of blocks per thread, its candidates in order.
+            let tasks = threads.min(blocks);
+            let lists: Vec<Vec<usize>> = (0..tasks)
+                .into_par_iter()
+                .map(|t| {
+                    let mut l = Vec::new();
+                    (blocks * t / tasks..blocks * (t + 1) / tasks).for_each(|b| block(b, &mut l));
+                    l
+                })
+                .collect();
             out.extend(lists.into_iter().flatten());
         } else {
-            (0..blocks).for_each(|b| out.extend(block(b)));
+            (0..blocks).for_each(|b| block(b, out));
         }
     }
 }

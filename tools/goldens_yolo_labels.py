@@ -9,6 +9,7 @@ Offline: the package's download helpers (GitHub and Hugging Face hub lookups) ar
 by "the file is here", and `torch.load` gets `weights_only=False`, which the pickled
 checkpoint needs under torch >= 2.6. Nothing else of detect.py is touched.
 """
+import contextlib
 import functools
 import os
 import shutil
@@ -19,11 +20,17 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 DATA = os.path.join(HERE, "..", "..", "shared", "data")
 
 
-def detect_labels(weights, source, save_conf=True):
-    """The text of detect.py's label file for one image."""
+@contextlib.contextmanager
+def offline_detect():
+    """The `yolov5` package's `detect` module, offline (also used by check_detect.py): its
+    download helpers are told the file is here, `torch.load` gets `weights_only=False`, and
+    `sys.argv` is detect.py's own while it runs."""
     import torch
 
-    torch.load = functools.partial(torch.load, weights_only=False)
+    if not getattr(torch.load, "offline", False):
+        load = functools.partial(torch.load, weights_only=False)
+        load.offline = True
+        torch.load = load
     import yolov5.models.common as common
     import yolov5.models.experimental as experimental
     import yolov5.utils.downloads as downloads
@@ -32,17 +39,25 @@ def detect_labels(weights, source, save_conf=True):
     experimental.attempt_download = downloads.attempt_download
     common.attempt_download_from_hub = lambda *a, **k: None
     argv, sys.argv = sys.argv, ["detect"]
-    from yolov5 import detect
+    try:
+        from yolov5 import detect
 
+        yield detect
+    finally:
+        sys.argv = argv
+
+
+def detect_labels(weights, source, save_conf=True):
+    """The text of detect.py's label file for one image."""
     out = tempfile.mkdtemp()
     try:
-        detect.run(weights=weights, source=source, save_txt=True, save_conf=save_conf,
-                   project=out, name="exp", device="cpu", nosave=True)
+        with offline_detect() as detect:
+            detect.run(weights=weights, source=source, save_txt=True, save_conf=save_conf,
+                       project=out, name="exp", device="cpu", nosave=True)
         stem = os.path.splitext(os.path.basename(source))[0]
         with open(os.path.join(out, "exp", "labels", stem + ".txt")) as f:
             return f.read()
     finally:
-        sys.argv = argv
         shutil.rmtree(out)
 
 

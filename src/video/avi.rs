@@ -326,7 +326,7 @@ impl<R: Read> AviReader<R> {
             return Err(bad(format!(
                 "video codec {c} (handler '{}') is not supported: AVI is read for Motion JPEG \
                  only; other codecs can be piped in as y4m (ffmpeg -i IN -f yuv4mpegpipe - | \
-                 twinchange motion -)",
+                 twinchange motion -, or detect --weights W -)",
                 tag(&handler)
             )));
         }

@@ -138,7 +138,7 @@ fn from_reader<R: Read + 'static>(
             what,
             format!(
                 "{kind}: its compressed video is not decoded here; pipe it in as y4m \
-                 (ffmpeg -i IN -f yuv4mpegpipe - | twinchange motion -)"
+                 (ffmpeg -i IN -f yuv4mpegpipe - | twinchange motion -, or detect --weights W -)"
             ),
         ))
     } else {

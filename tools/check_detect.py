@@ -209,11 +209,11 @@ def main(argv=None):
                 print(f"skip  {path}: twinchange reads this kind of video through `ffmpeg -i "
                       f"{os.path.basename(path)} -f yuv4mpegpipe -`, which detect.py does not take")
             stems = [m[0] for m in media]
-            dup = sorted({s for s in stems if stems.count(s) > 1})
-            if dup:
-                print(f"{source}: skipped, files sharing a name ({', '.join(dup)}): detect.py "
-                      "appends their boxes to one label file")
-                continue
+            for stem, path, _ in media:
+                if stems.count(stem) > 1:
+                    print(f"skip  {path}: another file here is named {stem} too, and detect.py "
+                          "appends the boxes of both to one label file")
+            media = [m for m in media if stems.count(m[0]) == 1]
             # Both engines read one folder of links to the files cv2 can read (detect.py
             # stops at the first image it cannot read).
             readable, folder = [], os.path.join(tmp, f"src{k}")

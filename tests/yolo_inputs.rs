@@ -409,6 +409,126 @@ fn detect_takes_folders_in_name_order_and_skips_other_files() {
 }
 
 #[test]
+fn detect_takes_detect_py_option_names() {
+    let d = fresh_dir("detect-py-names");
+    detect_cmd(&d).output().unwrap(); // writes the weights
+    let img = d.join("a.jpg");
+    image::RgbImage::from_fn(96, 80, |x, y| image::Rgb([x as u8 * 2, y as u8 * 3, 90]))
+        .save(&img)
+        .unwrap();
+    let im = img.to_string_lossy().into_owned();
+    let run = |args: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_twinchange"))
+            .args(["--threads", "1", "detect", "--weights"])
+            .arg(d.join("w.safetensors"))
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let ours = run(&[
+        &im,
+        "--imgsz",
+        "64",
+        "--conf",
+        "0.001",
+        "--iou",
+        "0.3",
+        "--agnostic",
+        "--json",
+    ]);
+    assert!(
+        ours.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ours.stderr)
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&ours.stdout).trim()).unwrap();
+    assert!(!v["detections"].as_array().unwrap().is_empty());
+    // detect.py's spellings give the same result; --source adds inputs after the others.
+    let py = run(&[
+        "--source",
+        &im,
+        "--img",
+        "64",
+        "--conf-thres",
+        "0.001",
+        "--iou-thres",
+        "0.3",
+        "--agnostic-nms",
+        "--json",
+    ]);
+    assert!(
+        py.status.success(),
+        "{}",
+        String::from_utf8_lossy(&py.stderr)
+    );
+    assert_eq!(py.stdout, ours.stdout);
+    let both = run(&[
+        &im,
+        "--img-size",
+        "64",
+        "--conf",
+        "0.001",
+        "--iou",
+        "0.3",
+        "--agnostic",
+        "--json",
+        "--source",
+        &im,
+    ]);
+    assert!(
+        both.status.success(),
+        "{}",
+        String::from_utf8_lossy(&both.stderr)
+    );
+    assert_eq!(both.stdout, [&ours.stdout[..], &ours.stdout[..]].concat());
+    // No input at all is one clear error.
+    let none = run(&[]);
+    assert!(!none.status.success());
+    let err = String::from_utf8_lossy(&none.stderr);
+    assert!(
+        err.contains("no input") && err.contains("--source"),
+        "{err}"
+    );
+    // The copies' drawing options: hidden confidences, hidden labels and thinner lines
+    // paint fewer pixels (one box, so that they are not all painted anyway).
+    let painted = |extra: &[&str]| {
+        let out = d.join(format!("copies{}", extra.len()));
+        let o = out.to_string_lossy().into_owned();
+        let mut args = vec![
+            im.as_str(),
+            "--imgsz",
+            "64",
+            "--conf",
+            "0.001",
+            "--max-det",
+            "1",
+            "--save-dir",
+            &o,
+        ];
+        args.extend_from_slice(extra);
+        let r = run(&args);
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+        let a = image::open(&img).unwrap().to_rgb8();
+        let b = image::open(out.join("a.jpg")).unwrap().to_rgb8();
+        a.pixels()
+            .zip(b.pixels())
+            .filter(|(p, q)| p.0.iter().zip(q.0).any(|(x, y)| x.abs_diff(y) > 40))
+            .count()
+    };
+    let default = painted(&[]);
+    let no_conf = painted(&["--hide-conf"]);
+    let bare = painted(&["--hide-labels", "--line-thickness", "1"]);
+    assert!(
+        default > no_conf && no_conf > bare && bare > 0,
+        "{default} {no_conf} {bare}"
+    );
+    // The drawing options need copies to draw on.
+    assert!(!run(&[&im, "--hide-labels"]).status.success());
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
 fn save_dir_never_overwrites_inputs_or_earlier_copies() {
     let d = fresh_dir("detect-save");
     let (x, y) = (d.join("x"), d.join("y"));

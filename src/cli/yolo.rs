@@ -16,16 +16,18 @@ pub struct DetectArgs {
     /// or folders: every file of a folder with one of those extensions, in name order (as
     /// detect.py takes a folder; not recursive). Each video frame is one result, numbered
     /// from 1 as detect.py counts them.
-    #[arg(required = true)]
     pub images: Vec<PathBuf>,
+    /// More inputs, as detect.py's --source names them (taken after IMAGES).
+    #[arg(long, num_args = 1.., value_name = "SOURCE")]
+    pub source: Vec<PathBuf>,
     /// Inference size: one value (square) or two (h w), rounded up to the model stride.
-    #[arg(long, num_args = 1..=2, default_values_t = [640])]
+    #[arg(long, visible_aliases = ["img", "img-size"], num_args = 1..=2, default_values_t = [640])]
     pub imgsz: Vec<usize>,
     /// Confidence threshold.
-    #[arg(long, default_value_t = 0.25)]
+    #[arg(long, visible_alias = "conf-thres", default_value_t = 0.25)]
     pub conf: f32,
     /// NMS IoU threshold.
-    #[arg(long, default_value_t = 0.45)]
+    #[arg(long, visible_alias = "iou-thres", default_value_t = 0.45)]
     pub iou: f32,
     /// Maximum detections per image.
     #[arg(long, default_value_t = 1000)]
@@ -34,7 +36,7 @@ pub struct DetectArgs {
     #[arg(long, num_args = 1..)]
     pub classes: Option<Vec<usize>>,
     /// Class-agnostic NMS.
-    #[arg(long)]
+    #[arg(long, visible_alias = "agnostic-nms")]
     pub agnostic: bool,
     /// Minimum-rectangle letterbox (the default, as detect.py for PyTorch weights).
     #[arg(long, conflicts_with = "square")]
@@ -61,6 +63,16 @@ pub struct DetectArgs {
     /// With --save-txt: the confidence at the end of each line.
     #[arg(long, requires = "save_txt")]
     pub save_conf: bool,
+    /// Box lines of the copies in pixels, 3 as detect.py's default; 0: from the image size,
+    /// `max(round((h + w + 3) / 2 * 0.003), 2)`, as ultralytics' Annotator without one.
+    #[arg(long, default_value_t = 3, requires = "save_dir")]
+    pub line_thickness: u32,
+    /// Boxes of the copies without their labels.
+    #[arg(long, requires = "save_dir")]
+    pub hide_labels: bool,
+    /// Labels of the copies without the confidence.
+    #[arg(long, requires = "save_dir")]
+    pub hide_conf: bool,
 }
 
 pub(crate) fn imgsz_of(v: &[usize]) -> Result<[usize; 2]> {
@@ -116,7 +128,13 @@ pub fn detect(args: DetectArgs) -> Result<()> {
         },
     };
     let mut det = open_detector(&args.weights, &opt)?;
-    let images = expand_sources(&args.images)?;
+    let given: Vec<PathBuf> = args.images.iter().chain(&args.source).cloned().collect();
+    if given.is_empty() {
+        return Err(Error::invalid(
+            "no input: name images, videos or folders (or --source, as detect.py takes them)",
+        ));
+    }
+    let images = expand_sources(&given)?;
     let mut names = match &args.save_dir {
         Some(d) => {
             std::fs::create_dir_all(d).map_err(|e| Error::io(d, e))?;
@@ -351,13 +369,19 @@ fn detect_one(
     }
     if let Some(names) = names {
         let mut out = img;
-        for d in &dets {
-            let label = format!("{} {:.2}", d.class, d.conf);
+        // Lowest confidence first, as detect.py draws them (the best box on top).
+        for d in dets.iter().rev() {
+            let label = match (args.hide_labels, args.hide_conf) {
+                (true, _) => String::new(),
+                (false, true) => d.class.clone(),
+                (false, false) => format!("{} {:.2}", d.class, d.conf),
+            };
             yolo::draw::draw_box(
                 &mut out,
                 d.xyxy,
                 &label,
                 yolo::draw::class_color(d.class_id),
+                args.line_thickness,
             );
         }
         let copy = names.next(copy_as);

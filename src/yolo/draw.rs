@@ -59,9 +59,15 @@ pub fn text_size(text: &str, scale: i64) -> (i64, i64) {
     )
 }
 
-/// Draw one labelled box (`xyxy` in image pixels).
-pub fn draw_box(img: &mut RgbImage, xyxy: [f32; 4], label: &str, color: [u8; 3]) {
-    let lw = (((img.width + img.height) as f64 / 2.0 * 0.003).round() as i64).max(2);
+/// Draw one labelled box (`xyxy` in image pixels) with lines `line_width` pixels wide, or for
+/// 0 as ultralytics' Annotator without a width: `max(round(sum(im.shape) / 2 * 0.003), 2)`,
+/// the shape `(h, w, 3)`, Python's round (half to even).
+pub fn draw_box(img: &mut RgbImage, xyxy: [f32; 4], label: &str, color: [u8; 3], line_width: u32) {
+    let lw = if line_width > 0 {
+        line_width as i64
+    } else {
+        (((img.width + img.height + 3) as f64 / 2.0 * 0.003).round_ties_even() as i64).max(2)
+    };
     let [x0, y0, x1, y1] = xyxy.map(|v| v.round() as i64);
     fill_rect(img, x0, y0, x1 + 1, y0 + lw, color);
     fill_rect(img, x0, y1 + 1 - lw, x1 + 1, y1 + 1, color);
@@ -203,10 +209,38 @@ mod tests {
             [-10.0, 5.0, 100.0, 29.0],
             "person 0.88",
             class_color(0),
+            0,
         );
-        draw_box(&mut img, [5.0, 5.0, 20.0, 20.0], "", class_color(1));
+        draw_box(&mut img, [5.0, 5.0, 20.0, 20.0], "", class_color(1), 3);
         assert!(img.data.iter().any(|&v| v != 0));
         let (w, h) = text_size("ab", 2);
         assert_eq!((w, h), (24, 22));
+    }
+
+    /// Rows painted down the middle of a box's top edge.
+    fn top_line_rows(w: usize, h: usize, line_width: u32) -> usize {
+        let mut img = RgbImage::new(w, h, vec![0; w * h * 3]).unwrap();
+        draw_box(
+            &mut img,
+            [10.0, 20.0, 60.0, 90.0],
+            "",
+            [255, 0, 0],
+            line_width,
+        );
+        (0..50)
+            .filter(|&y| img.data[(y * w + 35) * 3] == 255)
+            .count()
+    }
+
+    #[test]
+    fn line_width_is_the_given_one_or_the_annotators_rule() {
+        assert_eq!(top_line_rows(200, 100, 3), 3);
+        assert_eq!(top_line_rows(200, 100, 7), 7);
+        // max(round((h + w + 3) / 2 * 0.003), 2): 2 for small images, 5 at 2000x1500.
+        assert_eq!(top_line_rows(200, 100, 0), 2);
+        assert_eq!(top_line_rows(2000, 1500, 0), 5);
+        // (997 + 2000 + 3) / 2 * 0.003 = 4.5 rounds to 4 as Python rounds it, not 5.
+        assert_eq!(top_line_rows(2000, 997, 0), 4);
+        assert_eq!(top_line_rows(2000, 999, 0), 5);
     }
 }

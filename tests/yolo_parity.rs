@@ -306,6 +306,28 @@ fn check_random(name: &str) {
     // The second call reuses the planned buffers and gives the same result.
     let y2 = m.forward(&x).unwrap().to_vec();
     assert_eq!(y, y2);
+    // Test-time augmentation (`model(x, augment=True)`): three passes at other sizes,
+    // de-scaled, clipped (P3-P5: without the first pass's P5 and the last pass's P3; P6
+    // models likewise with P6 and P3) and concatenated, against torch's rows.
+    if let Some(rows) = meta.get("rows_aug") {
+        let ya = twinchange::yolo::augment::augmented_output(&mut m, &x).unwrap();
+        assert_eq!(
+            ya.len() / no,
+            rows.as_u64().unwrap() as usize,
+            "{name}: augmented rows"
+        );
+        check_rows(
+            &format!("random {name} augmented"),
+            &ya,
+            no,
+            &g.i32s(&format!("rand_{name}_aug_idx")),
+            &g.f32s(&format!("rand_{name}_aug_rows")),
+            2e-3,
+            2e-4,
+        );
+        // The plain pass after them is unchanged (the model re-plans for each size).
+        assert_eq!(m.forward(&x).unwrap(), &y[..]);
+    }
 }
 
 #[test]
@@ -504,6 +526,49 @@ fn grace_hopper_labels_match_detect_py() {
     let got = std::fs::read_to_string(dir.join("labels/yolo_grace_hopper.txt")).unwrap();
     let want = std::fs::read_to_string(golden.join("yolo_grace_hopper_labels.txt")).unwrap();
     assert_labels_match(&got, &want);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `detect --augment` (test-time augmentation: scales 1, 0.83 flipped, 0.67) on bus.jpg and
+/// grace_hopper.jpg against detect.py's own `--augment` label files
+/// (tests/golden/yolo_*_augment_labels.txt, tools/goldens_yolo_labels.py): the same lines,
+/// which differ from the plain run's (bus.jpg: six boxes instead of five).
+#[test]
+fn augmented_labels_match_detect_py() {
+    let (Some(data), Some(w)) = (data_dir(), converted_yolov5n()) else {
+        return;
+    };
+    let dir = std::env::temp_dir().join(format!("twinchange-labels-aug-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let golden = Path::new(ROOT).join("tests/golden");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_twinchange"))
+        .args(["detect", "--augment", "--weights"])
+        .arg(&w)
+        .arg(data.join("images/bus.jpg"))
+        .arg(golden.join("yolo_grace_hopper.jpg"))
+        .arg("--save-dir")
+        .arg(&dir)
+        .args(["--save-txt", "--save-conf"])
+        .output()
+        .unwrap();
+    common::assert_ok(&out);
+    for (stem, golden_name, plain) in [
+        ("bus", "yolo_bus_augment_labels.txt", "yolo_bus_labels.txt"),
+        (
+            "yolo_grace_hopper",
+            "yolo_grace_hopper_augment_labels.txt",
+            "yolo_grace_hopper_labels.txt",
+        ),
+    ] {
+        let got = std::fs::read_to_string(dir.join(format!("labels/{stem}.txt"))).unwrap();
+        let want = std::fs::read_to_string(golden.join(golden_name)).unwrap();
+        assert_labels_match(&got, &want);
+        let plain = std::fs::read_to_string(golden.join(plain)).unwrap();
+        assert_ne!(
+            want, plain,
+            "{golden_name}: augmentation changes nothing here"
+        );
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 

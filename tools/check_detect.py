@@ -2,7 +2,7 @@
 
     .venv/bin/python tools/check_detect.py IMAGE_OR_FOLDER ... [--weights W.pt]
         [--imgsz 640 | --imgsz H W] [--conf 0.25] [--iou 0.45] [--max-det 1000]
-        [--classes C ...] [--agnostic]
+        [--classes C ...] [--agnostic] [--augment]
 
 For each source (an image, a video, or a folder of them as detect.py takes one; the videos
 both engines read: Motion JPEG `.avi` and animated `.gif`):
@@ -105,7 +105,8 @@ def run_detect_py(weights, source, out, opts):
         LOGGER.setLevel(logging.WARNING)  # its line per image
         detect.run(weights=weights, source=source, imgsz=opts.imgsz, conf_thres=opts.conf,
                    iou_thres=opts.iou, max_det=opts.max_det, classes=opts.classes,
-                   agnostic_nms=opts.agnostic, save_txt=True, save_conf=True, nosave=True,
+                   agnostic_nms=opts.agnostic, augment=opts.augment, save_txt=True,
+                   save_conf=True, nosave=True,
                    project=out, name="exp", exist_ok=True, device="cpu")
     return os.path.join(out, "exp", "labels")
 
@@ -120,6 +121,8 @@ def run_ours(binary, weights, source, out, opts):
         cmd += ["--classes", *map(str, opts.classes)]
     if opts.agnostic:
         cmd.append("--agnostic")
+    if opts.augment:
+        cmd.append("--augment")
     r = subprocess.run(cmd, capture_output=True, text=True)
     failed = {}
     for line in r.stderr.splitlines():
@@ -183,6 +186,7 @@ def main(argv=None):
     p.add_argument("--max-det", type=int, default=1000)
     p.add_argument("--classes", type=int, nargs="+")
     p.add_argument("--agnostic", action="store_true")
+    p.add_argument("--augment", action="store_true", help="test-time augmentation on both sides")
     p.add_argument("--bin", default=os.path.join(HERE, "..", "target", "release", "twinchange"))
     opts = p.parse_args(argv)
     if len(opts.imgsz) not in (1, 2):

@@ -169,8 +169,18 @@ def make(outdir):
         idx, rows = subsample(yr, 3)
         tensors[f"rand_{name}_idx"] = idx
         tensors[f"rand_{name}_rows"] = rows
+        extra = {}
+        if name in ("n", "n6"):
+            # Test-time augmentation (detect.py --augment), P3-P5 and P3-P6.
+            with torch.no_grad():
+                ya = model(torch.from_numpy(xr), augment=True)[0][0].numpy()
+            idx, rows = subsample(ya, 3)
+            tensors[f"rand_{name}_aug_idx"] = idx
+            tensors[f"rand_{name}_aug_rows"] = rows
+            extra["rows_aug"] = int(ya.shape[0])
         meta[f"rand_{name}"] = json.dumps({"yaml": yaml, "seed": seed, "tensors": ntens,
-                                           "rows": int(yr.shape[0]), "input_seed": 5, "shape": shape})
+                                           "rows": int(yr.shape[0]), "input_seed": 5, "shape": shape,
+                                           **extra})
         print(f"rand_{name}: {ntens} tensors, out {yr.shape}, obj max {yr[:, 4].max():.3f}", file=sys.stderr)
 
     path = os.path.join(outdir, "yolo_parity.safetensors")

@@ -1,5 +1,5 @@
-"""detect.py's --save-txt label files for bus.jpg and grace_hopper.jpg
-(tests/golden/yolo_{bus,grace_hopper}_labels.txt): the
+"""detect.py's --save-txt label files for bus.jpg and grace_hopper.jpg, plain and with
+--augment (tests/golden/yolo_{bus,grace_hopper}{,_augment}_labels.txt): the
 `yolov5` package's own `detect.run` (7.0.14) with `save_txt=True, save_conf=True` on
 ../shared/data/weights/yolov5n.pt, run offline.
 
@@ -47,13 +47,13 @@ def offline_detect():
         sys.argv = argv
 
 
-def detect_labels(weights, source, save_conf=True):
-    """The text of detect.py's label file for one image."""
+def detect_labels(weights, source, save_conf=True, **options):
+    """The text of detect.py's label file for one image (`options`: more of detect.run's)."""
     out = tempfile.mkdtemp()
     try:
         with offline_detect() as detect:
             detect.run(weights=weights, source=source, save_txt=True, save_conf=save_conf,
-                       project=out, name="exp", device="cpu", nosave=True)
+                       project=out, name="exp", device="cpu", nosave=True, **options)
         stem = os.path.splitext(os.path.basename(source))[0]
         with open(os.path.join(out, "exp", "labels", stem + ".txt")) as f:
             return f.read()
@@ -69,7 +69,9 @@ def make(outdir):
     for image, name in [(os.path.join(DATA, "images", "bus.jpg"), "yolo_bus_labels.txt"),
                         (os.path.join(outdir, "yolo_grace_hopper.jpg"),
                          "yolo_grace_hopper_labels.txt")]:
-        text = detect_labels(weights, image)
-        with open(os.path.join(outdir, name), "w") as f:
-            f.write(text)
-        print(text, end="")
+        # And with test-time augmentation (detect.py --augment): *_augment_labels.txt.
+        for suffix, options in [("", {}), ("_augment", {"augment": True})]:
+            text = detect_labels(weights, image, **options)
+            with open(os.path.join(outdir, name.replace("_labels", suffix + "_labels")), "w") as f:
+                f.write(text)
+            print(text, end="")

@@ -295,6 +295,7 @@ pub fn motion(args: MotionArgs) -> Result<()> {
             classes: args.classes.clone(),
             agnostic: false,
         },
+        augment: false,
     };
     let mut detector = match &args.detect {
         Some(w) => {

@@ -38,6 +38,11 @@ pub struct DetectArgs {
     /// Class-agnostic NMS.
     #[arg(long, visible_alias = "agnostic-nms")]
     pub agnostic: bool,
+    /// Augmented inference, as detect.py's --augment: the network at scales 1, 0.83 (flipped
+    /// left to right) and 0.67 of the letterboxed input, the outputs merged for NMS (about
+    /// 2.1 passes' time).
+    #[arg(long)]
+    pub augment: bool,
     /// Minimum-rectangle letterbox (the default, as detect.py for PyTorch weights).
     #[arg(long, conflicts_with = "square")]
     pub rect: bool,
@@ -126,6 +131,7 @@ pub fn detect(args: DetectArgs) -> Result<()> {
             classes: args.classes.clone(),
             agnostic: args.agnostic,
         },
+        augment: args.augment,
     };
     let mut det = open_detector(&args.weights, &opt)?;
     let given: Vec<PathBuf> = args.images.iter().chain(&args.source).cloned().collect();

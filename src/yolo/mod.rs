@@ -6,11 +6,13 @@
 //!   the v6+ decode) on a liveness-planned set of reused buffers.
 //! - [`letterbox`], [`nms`], [`image_io`]: pre/post-processing identical to ultralytics with
 //!   OpenCV (bit-exact INTER_LINEAR resize, round-half-even padding, class-offset NMS).
+//! - [`augment`]: detect.py's `--augment` (test-time augmentation).
 //! - [`draw`]: labelled boxes with a built-in bitmap font.
 //! - [`random`]: seeded random weights (shared with `tools/prng.py`) for tests and benches.
 //!
 //! Weights come from `tools/export_weights.py yolov5 IN.pt OUT.safetensors`.
 
+pub mod augment;
 pub mod draw;
 pub mod image_io;
 pub mod jpeg;
@@ -40,6 +42,9 @@ pub struct DetectOptions {
     /// `false` pads to the full `imgsz`.
     pub rect: bool,
     pub nms: NmsOptions,
+    /// Test-time augmentation, detect.py's `--augment` ([`augment`]: three passes, the full
+    /// head each time).
+    pub augment: bool,
 }
 
 impl Default for DetectOptions {
@@ -48,6 +53,7 @@ impl Default for DetectOptions {
             imgsz: [640, 640],
             rect: true,
             nms: NmsOptions::default(),
+            augment: false,
         }
     }
 }
@@ -128,7 +134,11 @@ impl Detector {
     ) -> Result<Vec<Detection>> {
         let info = self.preprocess(img, opt)?;
         let no = self.model.no();
-        let pred = if full_head {
+        let augmented;
+        let pred = if opt.augment {
+            augmented = augment::augmented_output(&mut self.model, &self.input)?;
+            &augmented[..]
+        } else if full_head {
             self.model.forward(&self.input)?
         } else {
             self.model.forward_candidates(&self.input, opt.nms.conf)?

@@ -651,5 +651,29 @@ fn motion_detect_reports_the_kept_frames_detections() {
         classes.contains(&"bus") && classes.contains(&"person"),
         "{classes:?}"
     );
+    // With --augment on both, the same again (and not the plain run's detections).
+    let _ = std::fs::remove_dir_all(&events);
+    let lines = run(&[
+        "motion".as_ref(),
+        clip.as_os_str(),
+        "--detect".as_ref(),
+        w.as_os_str(),
+        "--augment".as_ref(),
+        "--save-events".as_ref(),
+        events.as_os_str(),
+        "--json".as_ref(),
+        "-q".as_ref(),
+    ]);
+    let end = lines.iter().find(|v| v["event"] == "motion_end").unwrap();
+    let found_aug = run(&[
+        "detect".as_ref(),
+        "--weights".as_ref(),
+        w.as_os_str(),
+        kept.as_os_str(),
+        "--augment".as_ref(),
+        "--json".as_ref(),
+    ]);
+    assert_eq!(end["detections"], found_aug[0]["detections"]);
+    assert_ne!(found_aug[0]["detections"], found[0]["detections"]);
     let _ = std::fs::remove_dir_all(&d);
 }

@@ -57,6 +57,9 @@ pub struct MotionArgs {
     /// With --detect: NMS IoU threshold.
     #[arg(long, default_value_t = 0.45, requires = "detect")]
     pub iou: f32,
+    /// With --detect: test-time augmentation, as `twinchange detect --augment`.
+    #[arg(long, requires = "detect")]
+    pub augment: bool,
     /// Write the built-in synthetic clip in the CDnet layout (DIR/input/in000001.png,
     /// DIR/groundtruth/gt000001.png, DIR/temporalROI.txt) and exit.
     #[arg(long, value_name = "DIR")]
@@ -295,7 +298,7 @@ pub fn motion(args: MotionArgs) -> Result<()> {
             classes: args.classes.clone(),
             agnostic: false,
         },
-        augment: false,
+        augment: args.augment,
     };
     let mut detector = match &args.detect {
         Some(w) => {

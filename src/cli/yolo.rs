@@ -39,8 +39,8 @@ pub struct DetectArgs {
     #[arg(long, visible_alias = "agnostic-nms")]
     pub agnostic: bool,
     /// Augmented inference, as detect.py's --augment: the network at scales 1, 0.83 (flipped
-    /// left to right) and 0.67 of the letterboxed input, the outputs merged for NMS (about
-    /// 2.1 passes' time).
+    /// left to right) and 0.67 of the letterboxed input, the outputs merged for NMS (three
+    /// passes over 1 + 0.69 + 0.45 times the pixels).
     #[arg(long)]
     pub augment: bool,
     /// Minimum-rectangle letterbox (the default, as detect.py for PyTorch weights).

@@ -32,8 +32,11 @@ pub fn augmented_output(model: &mut YoloModel, x: &Tensor) -> Result<Vec<f32>> {
         let rows: Vec<f32> = if s == 1.0 && !flip {
             model.forward(x)?.to_vec()
         } else {
-            let xi = if flip { flip_lr(x)? } else { x.clone() };
-            let xs = scale_img(&xi, s, gs)?;
+            let xs = if flip {
+                scale_img(&flip_lr(x)?, s, gs)?
+            } else {
+                scale_img(x, s, gs)?
+            };
             model.forward(&xs)?.to_vec()
         };
         let n = rows.len() / no;

@@ -817,6 +817,28 @@ fn detect_reads_videos_frame_by_frame() {
             has
         );
     }
+    // --vid-stride 2: frame 2 only (of three), numbered 1 as detect.py numbers it.
+    let save2 = d.join("out2");
+    let strided = lines(&detect_cli(
+        &d,
+        &[
+            clip.as_os_str(),
+            "--json".as_ref(),
+            "--vid-stride".as_ref(),
+            "2".as_ref(),
+            "--save-dir".as_ref(),
+            save2.as_os_str(),
+        ],
+    ));
+    assert_eq!(strided.len(), 1);
+    assert_eq!(strided[0]["frame"], 1);
+    assert_eq!(strided[0]["detections"], video[1]["detections"]);
+    assert!(save2.join("clip_1.jpg").is_file() && !save2.join("clip_2.jpg").exists());
+    let out = detect_cli(
+        &d,
+        &[clip.as_os_str(), "--vid-stride".as_ref(), "0".as_ref()],
+    );
+    assert!(!out.status.success());
     // The same stream on stdin, and in an AVI inside a folder (beside an image).
     let mut child = detect_cmd(&d)
         .args(["--json", "-"])

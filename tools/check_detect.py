@@ -2,7 +2,7 @@
 
     .venv/bin/python tools/check_detect.py IMAGE_OR_FOLDER ... [--weights W.pt]
         [--imgsz 640 | --imgsz H W] [--conf 0.25] [--iou 0.45] [--max-det 1000]
-        [--classes C ...] [--agnostic] [--augment]
+        [--classes C ...] [--agnostic] [--augment] [--vid-stride N]
 
 For each source (an image, a video, or a folder of them as detect.py takes one; the videos
 both engines read: Motion JPEG `.avi` and animated `.gif`):
@@ -103,11 +103,14 @@ def run_detect_py(weights, source, out, opts):
         from yolov5.utils.general import LOGGER
 
         LOGGER.setLevel(logging.WARNING)  # its line per image
-        detect.run(weights=weights, source=source, imgsz=opts.imgsz, conf_thres=opts.conf,
-                   iou_thres=opts.iou, max_det=opts.max_det, classes=opts.classes,
-                   agnostic_nms=opts.agnostic, augment=opts.augment, save_txt=True,
-                   save_conf=True, nosave=True,
-                   project=out, name="exp", exist_ok=True, device="cpu")
+        try:
+            detect.run(weights=weights, source=source, imgsz=opts.imgsz, conf_thres=opts.conf,
+                       iou_thres=opts.iou, max_det=opts.max_det, classes=opts.classes,
+                       agnostic_nms=opts.agnostic, augment=opts.augment,
+                       vid_stride=opts.vid_stride, save_txt=True, save_conf=True, nosave=True,
+                       project=out, name="exp", exist_ok=True, device="cpu")
+        except ZeroDivisionError:
+            pass  # its speed summary after no frame at all (a video shorter than the stride)
     return os.path.join(out, "exp", "labels")
 
 
@@ -123,6 +126,8 @@ def run_ours(binary, weights, source, out, opts):
         cmd.append("--agnostic")
     if opts.augment:
         cmd.append("--augment")
+    if opts.vid_stride != 1:
+        cmd += ["--vid-stride", str(opts.vid_stride)]
     r = subprocess.run(cmd, capture_output=True, text=True)
     failed = {}
     for line in r.stderr.splitlines():
@@ -187,6 +192,7 @@ def main(argv=None):
     p.add_argument("--classes", type=int, nargs="+")
     p.add_argument("--agnostic", action="store_true")
     p.add_argument("--augment", action="store_true", help="test-time augmentation on both sides")
+    p.add_argument("--vid-stride", type=int, default=1, help="videos: every N-th frame")
     p.add_argument("--bin", default=os.path.join(HERE, "..", "target", "release", "twinchange"))
     opts = p.parse_args(argv)
     if len(opts.imgsz) not in (1, 2):
@@ -218,25 +224,32 @@ def main(argv=None):
                     print(f"skip  {path}: another file here is named {stem} too, and detect.py "
                           "appends the boxes of both to one label file")
             media = [m for m in media if stems.count(m[0]) == 1]
-            # Both engines read one folder of links to the files cv2 can read (detect.py
-            # stops at the first image it cannot read).
-            readable, folder = [], os.path.join(tmp, f"src{k}")
-            os.mkdir(folder)
+            readable = []
             for stem, path, is_video in media:
                 size = media_size(path, is_video)
                 if size is None:
                     print(f"skip  {path}: cv2 cannot read it, so detect.py does not either")
                     continue
-                os.symlink(os.path.abspath(path), os.path.join(folder, os.path.basename(path)))
                 readable.append((stem, path, is_video, size))
-            if not readable:
-                continue
-            ref_rows, ref_text = read_labels(run_detect_py(opts.weights, folder,
-                                                           os.path.join(tmp, f"ref{k}"), opts))
-            labels, failed = run_ours(opts.bin, converted, folder, os.path.join(tmp, f"ours{k}"),
-                                      opts)
-            our_rows, our_text = read_labels(labels)
-            for stem, path, is_video, size in readable:
+            # Both engines read a folder of links to the files cv2 can read (detect.py stops
+            # at the first image it cannot read). With a frame stride, each video in a folder
+            # of its own: detect.py's LoadImages reads the first frame of every video after
+            # the first without the stride.
+            groups = [readable] if opts.vid_stride == 1 else (
+                [[m for m in readable if not m[2]]] + [[m] for m in readable if m[2]])
+            results = []
+            for j, group in enumerate(g for g in groups if g):
+                folder = os.path.join(tmp, f"src{k}_{j}")
+                os.mkdir(folder)
+                for _, path, _, _ in group:
+                    os.symlink(os.path.abspath(path), os.path.join(folder, os.path.basename(path)))
+                ref = read_labels(run_detect_py(opts.weights, folder,
+                                                os.path.join(tmp, f"ref{k}_{j}"), opts))
+                labels, failed = run_ours(opts.bin, converted, folder,
+                                          os.path.join(tmp, f"ours{k}_{j}"), opts)
+                results += [(m, ref, read_labels(labels), failed) for m in group]
+            for (stem, path, is_video, size), (ref_rows, ref_text), (our_rows, our_text), failed \
+                    in results:
                 why = failed.get(os.path.basename(path))
                 if why is not None and is_video and "yuv4mpegpipe" in why:
                     # A codec twinchange reads only through ffmpeg's y4m pipe (its AVIs are

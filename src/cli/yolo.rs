@@ -38,6 +38,10 @@ pub struct DetectArgs {
     /// Class-agnostic NMS.
     #[arg(long, visible_alias = "agnostic-nms")]
     pub agnostic: bool,
+    /// Videos: detect on every N-th frame only (frames N, 2N, ...), numbered 1, 2, ... in
+    /// the results, copies and label names, as detect.py's --vid-stride counts them.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    pub vid_stride: u64,
     /// Augmented inference, as detect.py's --augment: the network at scales 1, 0.83 (flipped
     /// left to right) and 0.67 of the letterboxed input, the outputs merged for NMS (three
     /// passes over 1 + 0.69 + 0.45 times the pixels).
@@ -219,8 +223,13 @@ fn detect_video(
         Some(s) if path.as_os_str() != "-" => s.to_string_lossy().into_owned(),
         _ => "stdin".to_string(),
     };
+    let stride = args.vid_stride as usize;
     while let Some(frame) = source.next_frame()? {
-        let n = frame.index + 1;
+        // detect.py grabs `vid_stride` frames and keeps the last, counting kept frames.
+        if (frame.index + 1) % stride != 0 {
+            continue;
+        }
+        let n = (frame.index + 1) / stride;
         let ext = match &frame.original {
             Some(twinchange::video::Original::Encoded { ext, .. }) => ext.as_str(),
             _ => "png",

@@ -572,6 +572,62 @@ fn augmented_labels_match_detect_py() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// `detect --save-crop` on bus.jpg writes the crops detect.py writes
+/// (tests/golden/yolo_bus_crops.txt, tools/goldens_yolo_labels.py): the same files
+/// (`crops/CLASS/bus.jpg`, `bus2.jpg`, ... lowest confidence first), the same sizes, mean
+/// colours within a level (both are JPEG at quality 95, from different encoders).
+#[test]
+fn save_crop_writes_detect_py_crops() {
+    let (Some(data), Some(w)) = (data_dir(), converted_yolov5n()) else {
+        return;
+    };
+    let dir = std::env::temp_dir().join(format!("twinchange-crops-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_twinchange"))
+        .args(["detect", "--weights"])
+        .arg(&w)
+        .arg(data.join("images/bus.jpg"))
+        .arg("--save-dir")
+        .arg(&dir)
+        .arg("--save-crop")
+        .output()
+        .unwrap();
+    common::assert_ok(&out);
+    let want =
+        std::fs::read_to_string(Path::new(ROOT).join("tests/golden/yolo_bus_crops.txt")).unwrap();
+    let mut n = 0;
+    for line in want.lines() {
+        let v: Vec<&str> = line.split(' ').collect();
+        let img = image::open(dir.join(v[0])).unwrap().to_rgb8();
+        let size: [u32; 2] = [v[1].parse().unwrap(), v[2].parse().unwrap()];
+        assert_eq!([img.width(), img.height()], size, "{}", v[0]);
+        for c in 0..3 {
+            let mean = img.pixels().map(|p| p[c] as f64).sum::<f64>() / img.pixels().len() as f64;
+            let want: f64 = v[3 + c].parse().unwrap();
+            assert!(
+                (mean - want).abs() <= 1.0,
+                "{} channel {c}: {mean} vs {want}",
+                v[0]
+            );
+        }
+        n += 1;
+    }
+    // No other crop was written.
+    let written = walk_files(&dir.join("crops"));
+    assert_eq!(written, n, "{written} crops written, detect.py wrote {n}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn walk_files(d: &Path) -> usize {
+    std::fs::read_dir(d)
+        .unwrap()
+        .map(|e| {
+            let p = e.unwrap().path();
+            if p.is_dir() { walk_files(&p) } else { 1 }
+        })
+        .sum()
+}
+
 /// `motion --detect`, the pipeline's first two stages on a real picture: a clip of bus.jpg
 /// (halved) where a block slides in and stops; the kept end-of-motion frame is the input's
 /// own JPEG, and the detections in its motion_end event are what `detect` finds in that file

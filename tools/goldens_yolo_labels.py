@@ -1,5 +1,6 @@
 """detect.py's --save-txt label files for bus.jpg and grace_hopper.jpg, plain and with
---augment (tests/golden/yolo_{bus,grace_hopper}{,_augment}_labels.txt): the
+--augment (tests/golden/yolo_{bus,grace_hopper}{,_augment}_labels.txt), and its --save-crop
+files for bus.jpg (tests/golden/yolo_bus_crops.txt: names, sizes, mean colours): the
 `yolov5` package's own `detect.run` (7.0.14) with `save_txt=True, save_conf=True` on
 ../shared/data/weights/yolov5n.pt, run offline.
 
@@ -61,6 +62,30 @@ def detect_labels(weights, source, save_conf=True, **options):
         shutil.rmtree(out)
 
 
+def detect_crops(weights, source):
+    """detect.py --save-crop's files for one image: a line `crops/CLASS/NAME.jpg width height
+    mean_r mean_g mean_b` each (means of the decoded JPEG, to two decimals), in name order."""
+    import numpy as np
+    from PIL import Image
+
+    out = tempfile.mkdtemp()
+    try:
+        with offline_detect() as detect:
+            detect.run(weights=weights, source=source, save_crop=True, project=out, name="exp",
+                       device="cpu", nosave=True)
+        root = os.path.join(out, "exp")
+        lines = []
+        for d, _, files in sorted(os.walk(os.path.join(root, "crops"))):
+            for f in sorted(files):
+                im = np.asarray(Image.open(os.path.join(d, f)).convert("RGB"), dtype=np.float64)
+                rel = os.path.relpath(os.path.join(d, f), root)
+                m = im.reshape(-1, 3).mean(0)
+                lines.append(f"{rel} {im.shape[1]} {im.shape[0]} {m[0]:.2f} {m[1]:.2f} {m[2]:.2f}\n")
+        return "".join(lines)
+    finally:
+        shutil.rmtree(out)
+
+
 def make(outdir):
     weights = os.path.join(DATA, "weights", "yolov5n.pt")
     # bus.jpg (landscape 810x1080, letterboxed to 480x640) and grace_hopper.jpg (portrait
@@ -75,3 +100,8 @@ def make(outdir):
             with open(os.path.join(outdir, name.replace("_labels", suffix + "_labels")), "w") as f:
                 f.write(text)
             print(text, end="")
+    # detect.py --save-crop on bus.jpg: yolo_bus_crops.txt.
+    text = detect_crops(weights, os.path.join(DATA, "images", "bus.jpg"))
+    with open(os.path.join(outdir, "yolo_bus_crops.txt"), "w") as f:
+        f.write(text)
+    print(text, end="")

@@ -72,6 +72,12 @@ pub struct DetectArgs {
     /// With --save-txt: the confidence at the end of each line.
     #[arg(long, requires = "save_txt")]
     pub save_conf: bool,
+    /// Also cut each box out of the image, as detect.py's --save-crop:
+    /// `SAVE_DIR/crops/CLASS/STEM.jpg` (then `STEM2.jpg`, `STEM3.jpg`, ... in detect.py's
+    /// order, lowest confidence first; a video's frames under the video's name), the box
+    /// grown by 2% and 10 pixels, JPEG quality 95. Needs --save-dir.
+    #[arg(long, requires = "save_dir")]
+    pub save_crop: bool,
     /// Box lines of the copies in pixels, 3 as detect.py's default; 0: from the image size,
     /// `max(round((h + w + 3) / 2 * 0.003), 2)`, as ultralytics' Annotator without one.
     #[arg(long, default_value_t = 3, requires = "save_dir")]
@@ -163,12 +169,14 @@ pub fn detect(args: DetectArgs) -> Result<()> {
         } else {
             RgbImage::open(path).and_then(|img| {
                 let label = path.display().to_string();
+                let stem = path.file_stem().unwrap_or_default().to_string_lossy();
                 detect_one(
                     &mut det,
                     &label,
                     None,
                     img,
                     path,
+                    &stem,
                     &opt,
                     &args,
                     names.as_mut(),
@@ -242,6 +250,7 @@ fn detect_video(
             Some(n),
             img,
             &copy_as,
+            &stem,
             opt,
             args,
             names.as_deref_mut(),
@@ -294,6 +303,8 @@ struct SaveNames {
     dir: PathBuf,
     inputs: std::collections::HashSet<PathBuf>,
     written: std::collections::HashSet<PathBuf>,
+    /// Crops written per `crops/CLASS/STEM`, for the next one's number.
+    crops: std::collections::HashMap<PathBuf, usize>,
 }
 
 impl SaveNames {
@@ -305,7 +316,37 @@ impl SaveNames {
                 .filter_map(|p| std::fs::canonicalize(p).ok())
                 .collect(),
             written: Default::default(),
+            crops: Default::default(),
         })
+    }
+
+    /// The path of the next crop of class `class` from the input named `stem`: detect.py's
+    /// `increment_path` numbering (`STEM.jpg`, `STEM2.jpg`, ...) within this run. A class name
+    /// is one folder: path separators in it become `_`.
+    fn crop(&mut self, class: &str, stem: &str) -> PathBuf {
+        let folder: String = class
+            .chars()
+            .map(|c| {
+                if matches!(c, '/' | '\\' | '\0') {
+                    '_'
+                } else {
+                    c
+                }
+            })
+            .collect();
+        let folder = match folder.as_str() {
+            "" | "." | ".." => "_".to_string(),
+            _ => folder,
+        };
+        let base = self.dir.join("crops").join(folder).join(stem);
+        let n = self.crops.entry(base.clone()).or_insert(0);
+        *n += 1;
+        let name = if *n == 1 {
+            format!("{stem}.jpg")
+        } else {
+            format!("{stem}{n}.jpg")
+        };
+        base.with_file_name(name)
     }
 
     /// The path for the copy of `input` (reserved: later calls get other names).
@@ -341,7 +382,8 @@ impl SaveNames {
 }
 
 /// Detect in `img` (named `label`, frame `frame` of a video) and report: a line (JSON or
-/// text), and with `--save-dir` the annotated copy under the name `copy_as` gives.
+/// text), and with `--save-dir` the annotated copy under the name `copy_as` gives (and
+/// with `--save-crop` the boxes' crops under `crop_stem`, the input's name).
 #[allow(clippy::too_many_arguments)]
 fn detect_one(
     det: &mut Detector,
@@ -349,6 +391,7 @@ fn detect_one(
     frame: Option<usize>,
     img: RgbImage,
     copy_as: &Path,
+    crop_stem: &str,
     opt: &DetectOptions,
     args: &DetectArgs,
     names: Option<&mut SaveNames>,
@@ -383,6 +426,32 @@ fn detect_one(
         }
     }
     if let Some(names) = names {
+        if args.save_crop {
+            // From the image as read (before any box is drawn), lowest confidence first.
+            for d in dets.iter().rev() {
+                let Some([x0, y0, x1, y1]) = yolo::crop_rect(d.xyxy, img.width, img.height) else {
+                    continue;
+                };
+                let (cw, ch) = (x1 - x0, y1 - y0);
+                let mut px = Vec::with_capacity(cw * ch * 3);
+                for y in y0..y1 {
+                    px.extend_from_slice(
+                        &img.data[(y * img.width + x0) * 3..(y * img.width + x1) * 3],
+                    );
+                }
+                let path = names.crop(&d.class, crop_stem);
+                if let Some(dir) = path.parent() {
+                    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+                }
+                let file = std::fs::File::create(&path).map_err(|e| Error::io(&path, e))?;
+                image::codecs::jpeg::JpegEncoder::new_with_quality(
+                    std::io::BufWriter::new(file),
+                    95,
+                )
+                .encode(&px, cw as u32, ch as u32, image::ExtendedColorType::Rgb8)
+                .map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
+            }
+        }
         let mut out = img;
         // Lowest confidence first, as detect.py draws them (the best box on top).
         for d in dets.iter().rev() {

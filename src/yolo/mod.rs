@@ -68,6 +68,25 @@ pub struct Detection {
     pub xyxy: [f32; 4],
 }
 
+/// The pixels detect.py's `--save-crop` cuts out for a box (`save_one_box`, gain 1.02, pad
+/// 10, not square): centre and size of `xyxy` in f32, the size times 1.02 plus 10, corners
+/// truncated to integers and clipped to the `w x h` image; `[x0, y0, x1, y1)`, or `None`
+/// where that leaves no pixel.
+pub fn crop_rect(xyxy: [f32; 4], w: usize, h: usize) -> Option<[usize; 4]> {
+    let [x1, y1, x2, y2] = xyxy;
+    let (cx, cy) = ((x1 + x2) / 2.0, (y1 + y2) / 2.0);
+    let (bw, bh) = ((x2 - x1) * 1.02 + 10.0, (y2 - y1) * 1.02 + 10.0);
+    // `.long()` truncates toward zero; `clip_boxes` clamps to [0, side].
+    let clip = |v: f32, side: usize| (v as i64).clamp(0, side as i64) as usize;
+    let r = [
+        clip(cx - bw / 2.0, w),
+        clip(cy - bh / 2.0, h),
+        clip(cx + bw / 2.0, w),
+        clip(cy + bh / 2.0, h),
+    ];
+    (r[0] < r[2] && r[1] < r[3]).then_some(r)
+}
+
 /// A loaded detector: model, class names and reusable input buffer.
 pub struct Detector {
     model: YoloModel,
@@ -158,5 +177,31 @@ impl Detector {
                 xyxy: d.xyxy.map(f32::round_ties_even),
             })
             .collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::crop_rect;
+
+    #[test]
+    fn crop_rect_is_save_one_box() {
+        // bus.jpg's person at [0, 573, 72, 893]: 83.44 x 336.4 around (36, 733): x from
+        // -5.72, truncated to -5, clipped to 0 (detect.py's crop: 77 x 337).
+        assert_eq!(
+            crop_rect([0.0, 573.0, 72.0, 893.0], 810, 1080),
+            Some([0, 564, 77, 901])
+        );
+        assert_eq!(
+            crop_rect([55.0, 398.0, 211.0, 889.0], 810, 1080),
+            Some([48, 388, 217, 898])
+        );
+        // Clipped to the image on every side.
+        assert_eq!(
+            crop_rect([0.0, 0.0, 810.0, 1080.0], 810, 1080),
+            Some([0, 0, 810, 1080])
+        );
+        // Nothing left inside the image: no crop.
+        assert_eq!(crop_rect([900.0, 10.0, 950.0, 20.0], 810, 1080), None);
     }
 }

@@ -425,63 +425,25 @@ fn detect_takes_detect_py_option_names() {
             .output()
             .unwrap()
     };
-    let ours = run(&[
-        &im,
-        "--imgsz",
-        "64",
-        "--conf",
-        "0.001",
-        "--iou",
-        "0.3",
-        "--agnostic",
-        "--json",
-    ]);
-    assert!(
-        ours.status.success(),
-        "{}",
-        String::from_utf8_lossy(&ours.stderr)
-    );
-    let v: serde_json::Value =
-        serde_json::from_str(String::from_utf8_lossy(&ours.stdout).trim()).unwrap();
+    // The same options in our spellings and in detect.py's; --source adds inputs after the
+    // others.
+    let spelled = |[img, conf, iou, agnostic]: [&str; 4], inputs: &[&str]| {
+        let mut args = vec![img, "64", conf, "0.001", iou, "0.3", agnostic, "--json"];
+        args.extend_from_slice(inputs);
+        let out = run(&args);
+        common::assert_ok(&out);
+        out.stdout
+    };
+    let ours = spelled(["--imgsz", "--conf", "--iou", "--agnostic"], &[&im]);
+    let v: serde_json::Value = serde_json::from_str(String::from_utf8_lossy(&ours).trim()).unwrap();
     assert!(!v["detections"].as_array().unwrap().is_empty());
-    // detect.py's spellings give the same result; --source adds inputs after the others.
-    let py = run(&[
-        "--source",
-        &im,
-        "--img",
-        "64",
-        "--conf-thres",
-        "0.001",
-        "--iou-thres",
-        "0.3",
-        "--agnostic-nms",
-        "--json",
-    ]);
-    assert!(
-        py.status.success(),
-        "{}",
-        String::from_utf8_lossy(&py.stderr)
+    let py = ["--img", "--conf-thres", "--iou-thres", "--agnostic-nms"];
+    assert_eq!(spelled(py, &["--source", &im]), ours);
+    let both = spelled(
+        ["--img-size", "--conf", "--iou", "--agnostic"],
+        &[&im, "--source", &im],
     );
-    assert_eq!(py.stdout, ours.stdout);
-    let both = run(&[
-        &im,
-        "--img-size",
-        "64",
-        "--conf",
-        "0.001",
-        "--iou",
-        "0.3",
-        "--agnostic",
-        "--json",
-        "--source",
-        &im,
-    ]);
-    assert!(
-        both.status.success(),
-        "{}",
-        String::from_utf8_lossy(&both.stderr)
-    );
-    assert_eq!(both.stdout, [&ours.stdout[..], &ours.stdout[..]].concat());
+    assert_eq!(both, [&ours[..], &ours[..]].concat());
     // No input at all is one clear error.
     let none = run(&[]);
     assert!(!none.status.success());

@@ -529,6 +529,23 @@ fn grace_hopper_labels_match_detect_py() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// `twinchange detect --weights W ARGS... --save-dir DIR` run to its end, successfully, into a
+/// fresh temporary `DIR` named after `tag` (returned).
+fn detect_into(tag: &str, w: &Path, args: &[&std::ffi::OsStr]) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("twinchange-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_twinchange"))
+        .args(["detect", "--weights"])
+        .arg(w)
+        .args(args)
+        .arg("--save-dir")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    common::assert_ok(&out);
+    dir
+}
+
 /// `detect --augment` (test-time augmentation: scales 1, 0.83 flipped, 0.67) on bus.jpg and
 /// grace_hopper.jpg against detect.py's own `--augment` label files
 /// (tests/golden/yolo_*_augment_labels.txt, tools/goldens_yolo_labels.py): the same lines,
@@ -538,20 +555,18 @@ fn augmented_labels_match_detect_py() {
     let (Some(data), Some(w)) = (data_dir(), converted_yolov5n()) else {
         return;
     };
-    let dir = std::env::temp_dir().join(format!("twinchange-labels-aug-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
     let golden = Path::new(ROOT).join("tests/golden");
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_twinchange"))
-        .args(["detect", "--augment", "--weights"])
-        .arg(&w)
-        .arg(data.join("images/bus.jpg"))
-        .arg(golden.join("yolo_grace_hopper.jpg"))
-        .arg("--save-dir")
-        .arg(&dir)
-        .args(["--save-txt", "--save-conf"])
-        .output()
-        .unwrap();
-    common::assert_ok(&out);
+    let dir = detect_into(
+        "labels-aug",
+        &w,
+        &[
+            data.join("images/bus.jpg").as_os_str(),
+            golden.join("yolo_grace_hopper.jpg").as_os_str(),
+            "--augment".as_ref(),
+            "--save-txt".as_ref(),
+            "--save-conf".as_ref(),
+        ],
+    );
     for (stem, golden_name, plain) in [
         ("bus", "yolo_bus_augment_labels.txt", "yolo_bus_labels.txt"),
         (
@@ -581,18 +596,14 @@ fn save_crop_writes_detect_py_crops() {
     let (Some(data), Some(w)) = (data_dir(), converted_yolov5n()) else {
         return;
     };
-    let dir = std::env::temp_dir().join(format!("twinchange-crops-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_twinchange"))
-        .args(["detect", "--weights"])
-        .arg(&w)
-        .arg(data.join("images/bus.jpg"))
-        .arg("--save-dir")
-        .arg(&dir)
-        .arg("--save-crop")
-        .output()
-        .unwrap();
-    common::assert_ok(&out);
+    let dir = detect_into(
+        "crops",
+        &w,
+        &[
+            data.join("images/bus.jpg").as_os_str(),
+            "--save-crop".as_ref(),
+        ],
+    );
     let want =
         std::fs::read_to_string(Path::new(ROOT).join("tests/golden/yolo_bus_crops.txt")).unwrap();
     let mut n = 0;

@@ -1,6 +1,7 @@
 //! Labelled boxes drawn into an RGB image (for `detect --save-dir`), with a small built-in
 //! 6x11 bitmap font (ASCII) so no font dependency is needed. Colours follow ultralytics'
-//! palette; line width `max(round((w + h) / 2 * 0.003), 2)` as its Annotator.
+//! palette; the line width given (detect.py passes 3), or for 0 its Annotator's own
+//! `max(round(sum(im.shape) / 2 * 0.003), 2)`.
 
 use super::image_io::RgbImage;
 

@@ -22,23 +22,20 @@ pub const PAD_VALUE: f32 = 0.447;
 /// letterboxed input), de-scaled, clipped and concatenated as ultralytics does.
 pub fn augmented_output(model: &mut YoloModel, x: &Tensor) -> Result<Vec<f32>> {
     let (_, _, _, w) = x.dims4()?;
-    let gs = model.max_stride();
-    let nl = model.strides()?.len();
+    let strides = model.strides()?;
+    let (gs, nl) = (strides.iter().copied().max().unwrap_or(32), strides.len());
     let no = model.no();
     // Rows of a pass per row of its coarsest level: sum of 4^k over the levels.
     let g: usize = (0..nl).map(|k| 1usize << (2 * k)).sum();
     let mut out = Vec::new();
     for (pass, &(s, flip)) in PASSES.iter().enumerate() {
-        let rows: Vec<f32> = if s == 1.0 && !flip {
-            model.forward(x)?.to_vec()
-        } else {
-            let xs = if flip {
-                scale_img(&flip_lr(x)?, s, gs)?
-            } else {
-                scale_img(x, s, gs)?
-            };
-            model.forward(&xs)?.to_vec()
+        let scaled = match (s == 1.0, flip) {
+            (true, false) => None,
+            (_, true) => Some(scale_img(&flip_lr(x)?, s, gs)?),
+            (false, false) => Some(scale_img(x, s, gs)?),
         };
+        // Read in place from the model's output buffer (valid until its next pass).
+        let rows = model.forward(scaled.as_ref().unwrap_or(x))?;
         let n = rows.len() / no;
         // `_clip_augmented`: the first pass without its last (coarsest) level, the last
         // without its first (finest, 4^(nl-1) times the coarsest level's rows).

@@ -536,6 +536,79 @@ fn save_dir_never_overwrites_inputs_or_earlier_copies() {
     let _ = std::fs::remove_dir_all(&d);
 }
 
+/// detect.py's save layout and source forms: `--name` / `--project` make runs/detect/exp,
+/// then exp2 (or exp again with `--exist-ok`), `--nosave` keeps only the labels; a quoted
+/// pattern and a `.txt` list expand as its LoadImages does (images before videos); a video
+/// detect.py reads through OpenCV and this engine does not fails on its own, naming the
+/// ffmpeg pipe, while the rest is detected.
+#[test]
+fn detect_saves_and_takes_sources_as_detect_py() {
+    let d = fresh_dir("detect-py-layout");
+    detect_cmd(&d).output().unwrap(); // writes the weights
+    let pic = |s: u8| {
+        image::RgbImage::from_fn(64, 48, move |x, y| {
+            image::Rgb([x as u8 * s, y as u8 * 5, 60])
+        })
+    };
+    pic(3).save(d.join("b.png")).unwrap();
+    pic(4).save(d.join("a.png")).unwrap();
+    pic(5).save(d.join("c.jpg")).unwrap();
+    // An MP4's first box (ftyp), which the video opener recognises.
+    std::fs::write(d.join("clip.mp4"), b"\0\0\0\x18ftypmp42\0\0\0\0mp42isom").unwrap();
+    let run = |args: &[&str]| {
+        detect_cmd(&d)
+            .current_dir(&d)
+            .args(args)
+            .arg("--json")
+            .output()
+            .unwrap()
+    };
+    let stderr = |o: &std::process::Output| String::from_utf8_lossy(&o.stderr).into_owned();
+    let o = run(&["a.png", "--name", "exp"]);
+    common::assert_ok(&o);
+    assert!(
+        stderr(&o).contains("results saved to runs/detect/exp\n"),
+        "{}",
+        stderr(&o)
+    );
+    let o = run(&["a.png", "--name", "exp", "--save-txt"]);
+    common::assert_ok(&o);
+    assert!(stderr(&o).contains("runs/detect/exp2"), "{}", stderr(&o));
+    assert!(d.join("runs/detect/exp2/a.png").is_file());
+    let o = run(&["c.jpg", "--name", "exp", "--exist-ok"]);
+    common::assert_ok(&o);
+    assert!(d.join("runs/detect/exp/c.jpg").is_file() && !d.join("runs/detect/exp3").exists());
+    let o = run(&[
+        "c.jpg",
+        "--project",
+        "p",
+        "--name",
+        "n",
+        "--nosave",
+        "--save-txt",
+    ]);
+    common::assert_ok(&o);
+    assert!(d.join("p/n/labels/c.txt").is_file() && !d.join("p/n/c.jpg").exists());
+    let o = run(&["a.png", "--save-dir", "x", "--name", "n"]);
+    assert!(!o.status.success() && stderr(&o).contains("cannot be used with"));
+    // A pattern (quoted: the shell leaves it) and a list, relative to the working folder.
+    let o = run(&["*.png", "--source", "*.jpg"]);
+    common::assert_ok(&o);
+    assert_eq!(json_images(&o), ["a.png", "b.png", "c.jpg"]);
+    std::fs::write(d.join("list.txt"), "clip.mp4\nc.jpg  b.png\n").unwrap();
+    let o = run(&["list.txt"]);
+    assert!(!o.status.success());
+    assert_eq!(json_images(&o), ["b.png", "c.jpg"]);
+    let err = stderr(&o);
+    assert!(
+        err.contains("clip.mp4: a .mp4 video is not decoded here")
+            && err.contains("ffmpeg -i clip.mp4 -f yuv4mpegpipe - | twinchange detect")
+            && err.contains("1 of 3 inputs could not be processed"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&d);
+}
+
 /// WebP (lossy at two qualities, lossless, with alpha, 1x1 and 2x3) decodes to cv2.imread's
 /// pixels and, through the pose loader's path, to PIL's (the goldens of
 /// tools/goldens_webp.py); damaged files fail naming the file, and a folder of them is a
@@ -849,9 +922,10 @@ fn detect_reads_videos_frame_by_frame() {
     assert_eq!(
         got,
         [
+            // Images before videos, as detect.py's LoadImages orders a folder.
+            ("b.jpg".to_string(), None, 64),
             ("a.y4m".to_string(), Some(1), 32),
             ("a.y4m".to_string(), Some(2), 32),
-            ("b.jpg".to_string(), None, 64)
         ]
     );
     // `detect ... | head -1`: the closed pipe ends the process by SIGPIPE, not a panic.

@@ -13,7 +13,7 @@ import sys
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
-AREAS = ["nn", "yolo", "pose", "jpeg", "webp", "ply", "yolo_labels", "tiff", "yuv", "gif", "mjpeg"]
+AREAS = ["nn", "yolo", "pose", "jpeg", "webp", "ply", "yolo_labels", "tiff", "yuv", "gif", "mjpeg", "yolo_sources"]
 
 
 def main(argv):

@@ -7,4 +7,5 @@ pub mod inspect;
 pub mod motion;
 pub mod pose;
 pub mod render;
+pub mod sources;
 pub mod yolo;

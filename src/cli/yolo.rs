@@ -7,6 +7,9 @@ use twinchange::yolo::{self, DetectOptions, Detector, NmsOptions, RgbImage};
 use twinchange::{Error, Result};
 
 #[derive(clap::Args)]
+#[command(group(
+    clap::ArgGroup::new("save").multiple(true).args(["save_dir", "project", "name"])
+))]
 pub struct DetectArgs {
     /// Converted weights (`tools/export_weights.py yolov5 IN.pt OUT.safetensors`).
     #[arg(long)]
@@ -63,11 +66,25 @@ pub struct DetectArgs {
     /// copy written earlier in the same run gets `_2`, `_3`, ... instead.
     #[arg(long)]
     pub save_dir: Option<PathBuf>,
+    /// Save as detect.py does, into PROJECT/NAME (default `runs/detect`), a new folder per
+    /// run: NAME, then NAME2, NAME3, ... where it exists (unless --exist-ok). The folder is
+    /// printed (to stderr) at the end.
+    #[arg(long, conflicts_with = "save_dir")]
+    pub project: Option<PathBuf>,
+    /// With --project, or alone under `runs/detect`: the run's folder name (default `exp`).
+    #[arg(long, conflicts_with = "save_dir")]
+    pub name: Option<String>,
+    /// Save into PROJECT/NAME even where it exists, instead of a new NAME2, NAME3, ...
+    #[arg(long, requires = "save")]
+    pub exist_ok: bool,
+    /// No annotated copies (labels and crops are still written, as detect.py's --nosave).
+    #[arg(long, requires = "save")]
+    pub nosave: bool,
     /// Also write YOLO label files, as detect.py's --save-txt: `SAVE_DIR/labels/NAME.txt`
     /// (NAME the annotated copy's), a line `class x_center y_center width height` per box,
     /// normalised by the image size, lowest confidence first; none for an image without
-    /// detections. Needs --save-dir.
-    #[arg(long, requires = "save_dir")]
+    /// detections. Needs --save-dir (or --project / --name).
+    #[arg(long, requires = "save")]
     pub save_txt: bool,
     /// With --save-txt: the confidence at the end of each line.
     #[arg(long, requires = "save_txt")]
@@ -75,18 +92,18 @@ pub struct DetectArgs {
     /// Also cut each box out of the image, as detect.py's --save-crop:
     /// `SAVE_DIR/crops/CLASS/STEM.jpg` (then `STEM2.jpg`, `STEM3.jpg`, ... in detect.py's
     /// order, lowest confidence first; a video's frames under the video's name), the box
-    /// grown by 2% and 10 pixels, JPEG quality 95. Needs --save-dir.
-    #[arg(long, requires = "save_dir")]
+    /// grown by 2% and 10 pixels, JPEG quality 95. Needs --save-dir (or --project / --name).
+    #[arg(long, requires = "save")]
     pub save_crop: bool,
     /// Box lines of the copies in pixels, 3 as detect.py's default; 0: from the image size,
     /// `max(round((h + w + 3) / 2 * 0.003), 2)`, as ultralytics' Annotator without one.
-    #[arg(long, default_value_t = 3, requires = "save_dir")]
+    #[arg(long, default_value_t = 3, requires = "save")]
     pub line_thickness: u32,
     /// Boxes of the copies without their labels.
-    #[arg(long, requires = "save_dir")]
+    #[arg(long, requires = "save")]
     pub hide_labels: bool,
     /// Labels of the copies without the confidence.
-    #[arg(long, requires = "save_dir")]
+    #[arg(long, requires = "save")]
     pub hide_conf: bool,
 }
 
@@ -150,8 +167,19 @@ pub fn detect(args: DetectArgs) -> Result<()> {
             "no input: name images, videos or folders (or --source, as detect.py takes them)",
         ));
     }
-    let images = expand_sources(&given)?;
-    let mut names = match &args.save_dir {
+    let images = super::sources::expand(&given)?;
+    let save_dir = match (&args.save_dir, &args.project, &args.name) {
+        (Some(d), _, _) => Some(d.clone()),
+        (None, None, None) => None,
+        (None, project, name) => {
+            let project = project
+                .clone()
+                .unwrap_or_else(|| PathBuf::from("runs/detect"));
+            let name = name.as_deref().unwrap_or("exp");
+            Some(increment_path(&project.join(name), args.exist_ok)?)
+        }
+    };
+    let mut names = match &save_dir {
         Some(d) => {
             std::fs::create_dir_all(d).map_err(|e| Error::io(d, e))?;
             if args.save_txt {
@@ -188,6 +216,9 @@ pub fn detect(args: DetectArgs) -> Result<()> {
             eprintln!("error: {e}");
         }
     }
+    if let (None, Some(d)) = (&args.save_dir, &save_dir) {
+        eprintln!("results saved to {}", d.display());
+    }
     if failed > 0 {
         return Err(Error::invalid(format!(
             "{failed} of {} inputs could not be processed",
@@ -197,16 +228,33 @@ pub fn detect(args: DetectArgs) -> Result<()> {
     Ok(())
 }
 
-/// Extensions of the videos a folder's files and `IMAGES` are read as (case-insensitive):
-/// the frame sources of [`twinchange::video`] that carry colour.
+/// Extensions of the videos [`twinchange::video`] reads in colour (case-insensitive).
 const VIDEO_EXTS: [&str; 5] = ["avi", "mjpeg", "mjpg", "y4m", "gif"];
 
+/// Whether `path` is read as a video: ours, and detect.py's other video formats (`.mp4`,
+/// `.mkv`, ...), which the video opener recognises by content or refuses with the way in.
 fn is_video(path: &Path) -> bool {
+    use super::sources::{MORE_VIDEO_FORMATS, VID_FORMATS, ext_lower};
     path.as_os_str() == "-"
-        || path
-            .extension()
-            .and_then(|e| e.to_str())
-            .is_some_and(|e| VIDEO_EXTS.iter().any(|x| e.eq_ignore_ascii_case(x)))
+        || ext_lower(path).is_some_and(|e| {
+            VID_FORMATS.contains(&e.as_str()) || MORE_VIDEO_FORMATS.contains(&e.as_str())
+        })
+}
+
+/// The error for a file of detect.py's video formats that is none of ours (by content).
+fn undecoded_video(path: &Path, e: Error) -> Error {
+    let ext = super::sources::ext_lower(path).unwrap_or_default();
+    if VIDEO_EXTS.contains(&ext.as_str()) || !matches!(e, Error::Format { .. }) {
+        return e;
+    }
+    let p = path.display();
+    Error::format(
+        p.to_string(),
+        format!(
+            "a .{ext} video is not decoded here (Motion JPEG AVI, MJPEG, y4m and GIF are); \
+             pipe it in as y4m: ffmpeg -i {p} -f yuv4mpegpipe - | twinchange detect --weights W -"
+        ),
+    )
 }
 
 /// Every frame of the video at `path` (`-`: stdin), in colour as detect.py's
@@ -226,7 +274,8 @@ fn detect_video(
     };
     let what = path.to_string_lossy();
     let mut source =
-        twinchange::video::open(Some(&what), &twinchange::video::InputOptions::default())?;
+        twinchange::video::open(Some(&what), &twinchange::video::InputOptions::default())
+            .map_err(|e| undecoded_video(path, e))?;
     let stem = match path.file_stem() {
         Some(s) if path.as_os_str() != "-" => s.to_string_lossy().into_owned(),
         _ => "stdin".to_string(),
@@ -259,41 +308,30 @@ fn detect_video(
     Ok(())
 }
 
-/// Extensions a folder's images are taken by (case-insensitive).
-/// (detect.py's IMG_FORMATS that OpenCV decodes; `.mpo`, multi-picture JPEG, reads its first
-/// picture.)
-const IMAGE_EXTS: [&str; 8] = ["jpg", "jpeg", "png", "bmp", "webp", "tif", "tiff", "mpo"];
-
-/// The images to run: files as given (a missing one fails on its own, later), folders
-/// replaced by their image files in name order.
-fn expand_sources(paths: &[PathBuf]) -> Result<Vec<PathBuf>> {
-    let mut out = Vec::new();
-    for p in paths {
-        if !p.is_dir() {
-            out.push(p.clone());
-            continue;
-        }
-        let mut found = Vec::new();
-        for entry in std::fs::read_dir(p).map_err(|e| Error::io(p, e))? {
-            let path = entry.map_err(|e| Error::io(p, e))?.path();
-            let is_image = path
-                .extension()
-                .and_then(|e| e.to_str())
-                .is_some_and(|e| IMAGE_EXTS.iter().any(|x| e.eq_ignore_ascii_case(x)));
-            if (is_image || is_video(&path)) && path.is_file() {
-                found.push(path);
-            }
-        }
-        if found.is_empty() {
-            return Err(Error::invalid(format!(
-                "{}: no images or videos in this folder (files ending .jpg, .jpeg, .png, .bmp, .webp, .tif, .tiff, .mpo, .avi, .mjpeg, .mjpg, .y4m or .gif)",
-                p.display()
-            )));
-        }
-        found.sort();
-        out.extend(found);
+/// detect.py's `increment_path(path, exist_ok)`: `path` where it does not exist yet (or
+/// `exist_ok`), else the first of `path2`, `path3`, ... that does not (for a file
+/// `p.ext`: `p2.ext`, ...).
+fn increment_path(path: &Path, exist_ok: bool) -> Result<PathBuf> {
+    if exist_ok || std::fs::symlink_metadata(path).is_err() {
+        return Ok(path.to_path_buf());
     }
-    Ok(out)
+    let (base, suffix) = match (path.is_file(), path.extension()) {
+        (true, Some(e)) => (path.with_extension(""), format!(".{}", e.to_string_lossy())),
+        _ => (path.to_path_buf(), String::new()),
+    };
+    for n in 2..9999 {
+        let mut p = base.clone().into_os_string();
+        p.push(format!("{n}{suffix}"));
+        let p = PathBuf::from(p);
+        if std::fs::symlink_metadata(&p).is_err() {
+            return Ok(p);
+        }
+    }
+    Err(Error::invalid(format!(
+        "{}: every name up to {}9998 is taken",
+        path.display(),
+        path.display()
+    )))
 }
 
 /// Names of the annotated copies in `--save-dir`: never one of the run's input files (a
@@ -452,6 +490,16 @@ fn detect_one(
                 .map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
             }
         }
+        let copy = names.next(copy_as);
+        if args.save_txt && !dets.is_empty() {
+            let stem = copy.file_stem().unwrap_or_default();
+            let txt = names.dir.join("labels").join(stem).with_extension("txt");
+            let text = yolo_labels(&dets, img_w, img_h, args.save_conf);
+            std::fs::write(&txt, text).map_err(|e| Error::io(&txt, e))?;
+        }
+        if args.nosave {
+            return Ok(());
+        }
         let mut out = img;
         // Lowest confidence first, as detect.py draws them (the best box on top).
         for d in dets.iter().rev() {
@@ -467,13 +515,6 @@ fn detect_one(
                 yolo::draw::class_color(d.class_id),
                 args.line_thickness,
             );
-        }
-        let copy = names.next(copy_as);
-        if args.save_txt && !dets.is_empty() {
-            let stem = copy.file_stem().unwrap_or_default();
-            let txt = names.dir.join("labels").join(stem).with_extension("txt");
-            let text = yolo_labels(&dets, img_w, img_h, args.save_conf);
-            std::fs::write(&txt, text).map_err(|e| Error::io(&txt, e))?;
         }
         out.save(copy)?;
     }

@@ -1,11 +1,12 @@
 """Check `twinchange detect` against ultralytics' own detect.py on your images and checkpoint.
 
-    .venv/bin/python tools/check_detect.py IMAGE_OR_FOLDER ... [--weights W.pt]
+    .venv/bin/python tools/check_detect.py SOURCE ... [--weights W.pt]
         [--imgsz 640 | --imgsz H W] [--conf 0.25] [--iou 0.45] [--max-det 1000]
         [--classes C ...] [--agnostic] [--augment] [--vid-stride N]
 
-For each source (an image, a video, or a folder of them as detect.py takes one; the videos
-both engines read: Motion JPEG `.avi` and animated `.gif`):
+For each source (an image, a video, a folder of them, a quoted glob pattern or a `.txt`
+list, as detect.py's LoadImages expands one; the videos both engines read: Motion JPEG
+`.avi` and animated `.gif`):
 1. the `yolov5` package's `detect.run` (7.0.14, offline: see
    `goldens_yolo_labels.offline_detect`) with `save_txt` and `save_conf`, on the .pt;
 2. `tools/export_weights.py yolov5` converts the .pt once, and `twinchange detect
@@ -64,12 +65,15 @@ VIDEOS = ("avi", "gif")
 
 
 def media_of(source):
-    """(stem, path, is_video) of the files detect.py would read from `source` (a file or a
-    folder), and the paths of videos only detect.py reads."""
-    from yolov5.utils.dataloaders import IMG_FORMATS, VID_FORMATS
+    """(stem, path, is_video) of the files detect.py would read from `source` (a file, a
+    folder, a glob pattern or a `.txt` list, expanded by its own `LoadImages`), and the
+    paths of videos only detect.py reads."""
+    from yolov5.utils.dataloaders import IMG_FORMATS, VID_FORMATS, LoadImages
 
-    paths = ([os.path.join(source, n) for n in sorted(os.listdir(source))]
-             if os.path.isdir(source) else [source])
+    try:
+        paths = LoadImages(source).files
+    except AssertionError:
+        paths = []  # nothing it reads
     media, others = [], []
     for p in paths:
         ext = p.rsplit(".", 1)[-1].lower()
@@ -183,7 +187,7 @@ def compare(ref, ours, size):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("sources", nargs="+", metavar="IMAGE_OR_FOLDER")
+    p.add_argument("sources", nargs="+", metavar="SOURCE")
     p.add_argument("--weights", default=os.path.join(DATA, "weights", "yolov5n.pt"))
     p.add_argument("--imgsz", type=int, nargs="+", default=[640])
     p.add_argument("--conf", type=float, default=0.25)
@@ -199,7 +203,7 @@ def main(argv=None):
         p.error("--imgsz takes one value (square) or two (h w)")
     opts.imgsz = opts.imgsz * 2 if len(opts.imgsz) == 1 else opts.imgsz
     for s in opts.sources:
-        if not os.path.exists(s):
+        if not os.path.exists(s) and "*" not in s:
             p.error(f"{s}: no such file or folder")
     if not os.path.isfile(opts.bin):
         p.error(f"{opts.bin}: no twinchange binary (cargo build --release)")

@@ -439,6 +439,16 @@ fn detect_takes_detect_py_option_names() {
     assert!(!v["detections"].as_array().unwrap().is_empty());
     let py = ["--img", "--conf-thres", "--iou-thres", "--agnostic-nms"];
     assert_eq!(spelled(py, &["--source", &im]), ours);
+    // detect.py's --device: the CPU in its spellings, a GPU refused naming --device cpu.
+    assert_eq!(spelled(py, &["--source", &im, "--device", "CPU"]), ours);
+    let gpu = run(&[&im, "--device", "cuda:0"]);
+    let err = String::from_utf8_lossy(&gpu.stderr);
+    assert!(
+        !gpu.status.success()
+            && err.contains("--device 0: twinchange runs on the CPU only")
+            && err.contains("--device cpu"),
+        "{err}"
+    );
     let both = spelled(
         ["--img-size", "--conf", "--iou", "--agnostic"],
         &[&im, "--source", &im],

@@ -45,6 +45,10 @@ pub struct DetectArgs {
     /// the results, copies and label names, as detect.py's --vid-stride counts them.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
     pub vid_stride: u64,
+    /// detect.py's --device: `cpu` (or empty) is what runs here; a CUDA or MPS device is
+    /// refused, naming --device cpu.
+    #[arg(long, value_name = "cpu")]
+    pub device: Option<String>,
     /// Augmented inference, as detect.py's --augment: the network at scales 1, 0.83 (flipped
     /// left to right) and 0.67 of the letterboxed input, the outputs merged for NMS (three
     /// passes over 1 + 0.69 + 0.45 times the pixels).
@@ -147,7 +151,24 @@ pub(crate) fn open_detector(weights: &Path, opt: &DetectOptions) -> Result<Detec
     Ok(det)
 }
 
+/// detect.py's `select_device` spelling rules (`CPU`, ` cpu `, `none` and empty are the CPU).
+fn check_device(device: Option<&str>) -> Result<()> {
+    let Some(d) = device else { return Ok(()) };
+    let d = d
+        .trim()
+        .to_lowercase()
+        .replace("cuda:", "")
+        .replace("none", "");
+    if d.is_empty() || d == "cpu" {
+        return Ok(());
+    }
+    Err(Error::Unsupported(format!(
+        "--device {d}: twinchange runs on the CPU only (its own SIMD kernels); use --device cpu or leave it out"
+    )))
+}
+
 pub fn detect(args: DetectArgs) -> Result<()> {
+    check_device(args.device.as_deref())?;
     let opt = DetectOptions {
         imgsz: imgsz_of(&args.imgsz)?,
         rect: !args.square,

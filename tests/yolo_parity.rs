@@ -67,7 +67,10 @@ struct Golden {
 
 impl Golden {
     fn open() -> Golden {
-        let p = Path::new(ROOT).join("tests/golden/yolo_parity.safetensors");
+        Golden::open_file("yolo_parity.safetensors")
+    }
+    fn open_file(name: &str) -> Golden {
+        let p = Path::new(ROOT).join("tests/golden").join(name);
         Golden {
             bytes: std::fs::read(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display())),
         }
@@ -349,6 +352,112 @@ fn random_v5_focus_spp_nc3_matches_torch() {
 #[test]
 fn random_p6_four_levels_nc4_matches_torch() {
     check_random("n6");
+}
+
+/// The architectures of the `yolov5` package's `models/hub/` (tools/goldens_yolo_hub.py):
+/// YOLOv3 (-SPP, -tiny: nn.MaxPool2d and nn.ZeroPad2d), the BiFPN / FPN / PANet heads, P2
+/// (stride 4), P3-P4, P6 and P7 (`anchors: 3`), LeakyReLU and Ghost (GhostConv, C3Ghost,
+/// depthwise 5x5) YOLOv5s, with seeded random weights, against torch.
+#[test]
+fn hub_architectures_match_torch() {
+    let g = Golden::open_file("yolo_hub.safetensors");
+    let (_, md) = safetensors::SafeTensors::read_metadata(&g.bytes).unwrap();
+    let mut keys: Vec<String> = md
+        .metadata()
+        .as_ref()
+        .unwrap()
+        .keys()
+        .filter(|k| !k.starts_with("ckpt_"))
+        .cloned()
+        .collect();
+    keys.sort();
+    assert_eq!(keys.len(), 12, "{keys:?}");
+    for key in &keys {
+        let meta = g.meta(key);
+        let w = yolo::random::random_weights(&meta["yaml"], meta["seed"].as_u64().unwrap())
+            .unwrap_or_else(|e| panic!("{key}: {e}"));
+        assert_eq!(
+            w.names()
+                .iter()
+                .filter(|n| !n.ends_with(".anchors"))
+                .count() as u64,
+            meta["tensors"].as_u64().unwrap(),
+            "{key}: tensor count differs from the torch model's state dict"
+        );
+        let mut m = YoloModel::from_weights(&w).unwrap_or_else(|e| panic!("{key}: {e}"));
+        let x = input(meta["input_seed"].as_u64().unwrap(), meta_shape(&meta));
+        let y = m.forward(&x).unwrap().to_vec();
+        assert_eq!(
+            y.len() / m.no(),
+            meta["rows"].as_u64().unwrap() as usize,
+            "{key}: rows"
+        );
+        check_rows(
+            key,
+            &y,
+            m.no(),
+            &g.i32s(&format!("{key}_idx")),
+            &g.f32s(&format!("{key}_rows")),
+            2e-3,
+            2e-4,
+        );
+    }
+}
+
+/// Pickled checkpoints of hub architectures (YOLOv3-tiny, the Ghost YOLOv5s; fp16 model
+/// objects as train.py saves them, tests/golden/yolo_hub_ckpt/) through
+/// `tools/export_weights.py yolov5`: the converted weights give torch's output.
+#[test]
+fn hub_checkpoints_convert_and_match_torch() {
+    let g = Golden::open_file("yolo_hub.safetensors");
+    let dir = std::env::temp_dir().join(format!("twinchange-yolo-hub-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for key in ["ckpt_yolov3_tiny", "ckpt_yolov5s_ghost"] {
+        let meta = g.meta(key);
+        let pt = Path::new(ROOT)
+            .join("tests/golden")
+            .join(meta["checkpoint"].as_str().unwrap());
+        let out = dir.join(format!("{key}.safetensors"));
+        let run = std::process::Command::new("python3")
+            .arg(Path::new(ROOT).join("tools/export_weights.py"))
+            .arg("yolov5")
+            .arg(&pt)
+            .arg(&out)
+            .output();
+        let Ok(o) = run else {
+            assert!(std::env::var_os("CI").is_none(), "python3 is needed");
+            eprintln!("SKIP: python3 is missing");
+            return;
+        };
+        assert!(
+            o.status.success(),
+            "{key}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let w = Weights::open(&out).unwrap();
+        assert_eq!(
+            w.metadata().get("names").map(String::as_str),
+            Some(r#"["red", "green", "blue"]"#)
+        );
+        let mut m = YoloModel::from_weights(&w).unwrap_or_else(|e| panic!("{key}: {e}"));
+        let x = input(meta["input_seed"].as_u64().unwrap(), meta_shape(&meta));
+        let y = m.forward(&x).unwrap().to_vec();
+        assert_eq!(
+            y.len() / m.no(),
+            meta["rows"].as_u64().unwrap() as usize,
+            "{key}: rows"
+        );
+        check_rows(
+            key,
+            &y,
+            m.no(),
+            &g.i32s(&format!("{key}_idx")),
+            &g.f32s(&format!("{key}_rows")),
+            2e-3,
+            2e-4,
+        );
+    }
+    std::fs::remove_dir_all(&dir).ok();
 }
 
 /// `forward_candidates(conf)` against the full output of the same pass: its rows are full

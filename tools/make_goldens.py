@@ -13,7 +13,7 @@ import sys
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
-AREAS = ["nn", "yolo", "pose", "jpeg", "webp", "ply", "yolo_labels", "tiff", "yuv", "gif", "mjpeg", "yolo_sources"]
+AREAS = ["nn", "yolo", "pose", "jpeg", "webp", "ply", "yolo_labels", "tiff", "yuv", "gif", "mjpeg", "yolo_sources", "yolo_hub"]
 
 
 def main(argv):

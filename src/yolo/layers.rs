@@ -184,6 +184,42 @@ pub fn max_pool_s1(src: &[f32], dst: &mut [f32], c: usize, h: usize, w: usize, k
     crate::nn::ops::max_pool_planes(src, dst, c, h, w, k, 1, k / 2);
 }
 
+/// `nn.MaxPool2d(k, s, p)` per channel (-inf padding, floor rounding): `src` `[c, h, w]` ->
+/// `dst` `[c, oh, ow]`, the geometry checked by the model's shape inference.
+pub fn max_pool(
+    src: &[f32],
+    dst: &mut [f32],
+    c: usize,
+    (h, w): (usize, usize),
+    (oh, ow): (usize, usize),
+    (k, s, p): (usize, usize, usize),
+) {
+    if c == 0 || oh == 0 || ow == 0 {
+        return;
+    }
+    crate::nn::ops::max_pool_planes(src, dst, c, h, w, k, s, p);
+}
+
+/// `nn.ZeroPad2d((left, right, top, bottom))` per channel: `src` `[c, h, w]` -> `dst`
+/// `[c, h + top + bottom, w + left + right]`.
+pub fn zero_pad(src: &[f32], dst: &mut [f32], c: usize, h: usize, w: usize, pad: [usize; 4]) {
+    let [l, r, t, b] = pad;
+    let (oh, ow) = (h + t + b, w + l + r);
+    if h * w == 0 {
+        dst[..c * oh * ow].fill(0.0);
+        return;
+    }
+    dst[..c * oh * ow]
+        .par_chunks_mut(oh * ow)
+        .zip(src[..c * h * w].par_chunks(h * w))
+        .for_each(|(d, s)| {
+            d.fill(0.0);
+            for y in 0..h {
+                d[(t + y) * ow + l..(t + y) * ow + l + w].copy_from_slice(&s[y * w..(y + 1) * w]);
+            }
+        });
+}
+
 /// Nearest-neighbour 2x upsample per channel: `src` `[c, h, w]` -> `dst` `[c, 2h, 2w]`.
 pub fn upsample2x(src: &[f32], dst: &mut [f32], c: usize, h: usize, w: usize) {
     let (oh, ow) = (2 * h, 2 * w);

@@ -8,8 +8,9 @@
 //! of a size nothing is allocated. The Detect head decodes (sigmoid, v6+ `xy = (2s + grid -
 //! 0.5) * stride`, `wh = (2s)^2 * anchor`) in parallel straight into the output rows.
 
-use super::layers::{PConv, max_pool_s1, upsample2x};
+use super::layers::{PConv, max_pool, max_pool_s1, upsample2x, zero_pad};
 use super::spec::{ConvAct, ConvSpec, LayerKind, ModelSpec};
+use crate::nn::conv::depthwise_nchw::{DwGeom, depthwise_conv};
 use crate::nn::kernels::Act;
 use crate::nn::{Tensor, Weights};
 use crate::{Error, Result};
@@ -51,6 +52,33 @@ enum Op {
         src: Vid,
         dst: Vid,
     },
+    /// `nn.MaxPool2d(k, s, p)`: `-inf` padding, floor rounding.
+    MaxPool {
+        src: Vid,
+        dst: Vid,
+        k: usize,
+        s: usize,
+        p: usize,
+    },
+    /// A depthwise conv (`YoloModel::dws[dw]`) with its activation.
+    DwConv {
+        dw: usize,
+        src: Vid,
+        dst: Vid,
+        act: Act,
+    },
+    /// `dst = src + other` (a GhostBottleneck's residual).
+    Add {
+        src: Vid,
+        other: Vid,
+        dst: Vid,
+    },
+    /// `nn.ZeroPad2d`: `pad` = (left, right, top, bottom).
+    Pad {
+        src: Vid,
+        dst: Vid,
+        pad: [usize; 4],
+    },
     Copy {
         src: Vid,
         dst: Vid,
@@ -61,9 +89,13 @@ impl Op {
     fn reads(&self) -> impl Iterator<Item = Vid> {
         let (src, res) = match self {
             Op::Conv { src, res, .. } => (*src, *res),
+            Op::Add { src, other, .. } => (*src, Some(*other)),
+            Op::DwConv { src, .. } => (*src, None),
             Op::Chain { src, .. }
             | Op::Pool { src, .. }
             | Op::Up { src, .. }
+            | Op::MaxPool { src, .. }
+            | Op::Pad { src, .. }
             | Op::Copy { src, .. } => (*src, None),
         };
         std::iter::once(src).chain(res)
@@ -71,18 +103,26 @@ impl Op {
     fn src(&self) -> Vid {
         match self {
             Op::Conv { src, .. }
+            | Op::DwConv { src, .. }
+            | Op::Add { src, .. }
             | Op::Chain { src, .. }
             | Op::Pool { src, .. }
             | Op::Up { src, .. }
+            | Op::MaxPool { src, .. }
+            | Op::Pad { src, .. }
             | Op::Copy { src, .. } => *src,
         }
     }
     fn writes(&self) -> Vid {
         match self {
             Op::Conv { dst, .. }
+            | Op::DwConv { dst, .. }
+            | Op::Add { dst, .. }
             | Op::Chain { dst, .. }
             | Op::Pool { dst, .. }
             | Op::Up { dst, .. }
+            | Op::MaxPool { dst, .. }
+            | Op::Pad { dst, .. }
             | Op::Copy { dst, .. } => *dst,
         }
     }
@@ -153,6 +193,7 @@ struct Plan {
 pub struct YoloModel {
     spec: ModelSpec,
     convs: Vec<PConv>,
+    dws: Vec<DwLayer>,
     values: Vec<Value>,
     ops: Vec<Op>,
     detect: DetectHead,
@@ -191,11 +232,27 @@ fn werr(w: &Weights, msg: impl std::fmt::Display) -> Error {
     }
 }
 
+/// The blocks of a C3's `m`.
+#[derive(Clone, Copy)]
+enum C3Block {
+    Bottleneck { shortcut: bool },
+    Ghost,
+}
+
+/// A depthwise conv layer, BatchNorm folded.
+struct DwLayer {
+    geom: DwGeom,
+    /// `[c, k, k]`.
+    weight: Vec<f32>,
+    bias: Vec<f32>,
+}
+
 struct Builder<'a> {
     w: &'a Weights,
     act: Act,
     eps: f32,
     convs: Vec<PConv>,
+    dws: Vec<DwLayer>,
     values: Vec<Value>,
     ops: Vec<Op>,
 }
@@ -340,6 +397,85 @@ impl Builder<'_> {
         Ok(self.conv_op(cv2, t, if add { Some(x) } else { None }, a))
     }
 
+    /// A depthwise `k x k` stride `s` conv on `c` channels at `prefix` (`conv.weight`
+    /// `[c, 1, k, k]` + `bn.*`), applied to `x`.
+    fn dw_op(
+        &mut self,
+        prefix: &str,
+        x: Vid,
+        c: usize,
+        k: usize,
+        s: usize,
+        act: Act,
+    ) -> Result<Vid> {
+        let (weight, bias) = self.read_conv_bn(prefix, 1, c, k)?;
+        self.dws.push(DwLayer {
+            geom: DwGeom { c, k, s, p: k / 2 },
+            weight,
+            bias,
+        });
+        let dst = self.value(c, Def::Op);
+        self.ops.push(Op::DwConv {
+            dw: self.dws.len() - 1,
+            src: x,
+            dst,
+            act,
+        });
+        Ok(dst)
+    }
+
+    /// `GhostConv(c1, c2, k, s)` at `prefix`: `[y, dw5x5(y)]` with `y = cv1(x)`.
+    #[allow(clippy::too_many_arguments)]
+    fn ghost_conv(
+        &mut self,
+        prefix: &str,
+        x: Vid,
+        c1: usize,
+        c2: usize,
+        k: usize,
+        s: usize,
+        act: Act,
+    ) -> Result<Vid> {
+        let c_ = c2 / 2;
+        let cv1 = self.load_conv_raw(&format!("{prefix}.cv1"), c1, c_, k, s, k / 2)?;
+        let y = self.conv_op(cv1, x, None, act);
+        let z = self.dw_op(&format!("{prefix}.cv2"), y, c_, 5, 1, act)?;
+        Ok(self.concat(vec![y, z]))
+    }
+
+    /// `GhostBottleneck(c1, c2, k, s)` at `prefix`.
+    fn ghost_bottleneck(
+        &mut self,
+        prefix: &str,
+        x: Vid,
+        c1: usize,
+        c2: usize,
+        k: usize,
+        s: usize,
+    ) -> Result<Vid> {
+        let c_ = c2 / 2;
+        let act = self.act;
+        let mut y = self.ghost_conv(&format!("{prefix}.conv.0"), x, c1, c_, 1, 1, act)?;
+        if s == 2 {
+            y = self.dw_op(&format!("{prefix}.conv.1"), y, c_, k, 2, Act::None)?;
+        }
+        let y = self.ghost_conv(&format!("{prefix}.conv.2"), y, c_, c2, 1, 1, Act::None)?;
+        let shortcut = if s == 2 {
+            let t = self.dw_op(&format!("{prefix}.shortcut.0"), x, c1, k, 2, Act::None)?;
+            let cv = self.load_conv_raw(&format!("{prefix}.shortcut.1"), c1, c2, 1, 1, 0)?;
+            self.conv_op(cv, t, None, Act::None)
+        } else {
+            x
+        };
+        let dst = self.value(c2, Def::Op);
+        self.ops.push(Op::Add {
+            src: y,
+            other: shortcut,
+            dst,
+        });
+        Ok(dst)
+    }
+
     /// Channels `off .. off + c` of `of` (whose buffer holds them) as a value of their own.
     fn view(&mut self, of: Vid, off: usize, c: usize) -> Vid {
         self.values.push(Value {
@@ -364,7 +500,7 @@ impl Builder<'_> {
         c2: usize,
         c_: usize,
         n: usize,
-        shortcut: bool,
+        block: C3Block,
     ) -> Result<Vid> {
         let act = self.act;
         let mut w = Vec::with_capacity(2 * c_ * c1);
@@ -387,7 +523,11 @@ impl Builder<'_> {
         // slice in place (no copy).
         let mut y = self.view(both, 0, c_);
         for j in 0..n {
-            y = self.bottleneck(&format!("{p}.m.{j}"), y, c_, c_, c_, shortcut)?;
+            let q = format!("{p}.m.{j}");
+            y = match block {
+                C3Block::Bottleneck { shortcut } => self.bottleneck(&q, y, c_, c_, c_, shortcut)?,
+                C3Block::Ghost => self.ghost_bottleneck(&q, y, c_, c_, 3, 1)?,
+            };
         }
         let (mut w3, b3) = self.read_conv_bn(&format!("{p}.cv3"), 2 * c_, c2, 1)?;
         // cv3's input channels: ultralytics' [m(..), cv2(x)] -> ours [cv2(x), m(..)].
@@ -443,6 +583,7 @@ impl YoloModel {
             act: to_act(spec.act),
             eps,
             convs: Vec::new(),
+            dws: Vec::new(),
             values: Vec::new(),
             ops: Vec::new(),
         };
@@ -484,7 +625,59 @@ impl YoloModel {
                     n,
                     shortcut,
                     c_,
-                } => b.c3(&p, x, *c1, *c2, *c_, *n, *shortcut)?,
+                } => b.c3(
+                    &p,
+                    x,
+                    *c1,
+                    *c2,
+                    *c_,
+                    *n,
+                    C3Block::Bottleneck {
+                        shortcut: *shortcut,
+                    },
+                )?,
+                LayerKind::C3Ghost { c1, c2, n, c_ } => {
+                    b.c3(&p, x, *c1, *c2, *c_, *n, C3Block::Ghost)?
+                }
+                LayerKind::GhostConv { conv, n } => {
+                    let a = if conv.act { act } else { Act::None };
+                    let mut y = x;
+                    for j in 0..*n {
+                        let q = if *n == 1 {
+                            p.clone()
+                        } else {
+                            format!("{p}.{j}")
+                        };
+                        y = b.ghost_conv(&q, y, conv.c1, conv.c2, conv.k, conv.s, a)?;
+                    }
+                    y
+                }
+                LayerKind::DwConv { conv, n } => {
+                    let a = if conv.act { act } else { Act::None };
+                    let mut y = x;
+                    for j in 0..*n {
+                        let q = if *n == 1 {
+                            p.clone()
+                        } else {
+                            format!("{p}.{j}")
+                        };
+                        y = b.dw_op(&q, y, conv.c2, conv.k, conv.s, a)?;
+                    }
+                    y
+                }
+                LayerKind::GhostBottleneck { c1, c2, k, s, n } => {
+                    let mut y = x;
+                    for j in 0..*n {
+                        let q = if *n == 1 {
+                            p.clone()
+                        } else {
+                            format!("{p}.{j}")
+                        };
+                        let cin = if j == 0 { *c1 } else { *c2 };
+                        y = b.ghost_bottleneck(&q, y, cin, *c2, *k, *s)?;
+                    }
+                    y
+                }
                 LayerKind::Bottleneck {
                     c1,
                     c2,
@@ -540,6 +733,26 @@ impl YoloModel {
                 LayerKind::Concat => {
                     let parts = l.from.iter().map(src_of).collect();
                     b.concat(parts)
+                }
+                LayerKind::MaxPool { k, s, p } => {
+                    let dst = b.value(b.values[x].c, Def::Op);
+                    b.ops.push(Op::MaxPool {
+                        src: x,
+                        dst,
+                        k: *k,
+                        s: *s,
+                        p: *p,
+                    });
+                    dst
+                }
+                LayerKind::ZeroPad { pad } => {
+                    let dst = b.value(b.values[x].c, Def::Op);
+                    b.ops.push(Op::Pad {
+                        src: x,
+                        dst,
+                        pad: *pad,
+                    });
+                    dst
                 }
                 LayerKind::Detect { nc, na, chs } => {
                     let no = nc + 5;
@@ -636,6 +849,7 @@ impl YoloModel {
         let mut m = YoloModel {
             spec,
             convs: b.convs,
+            dws: b.dws,
             values: b.values,
             ops: b.ops,
             detect,
@@ -1053,8 +1267,39 @@ impl YoloModel {
                     let (oh, ow) = c2.out_hw(mh, mw)?;
                     (c2.c2, oh, ow)
                 }
+                Op::DwConv { dw, .. } => {
+                    let g = &self.dws[*dw].geom;
+                    if g.c != src_c {
+                        return Err(Error::shape("depthwise conv channels", g.c, src_c));
+                    }
+                    let (oh, ow) = g.out_hw(sh, sw).ok_or_else(|| {
+                        Error::invalid(format!(
+                            "a {k}x{k} depthwise conv does not fit its {sh}x{sw} input: the input size is too small for this model",
+                            k = g.k
+                        ))
+                    })?;
+                    (src_c, oh, ow)
+                }
+                Op::Add { other, .. } => {
+                    let o = resolve(*other, &self.values, &mut shapes, &mut known)?;
+                    if o != (src_c, sh, sw) {
+                        return Err(Error::shape("residual", (src_c, sh, sw), o));
+                    }
+                    (src_c, sh, sw)
+                }
                 Op::Pool { .. } | Op::Copy { .. } => (src_c, sh, sw),
                 Op::Up { .. } => (src_c, 2 * sh, 2 * sw),
+                Op::MaxPool { k, s, p, .. } => {
+                    if sh + 2 * p < *k || sw + 2 * p < *k {
+                        return Err(Error::invalid(format!(
+                            "a {k}x{k} max pool does not fit its {sh}x{sw} input: the input size is too small for this model"
+                        )));
+                    }
+                    (src_c, (sh + 2 * p - k) / s + 1, (sw + 2 * p - k) / s + 1)
+                }
+                Op::Pad {
+                    pad: [l, r, t, b], ..
+                } => (src_c, sh + t + b, sw + l + r),
             };
             shapes[dst] = s;
             known[dst] = true;
@@ -1250,7 +1495,7 @@ impl YoloModel {
                     plan,
                     &self.slot_ptrs,
                     x.data(),
-                    &self.convs,
+                    (&self.convs, &self.dws),
                     &mut self.scratch,
                 )?
             };
@@ -1554,7 +1799,7 @@ unsafe fn run_op(
     plan: &Plan,
     slots: &[SlotPtr],
     input: &[f32],
-    convs: &[PConv],
+    (convs, dws): (&[PConv], &[DwLayer]),
     scratch: &mut Vec<f32>,
 ) -> Result<()> {
     let region = |v: Vid| -> (Option<usize>, usize, usize) {
@@ -1637,6 +1882,50 @@ unsafe fn run_op(
             let (c, h, w) = plan.shapes[*src];
             let _s = crate::nn::profile::span(|| format!("upsample2x {c} @{h}x{w}"));
             upsample2x(src_slice(*src)?, dslice, c, h, w);
+        }
+        Op::DwConv { dw, src, act, .. } => {
+            let (c, h, w) = plan.shapes[*src];
+            let l = &dws[*dw];
+            let _s = crate::nn::profile::span(|| {
+                format!(
+                    "dwconv {k}x{k}s{s} {c} @{h}x{w}",
+                    k = l.geom.k,
+                    s = l.geom.s
+                )
+            });
+            depthwise_conv(
+                &l.geom,
+                src_slice(*src)?,
+                h,
+                w,
+                &l.weight,
+                &l.bias,
+                *act,
+                dslice,
+            );
+        }
+        Op::Add { src, other, .. } => {
+            let _s = crate::nn::profile::span(|| "add".to_string());
+            let (a, b) = (src_slice(*src)?, src_slice(*other)?);
+            dslice
+                .par_chunks_mut(1 << 14)
+                .zip(a.par_chunks(1 << 14).zip(b.par_chunks(1 << 14)))
+                .for_each(|(d, (a, b))| {
+                    for ((d, &a), &b) in d.iter_mut().zip(a).zip(b) {
+                        *d = a + b;
+                    }
+                });
+        }
+        Op::MaxPool { src, dst, k, s, p } => {
+            let (c, h, w) = plan.shapes[*src];
+            let (_, oh, ow) = plan.shapes[*dst];
+            let _s = crate::nn::profile::span(|| format!("maxpool {k}x{k}s{s}p{p} {c} @{h}x{w}"));
+            max_pool(src_slice(*src)?, dslice, c, (h, w), (oh, ow), (*k, *s, *p));
+        }
+        Op::Pad { src, pad, .. } => {
+            let (c, h, w) = plan.shapes[*src];
+            let _s = crate::nn::profile::span(|| format!("zeropad {c} @{h}x{w}"));
+            zero_pad(src_slice(*src)?, dslice, c, h, w, *pad);
         }
         Op::Copy { src, .. } => {
             let _s = crate::nn::profile::span(|| "copy".to_string());

@@ -4,9 +4,10 @@
 //! Tensors are filled in sorted-name order from one [`SplitMix64`] stream: conv weights
 //! `U(-b, b)` with `b = sqrt(3 / fan_in)`, Detect biases `U(-3, 0)`, BatchNorm weight
 //! `U(0.5, 1.5)`, bias and running mean `U(-0.1, 0.1)`, running var `U(0.5, 1.5)`; anchors are
-//! the yaml's anchors divided by the strides (not random).
+//! the yaml's anchors divided by the strides (not random; `anchors: N` as ultralytics starts
+//! them, `0, 1, ..., 2N - 1` pixels per level).
 
-use super::spec::{FORMAT, LayerKind, ModelSpec};
+use super::spec::{ConvAct, FORMAT, LayerKind, ModelSpec};
 use crate::nn::Weights;
 use crate::nn::rng::SplitMix64;
 use crate::{Error, Result};
@@ -84,6 +85,37 @@ pub fn named_yaml(name: &str, nc: usize) -> Result<Value> {
     })
 }
 
+/// A `GhostConv(c1, c2, k)` at `p`: `cv1` k x k to `c2 / 2`, `cv2` 5 x 5 depthwise.
+fn ghost(
+    conv: &mut impl FnMut(&str, usize, usize, usize),
+    p: &str,
+    c1: usize,
+    c2: usize,
+    k: usize,
+) {
+    conv(&format!("{p}.cv1"), c1, c2 / 2, k);
+    conv(&format!("{p}.cv2"), 1, c2 / 2, 5);
+}
+
+/// A `GhostBottleneck(c1, c2, k, s)` at `p` (`conv.1` and `shortcut` only for stride 2).
+fn ghost_bottleneck(
+    conv: &mut impl FnMut(&str, usize, usize, usize),
+    p: &str,
+    c1: usize,
+    c2: usize,
+    k: usize,
+    s: usize,
+) {
+    let c_ = c2 / 2;
+    ghost(conv, &format!("{p}.conv.0"), c1, c_, 1);
+    if s == 2 {
+        conv(&format!("{p}.conv.1"), 1, c_, k);
+        conv(&format!("{p}.shortcut.0"), 1, c1, k);
+        conv(&format!("{p}.shortcut.1"), c1, c2, 1);
+    }
+    ghost(conv, &format!("{p}.conv.2"), c_, c2, 1);
+}
+
 /// Names and shapes of the state dict (what the converter stores), sorted by name.
 pub fn state_dict_shapes(spec: &ModelSpec) -> BTreeMap<String, Vec<usize>> {
     let mut out = BTreeMap::new();
@@ -128,6 +160,44 @@ pub fn state_dict_shapes(spec: &ModelSpec) -> BTreeMap<String, Vec<usize>> {
                     conv(&format!("{q}.cv2"), *c_, *c2, 3);
                 }
             }
+            LayerKind::GhostConv { conv: c, n } => {
+                for j in 0..*n {
+                    let q = if *n == 1 {
+                        p.clone()
+                    } else {
+                        format!("{p}.{j}")
+                    };
+                    ghost(&mut conv, &q, c.c1, c.c2, c.k);
+                }
+            }
+            LayerKind::DwConv { conv: c, n } => {
+                for j in 0..*n {
+                    let q = if *n == 1 {
+                        p.clone()
+                    } else {
+                        format!("{p}.{j}")
+                    };
+                    conv(&q, 1, c.c2, c.k);
+                }
+            }
+            LayerKind::GhostBottleneck { c1, c2, k, s, n } => {
+                for j in 0..*n {
+                    let q = if *n == 1 {
+                        p.clone()
+                    } else {
+                        format!("{p}.{j}")
+                    };
+                    ghost_bottleneck(&mut conv, &q, *c1, *c2, *k, *s);
+                }
+            }
+            LayerKind::C3Ghost { c1, c2, n, c_ } => {
+                conv(&format!("{p}.cv1"), *c1, *c_, 1);
+                conv(&format!("{p}.cv2"), *c1, *c_, 1);
+                conv(&format!("{p}.cv3"), 2 * c_, *c2, 1);
+                for j in 0..*n {
+                    ghost_bottleneck(&mut conv, &format!("{p}.m.{j}"), *c_, *c_, 3, 1);
+                }
+            }
             LayerKind::Sppf { c1, c2, .. } => {
                 conv(&format!("{p}.cv1"), *c1, c1 / 2, 1);
                 conv(&format!("{p}.cv2"), 4 * (c1 / 2), *c2, 1);
@@ -137,7 +207,10 @@ pub fn state_dict_shapes(spec: &ModelSpec) -> BTreeMap<String, Vec<usize>> {
                 conv(&format!("{p}.cv2"), (ks.len() + 1) * (c1 / 2), *c2, 1);
             }
             LayerKind::Detect { nc, na, chs } => detect.push((p, *nc, *na, chs.clone())),
-            LayerKind::Upsample { .. } | LayerKind::Concat => {}
+            LayerKind::Upsample { .. }
+            | LayerKind::Concat
+            | LayerKind::MaxPool { .. }
+            | LayerKind::ZeroPad { .. } => {}
         }
     }
     for (p, nc, na, chs) in detect {
@@ -163,9 +236,13 @@ fn detect_strides(spec: &ModelSpec) -> Result<Vec<f32>> {
             .and_then(s_of)
             .ok_or_else(|| Error::invalid(format!("layer {}: bad 'from'", layer.index)))?;
         let s = match &layer.kind {
-            LayerKind::Conv { conv, n } => s_in * (conv.s as f64).powi(*n as i32),
+            LayerKind::Conv { conv, n }
+            | LayerKind::GhostConv { conv, n }
+            | LayerKind::DwConv { conv, n } => s_in * (conv.s as f64).powi(*n as i32),
+            LayerKind::GhostBottleneck { s, n, .. } => s_in * (*s as f64).powi(*n as i32),
             LayerKind::Focus { conv } => s_in * 2.0 * conv.s as f64,
             LayerKind::Upsample { scale } => s_in / (*scale).max(1) as f64,
+            LayerKind::MaxPool { s, .. } => s_in * *s as f64,
             LayerKind::Detect { .. } => {
                 return layer
                     .from
@@ -192,10 +269,23 @@ pub fn random_weights(yaml: &Value, seed: u64) -> Result<Weights> {
     for (name, shape) in &shapes {
         let n: usize = shape.iter().product();
         let data = if name.ends_with(".anchors") {
-            let a = yaml
-                .get("anchors")
-                .and_then(Value::as_array)
-                .ok_or_else(|| Error::invalid("yaml anchors must be a list of lists"))?;
+            // `anchors: N` (AutoAnchor computes them in training): ultralytics' Detect
+            // starts from `[list(range(2 N))] * nl` pixels.
+            let counted: Vec<Value>;
+            let a = match yaml.get("anchors") {
+                Some(Value::Array(a)) => a,
+                Some(Value::Number(k)) => {
+                    let per: Vec<Value> =
+                        (0..2 * k.as_u64().unwrap_or(0)).map(Value::from).collect();
+                    counted = vec![Value::Array(per); shape[0]];
+                    &counted
+                }
+                _ => {
+                    return Err(Error::invalid(
+                        "yaml anchors must be a list of lists or a count",
+                    ));
+                }
+            };
             let mut v = Vec::with_capacity(n);
             for (l, lvl) in a.iter().enumerate().take(shape[0]) {
                 let s = *strides
@@ -232,7 +322,14 @@ pub fn random_weights(yaml: &Value, seed: u64) -> Result<Weights> {
         "names".to_string(),
         serde_json::to_string(&names).unwrap_or_default(),
     );
-    meta.insert("act".to_string(), "SiLU".to_string());
+    // The yaml's `activation` (SiLU without one), as the converter names it.
+    let act = match spec.act {
+        ConvAct::Silu => "SiLU".to_string(),
+        ConvAct::Relu => "ReLU".to_string(),
+        ConvAct::LeakyRelu(a) => format!("LeakyReLU({a})"),
+        ConvAct::Identity => "Identity".to_string(),
+    };
+    meta.insert("act".to_string(), act);
     meta.insert("source".to_string(), format!("random seed {seed}"));
     Weights::from_tensors(&format!("random yolov5 (seed {seed})"), tensors, meta)
 }

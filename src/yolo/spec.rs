@@ -57,6 +57,29 @@ pub enum LayerKind {
         c_: usize,
         n: usize,
     },
+    /// `GhostConv(c1, c2, k, s)`: `cv1` (k x k, stride s) to `c2 / 2` channels, then `cv2`
+    /// (5 x 5 depthwise) on those, concatenated `[cv1, cv2]`; repeated `n` times when `n > 1`.
+    GhostConv { conv: ConvSpec, n: usize },
+    /// `DWConv(c, c, k, s)`: a depthwise conv (in = out channels), repeated `n` times.
+    DwConv { conv: ConvSpec, n: usize },
+    /// `GhostBottleneck(c1, c2, k, s)`: GhostConv to `c2 / 2`, a k x k depthwise stride-2
+    /// conv when `s == 2`, GhostConv to `c2` without activation, plus the shortcut (the input,
+    /// or for `s == 2` a depthwise k x k stride-2 conv and a 1x1 conv, both linear).
+    GhostBottleneck {
+        c1: usize,
+        c2: usize,
+        k: usize,
+        s: usize,
+        n: usize,
+    },
+    /// `C3Ghost(c1, c2, n, shortcut, g, e)`: a C3 whose `m` is `n` GhostBottleneck(c_, c_)
+    /// (residual whatever `shortcut` says, as ultralytics builds it).
+    C3Ghost {
+        c1: usize,
+        c2: usize,
+        n: usize,
+        c_: usize,
+    },
     /// `SPPF(c1, c2, k)`: three chained k x k max pools.
     Sppf { c1: usize, c2: usize, k: usize },
     /// `SPP(c1, c2, ks)`: parallel max pools of sizes `ks`.
@@ -67,6 +90,10 @@ pub enum LayerKind {
     },
     /// `nn.Upsample(None, scale, 'nearest')`.
     Upsample { scale: usize },
+    /// `nn.MaxPool2d(k, s, p)` (implicit `-inf` padding, floor rounding; YOLOv3-tiny).
+    MaxPool { k: usize, s: usize, p: usize },
+    /// `nn.ZeroPad2d((left, right, top, bottom))`.
+    ZeroPad { pad: [usize; 4] },
     /// `Concat(1)`.
     Concat,
     /// `Detect(nc, anchors, ch)`.
@@ -184,6 +211,10 @@ fn get_f64(yaml: &Value, key: &str, default: Option<f64>) -> std::result::Result
         None => default.ok_or_else(|| format!("yaml has no '{key}'")),
         Some(v) => Err(format!("yaml '{key}' = {v} is not a number")),
     }
+}
+
+fn gcd(a: usize, b: usize) -> usize {
+    if b == 0 { a } else { gcd(b, a % b) }
 }
 
 fn parse_act(s: &str) -> Option<ConvAct> {
@@ -535,6 +566,97 @@ impl ModelSpec {
                         )
                     }
                 }
+                "GhostConv" | "DWConv" => {
+                    let f = single_from()?;
+                    let c1 = ch_of(&f);
+                    let c2 = width(0)?;
+                    let k = opt_uint(1, 1, "kernel size")?;
+                    let s = opt_uint(2, 1, "stride")?;
+                    if k == 0 || s == 0 {
+                        return Err(err("kernel size and stride must be positive".into()));
+                    }
+                    // GhostConv(c1, c2, k, s, g, act); DWConv(c1, c2, k, s, d, act).
+                    if module == "GhostConv" {
+                        check_groups(3)?;
+                    } else {
+                        let d = opt_uint(3, 1, "dilation")?;
+                        if d != 1 {
+                            return Err(err(format!(
+                                "dilated convolution (d={d}) is not supported"
+                            )));
+                        }
+                        if c1 != c2 {
+                            return Err(err(format!(
+                                "DWConv {c1} -> {c2} is a grouped convolution (g={}), which is not supported (only c1 == c2, depthwise)",
+                                gcd(c1, c2)
+                            )));
+                        }
+                    }
+                    let act = match arg(4) {
+                        None => true,
+                        Some(a @ (Arg::Bool(_) | Arg::None | Arg::Num(_))) => a.truthy(),
+                        Some(other) => {
+                            return Err(err(format!(
+                                "per-layer activation {other:?} is not supported"
+                            )));
+                        }
+                    };
+                    let conv = ConvSpec {
+                        c1,
+                        c2,
+                        k,
+                        s,
+                        p: k / 2,
+                        act,
+                    };
+                    if module == "GhostConv" {
+                        let out = 2 * (c2 / 2);
+                        if out == 0 || (n > 1 && c1 != out) {
+                            return Err(err(format!(
+                                "GhostConv {c1} -> {c2} (x{n}) does not chain: its output has {out} channels"
+                            )));
+                        }
+                        (LayerKind::GhostConv { conv, n }, out)
+                    } else {
+                        (LayerKind::DwConv { conv, n }, c2)
+                    }
+                }
+                "GhostBottleneck" => {
+                    let f = single_from()?;
+                    let c1 = ch_of(&f);
+                    let c2 = width(0)?;
+                    let k = opt_uint(1, 3, "kernel size")?;
+                    let s = opt_uint(2, 1, "stride")?;
+                    if k == 0 || !(s == 1 || s == 2) {
+                        return Err(err(format!(
+                            "GhostBottleneck kernel {k} / stride {s}: the stride must be 1 or 2"
+                        )));
+                    }
+                    if (s == 1 || n > 1) && c1 != c2 || !c2.is_multiple_of(4) {
+                        return Err(err(format!(
+                            "GhostBottleneck {c1} -> {c2} (stride {s}, x{n}): the residual needs c1 == c2 and c2 a multiple of 4"
+                        )));
+                    }
+                    (LayerKind::GhostBottleneck { c1, c2, k, s, n }, c2)
+                }
+                "C3Ghost" => {
+                    let f = single_from()?;
+                    let c1 = ch_of(&f);
+                    let c2 = width(0)?;
+                    check_groups(2)?;
+                    let e = match arg(3) {
+                        None => 0.5,
+                        Some(Arg::Num(x)) if *x > 0.0 => *x,
+                        Some(o) => return Err(err(format!("bad expansion e = {o:?}"))),
+                    };
+                    let c_ = (c2 as f64 * e) as usize;
+                    if c_ == 0 || !c_.is_multiple_of(4) {
+                        return Err(err(format!(
+                            "C3Ghost hidden width int(c2 * e) = {c_} must be a positive multiple of 4"
+                        )));
+                    }
+                    (LayerKind::C3Ghost { c1, c2, n, c_ }, c2)
+                }
                 "SPPF" | "SPP" => {
                     let f = single_from()?;
                     let c1 = ch_of(&f);
@@ -592,6 +714,45 @@ impl ModelSpec {
                     }
                     (LayerKind::Upsample { scale }, ch_of(&f))
                 }
+                "nn.MaxPool2d" | "MaxPool2d" | "torch.nn.MaxPool2d" => {
+                    let f = single_from()?;
+                    let k = arg(0)
+                        .ok_or_else(|| err("nn.MaxPool2d without a kernel size".into()))?
+                        .uint("pool size")
+                        .map_err(err)?;
+                    let st = opt_uint(1, k, "pool stride")?;
+                    let pd = opt_uint(2, 0, "pool padding")?;
+                    if k == 0 || st == 0 || 2 * pd > k {
+                        return Err(err(format!(
+                            "nn.MaxPool2d({k}, {st}, {pd}): kernel and stride must be positive and padding at most half the kernel"
+                        )));
+                    }
+                    if opt_uint(3, 1, "pool dilation")? != 1 || arg(5).is_some_and(Arg::truthy) {
+                        return Err(err(
+                            "nn.MaxPool2d with dilation or ceil_mode is not supported".into(),
+                        ));
+                    }
+                    (LayerKind::MaxPool { k, s: st, p: pd }, ch_of(&f))
+                }
+                "nn.ZeroPad2d" | "ZeroPad2d" | "torch.nn.ZeroPad2d" => {
+                    let f = single_from()?;
+                    let v = |a: &Arg| a.uint("padding").map_err(err);
+                    let pad = match arg(0) {
+                        Some(Arg::List(l)) if l.len() == 4 => {
+                            [v(&l[0])?, v(&l[1])?, v(&l[2])?, v(&l[3])?]
+                        }
+                        Some(a @ Arg::Num(_)) => [v(a)?; 4],
+                        o => {
+                            return Err(err(format!(
+                                "nn.ZeroPad2d padding {o:?} is not an integer or (left, right, top, bottom)"
+                            )));
+                        }
+                    };
+                    if pad.iter().any(|&q| q > 4096) {
+                        return Err(err(format!("nn.ZeroPad2d padding {pad:?} is too large")));
+                    }
+                    (LayerKind::ZeroPad { pad }, ch_of(&f))
+                }
                 "Concat" => {
                     match arg(0) {
                         None | Some(Arg::Num(1.0)) => {}
@@ -641,7 +802,7 @@ impl ModelSpec {
                 }
                 other => {
                     return Err(err(format!(
-                        "module type '{other}' is not supported (supported: Conv, Focus, C3, Bottleneck, SPPF, SPP, nn.Upsample, Concat, Detect)"
+                        "module type '{other}' is not supported (supported: Conv, Focus, C3, Bottleneck, GhostConv, DWConv, GhostBottleneck, C3Ghost, SPPF, SPP, nn.MaxPool2d, nn.ZeroPad2d, nn.Upsample, Concat, Detect)"
                     )));
                 }
             };

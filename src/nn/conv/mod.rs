@@ -15,6 +15,8 @@
 //! - `winograd_s2`: Winograd F(4x4, 3x3) for 3x3 stride 2 pad 1 by polyphase decomposition
 //!   (36 GEMMs over 81 points, 1.78x fewer multiplies).
 //!
+//! - `depthwise_nchw`: groups = channels (YOLOv5's `DWConv`, `GhostConv`), per-plane taps.
+//!
 //! [`conv2d_reference`] is the naive definition all paths are tested against.
 
 /// Define `$name` as the plain-Rust body `$imp` compiled three times on x86-64 (baseline,
@@ -52,6 +54,7 @@ macro_rules! multiversion {
 }
 pub(crate) use multiversion;
 
+pub mod depthwise_nchw;
 pub mod direct_1x1;
 pub mod direct_nchw;
 pub mod im2col;

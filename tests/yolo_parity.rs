@@ -356,8 +356,8 @@ fn random_p6_four_levels_nc4_matches_torch() {
 
 /// The architectures of the `yolov5` package's `models/hub/` (tools/goldens_yolo_hub.py):
 /// YOLOv3 (-SPP, -tiny: nn.MaxPool2d and nn.ZeroPad2d), the BiFPN / FPN / PANet heads, P2
-/// (stride 4), P3-P4, P6 and P7 (`anchors: 3`), LeakyReLU and Ghost (GhostConv, C3Ghost,
-/// depthwise 5x5) YOLOv5s, with seeded random weights, against torch.
+/// (stride 4), P3-P4, P6 and P7 (`anchors: 3`), LeakyReLU, Ghost (GhostConv, C3Ghost,
+/// depthwise 5x5) and transformer (C3TR) YOLOv5s, with seeded random weights, against torch.
 #[test]
 fn hub_architectures_match_torch() {
     let g = Golden::open_file("yolo_hub.safetensors");
@@ -371,7 +371,7 @@ fn hub_architectures_match_torch() {
         .cloned()
         .collect();
     keys.sort();
-    assert_eq!(keys.len(), 12, "{keys:?}");
+    assert_eq!(keys.len(), 13, "{keys:?}");
     for key in &keys {
         let meta = g.meta(key);
         let w = yolo::random::random_weights(&meta["yaml"], meta["seed"].as_u64().unwrap())
@@ -404,7 +404,8 @@ fn hub_architectures_match_torch() {
     }
 }
 
-/// Pickled checkpoints of hub architectures (YOLOv3-tiny, the Ghost YOLOv5s; fp16 model
+/// Pickled checkpoints of hub architectures (YOLOv3-tiny, the Ghost and the transformer
+/// YOLOv5s; fp16 model
 /// objects as train.py saves them, tests/golden/yolo_hub_ckpt/) through
 /// `tools/export_weights.py yolov5`: the converted weights give torch's output.
 #[test]
@@ -412,7 +413,11 @@ fn hub_checkpoints_convert_and_match_torch() {
     let g = Golden::open_file("yolo_hub.safetensors");
     let dir = std::env::temp_dir().join(format!("twinchange-yolo-hub-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    for key in ["ckpt_yolov3_tiny", "ckpt_yolov5s_ghost"] {
+    for key in [
+        "ckpt_yolov3_tiny",
+        "ckpt_yolov5s_ghost",
+        "ckpt_yolov5s_transformer",
+    ] {
         let meta = g.meta(key);
         let pt = Path::new(ROOT)
             .join("tests/golden")

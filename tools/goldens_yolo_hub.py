@@ -1,10 +1,12 @@
 """Torch outputs of the architectures in the `yolov5` package's `models/hub/` (7.0.14) with
 seeded random weights (tests/golden/yolo_hub.safetensors): YOLOv3, YOLOv3-SPP, YOLOv3-tiny
 (nn.MaxPool2d, nn.ZeroPad2d), the BiFPN, FPN and PANet heads, P2 (stride 4), P3-P4, P6 and
-P7 (five levels, `anchors: 3` as AutoAnchor leaves them), LeakyReLU and Ghost (GhostConv,
-C3Ghost: depthwise 5x5 convs) YOLOv5s; each with nc = 3 and depth / width multiples capped
+P7 (five levels, `anchors: 3` as AutoAnchor leaves them), LeakyReLU, Ghost (GhostConv,
+C3Ghost: depthwise 5x5 convs) and transformer (C3TR: nn.MultiheadAttention) YOLOv5s; each
+with nc = 3 and depth / width multiples capped
 at 0.33 / 0.25 to keep the file small, on one 128x256 input. Also pickled checkpoints (as
-train.py saves them: fp16 model objects) of YOLOv3-tiny and the Ghost YOLOv5s at width 0.125
+train.py saves them: fp16 model objects) of YOLOv3-tiny, the Ghost and the transformer
+YOLOv5s at width 0.0625
 (tests/golden/yolo_hub_ckpt/), with torch's outputs after the fp16 round trip, for the
 converter.
 
@@ -13,8 +15,7 @@ converter.
 Weights as `twinchange::yolo::random::random_weights` makes them (`goldens_yolo.random_state`).
 `Conv.default_act` is reset to SiLU before each model: the package's `parse_model` sets that
 class attribute from a yaml's `activation` and never puts it back, so without the reset every
-model built after the LeakyReLU one would use LeakyReLU too. Not covered (refused by the
-Rust side, naming the module): YOLOv5s-transformer's C3TR.
+model built after the LeakyReLU one would use LeakyReLU too.
 """
 import copy
 import json
@@ -26,8 +27,8 @@ sys.path.insert(0, HERE)
 
 MODELS = ["yolov3", "yolov3-spp", "yolov3-tiny", "yolov5-bifpn", "yolov5-fpn", "yolov5-panet",
           "yolov5-p2", "yolov5-p34", "yolov5-p6", "yolov5-p7", "yolov5s-LeakyReLU",
-          "yolov5s-ghost"]
-CHECKPOINTS = ["yolov3-tiny", "yolov5s-ghost"]
+          "yolov5s-ghost", "yolov5s-transformer"]
+CHECKPOINTS = ["yolov3-tiny", "yolov5s-ghost", "yolov5s-transformer"]
 SHAPE = [1, 3, 128, 256]  # P7's stride 128 divides it
 ROWS = 120  # about this many rows of each output are kept
 
@@ -78,7 +79,7 @@ def make(outdir):
         common.Conv.default_act = torch.nn.SiLU()
         with open(os.path.join(hub, name + ".yaml")) as f:
             y = pyyaml.safe_load(f)
-        y.update(nc=3, depth_multiple=0.33, width_multiple=0.125)
+        y.update(nc=3, depth_multiple=0.33, width_multiple=0.0625)
         model = DetectionModel(json.loads(json.dumps(y)), ch=3).eval()
         random_state(model, 37)
         model.names = ["red", "green", "blue"]

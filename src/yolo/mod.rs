@@ -23,6 +23,7 @@ pub mod nms;
 pub mod random;
 pub mod spec;
 pub mod tiff;
+pub mod transformer;
 
 pub use image_io::RgbImage;
 pub use letterbox::LetterboxInfo;

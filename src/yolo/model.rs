@@ -10,6 +10,7 @@
 
 use super::layers::{PConv, max_pool, max_pool_s1, upsample2x, zero_pad};
 use super::spec::{ConvAct, ConvSpec, LayerKind, ModelSpec};
+use super::transformer::TransformerBlock;
 use crate::nn::conv::depthwise_nchw::{DwGeom, depthwise_conv};
 use crate::nn::kernels::Act;
 use crate::nn::{Tensor, Weights};
@@ -67,6 +68,12 @@ enum Op {
         dst: Vid,
         act: Act,
     },
+    /// A C3TR's transformer (`YoloModel::trs[tr]`).
+    Transformer {
+        tr: usize,
+        src: Vid,
+        dst: Vid,
+    },
     /// `dst = src + other` (a GhostBottleneck's residual).
     Add {
         src: Vid,
@@ -90,7 +97,7 @@ impl Op {
         let (src, res) = match self {
             Op::Conv { src, res, .. } => (*src, *res),
             Op::Add { src, other, .. } => (*src, Some(*other)),
-            Op::DwConv { src, .. } => (*src, None),
+            Op::DwConv { src, .. } | Op::Transformer { src, .. } => (*src, None),
             Op::Chain { src, .. }
             | Op::Pool { src, .. }
             | Op::Up { src, .. }
@@ -104,6 +111,7 @@ impl Op {
         match self {
             Op::Conv { src, .. }
             | Op::DwConv { src, .. }
+            | Op::Transformer { src, .. }
             | Op::Add { src, .. }
             | Op::Chain { src, .. }
             | Op::Pool { src, .. }
@@ -117,6 +125,7 @@ impl Op {
         match self {
             Op::Conv { dst, .. }
             | Op::DwConv { dst, .. }
+            | Op::Transformer { dst, .. }
             | Op::Add { dst, .. }
             | Op::Chain { dst, .. }
             | Op::Pool { dst, .. }
@@ -194,6 +203,7 @@ pub struct YoloModel {
     spec: ModelSpec,
     convs: Vec<PConv>,
     dws: Vec<DwLayer>,
+    trs: Vec<TransformerBlock>,
     values: Vec<Value>,
     ops: Vec<Op>,
     detect: DetectHead,
@@ -235,8 +245,12 @@ fn werr(w: &Weights, msg: impl std::fmt::Display) -> Error {
 /// The blocks of a C3's `m`.
 #[derive(Clone, Copy)]
 enum C3Block {
-    Bottleneck { shortcut: bool },
+    Bottleneck {
+        shortcut: bool,
+    },
     Ghost,
+    /// One `TransformerBlock(c_, c_, 4, n)` for all `n`.
+    Transformer,
 }
 
 /// A depthwise conv layer, BatchNorm folded.
@@ -253,6 +267,7 @@ struct Builder<'a> {
     eps: f32,
     convs: Vec<PConv>,
     dws: Vec<DwLayer>,
+    trs: Vec<TransformerBlock>,
     values: Vec<Value>,
     ops: Vec<Op>,
 }
@@ -522,11 +537,23 @@ impl Builder<'_> {
         // The last bottleneck's output is an op value, which the concat places in its
         // slice in place (no copy).
         let mut y = self.view(both, 0, c_);
+        if let C3Block::Transformer = block {
+            let tr = TransformerBlock::load(&self.w.scope(&format!("{p}.m")), c_, 4, n)?;
+            self.trs.push(tr);
+            let dst = self.value(c_, Def::Op);
+            self.ops.push(Op::Transformer {
+                tr: self.trs.len() - 1,
+                src: y,
+                dst,
+            });
+            y = dst;
+        }
         for j in 0..n {
             let q = format!("{p}.m.{j}");
             y = match block {
                 C3Block::Bottleneck { shortcut } => self.bottleneck(&q, y, c_, c_, c_, shortcut)?,
                 C3Block::Ghost => self.ghost_bottleneck(&q, y, c_, c_, 3, 1)?,
+                C3Block::Transformer => break,
             };
         }
         let (mut w3, b3) = self.read_conv_bn(&format!("{p}.cv3"), 2 * c_, c2, 1)?;
@@ -584,6 +611,7 @@ impl YoloModel {
             eps,
             convs: Vec::new(),
             dws: Vec::new(),
+            trs: Vec::new(),
             values: Vec::new(),
             ops: Vec::new(),
         };
@@ -638,6 +666,9 @@ impl YoloModel {
                 )?,
                 LayerKind::C3Ghost { c1, c2, n, c_ } => {
                     b.c3(&p, x, *c1, *c2, *c_, *n, C3Block::Ghost)?
+                }
+                LayerKind::C3Tr { c1, c2, n, c_ } => {
+                    b.c3(&p, x, *c1, *c2, *c_, *n, C3Block::Transformer)?
                 }
                 LayerKind::GhostConv { conv, n } => {
                     let a = if conv.act { act } else { Act::None };
@@ -850,6 +881,7 @@ impl YoloModel {
             spec,
             convs: b.convs,
             dws: b.dws,
+            trs: b.trs,
             values: b.values,
             ops: b.ops,
             detect,
@@ -1280,6 +1312,13 @@ impl YoloModel {
                     })?;
                     (src_c, oh, ow)
                 }
+                Op::Transformer { tr, .. } => {
+                    let c = self.trs[*tr].channels();
+                    if c != src_c {
+                        return Err(Error::shape("transformer channels", c, src_c));
+                    }
+                    (src_c, sh, sw)
+                }
                 Op::Add { other, .. } => {
                     let o = resolve(*other, &self.values, &mut shapes, &mut known)?;
                     if o != (src_c, sh, sw) {
@@ -1495,7 +1534,7 @@ impl YoloModel {
                     plan,
                     &self.slot_ptrs,
                     x.data(),
-                    (&self.convs, &self.dws),
+                    (&self.convs, &self.dws, &self.trs),
                     &mut self.scratch,
                 )?
             };
@@ -1799,7 +1838,7 @@ unsafe fn run_op(
     plan: &Plan,
     slots: &[SlotPtr],
     input: &[f32],
-    (convs, dws): (&[PConv], &[DwLayer]),
+    (convs, dws, trs): (&[PConv], &[DwLayer], &[TransformerBlock]),
     scratch: &mut Vec<f32>,
 ) -> Result<()> {
     let region = |v: Vid| -> (Option<usize>, usize, usize) {
@@ -1903,6 +1942,13 @@ unsafe fn run_op(
                 *act,
                 dslice,
             );
+        }
+        Op::Transformer { tr, src, .. } => {
+            let (c, h, w) = plan.shapes[*src];
+            let _s = crate::nn::profile::span(|| format!("transformer {c} @{h}x{w}"));
+            let t = &trs[*tr];
+            crate::nn::profile::products("transformer", || t.products(h * w));
+            t.forward(src_slice(*src)?, h * w, dslice, scratch);
         }
         Op::Add { src, other, .. } => {
             let _s = crate::nn::profile::span(|| "add".to_string());

@@ -126,6 +126,8 @@ pub fn state_dict_shapes(spec: &ModelSpec) -> BTreeMap<String, Vec<usize>> {
         }
     };
     let mut detect = Vec::new();
+    // Tensors other than conv + BatchNorm (a transformer's linear layers).
+    let mut extra: Vec<(String, Vec<usize>)> = Vec::new();
     for l in &spec.layers {
         let p = format!("model.{}", l.index);
         match &l.kind {
@@ -198,6 +200,23 @@ pub fn state_dict_shapes(spec: &ModelSpec) -> BTreeMap<String, Vec<usize>> {
                     ghost_bottleneck(&mut conv, &format!("{p}.m.{j}"), *c_, *c_, 3, 1);
                 }
             }
+            LayerKind::C3Tr { c1, c2, n, c_ } => {
+                conv(&format!("{p}.cv1"), *c1, *c_, 1);
+                conv(&format!("{p}.cv2"), *c1, *c_, 1);
+                conv(&format!("{p}.cv3"), 2 * c_, *c2, 1);
+                let c = *c_;
+                extra.push((format!("{p}.m.linear.weight"), vec![c, c]));
+                extra.push((format!("{p}.m.linear.bias"), vec![c]));
+                for j in 0..*n {
+                    let q = format!("{p}.m.tr.{j}");
+                    for t in ["q", "k", "v", "fc1", "fc2", "ma.out_proj"] {
+                        extra.push((format!("{q}.{t}.weight"), vec![c, c]));
+                    }
+                    extra.push((format!("{q}.ma.out_proj.bias"), vec![c]));
+                    extra.push((format!("{q}.ma.in_proj_weight"), vec![3 * c, c]));
+                    extra.push((format!("{q}.ma.in_proj_bias"), vec![3 * c]));
+                }
+            }
             LayerKind::Sppf { c1, c2, .. } => {
                 conv(&format!("{p}.cv1"), *c1, c1 / 2, 1);
                 conv(&format!("{p}.cv2"), 4 * (c1 / 2), *c2, 1);
@@ -213,6 +232,7 @@ pub fn state_dict_shapes(spec: &ModelSpec) -> BTreeMap<String, Vec<usize>> {
             | LayerKind::ZeroPad { .. } => {}
         }
     }
+    out.extend(extra);
     for (p, nc, na, chs) in detect {
         for (l, c) in chs.iter().enumerate() {
             out.insert(format!("{p}.m.{l}.weight"), vec![na * (nc + 5), *c, 1, 1]);

@@ -80,6 +80,13 @@ pub enum LayerKind {
         n: usize,
         c_: usize,
     },
+    /// `C3TR(c1, c2, n, shortcut, g, e)`: a C3 whose `m` is `TransformerBlock(c_, c_, 4, n)`.
+    C3Tr {
+        c1: usize,
+        c2: usize,
+        n: usize,
+        c_: usize,
+    },
     /// `SPPF(c1, c2, k)`: three chained k x k max pools.
     Sppf { c1: usize, c2: usize, k: usize },
     /// `SPP(c1, c2, ks)`: parallel max pools of sizes `ks`.
@@ -639,7 +646,7 @@ impl ModelSpec {
                     }
                     (LayerKind::GhostBottleneck { c1, c2, k, s, n }, c2)
                 }
-                "C3Ghost" => {
+                "C3Ghost" | "C3TR" => {
                     let f = single_from()?;
                     let c1 = ch_of(&f);
                     let c2 = width(0)?;
@@ -652,10 +659,14 @@ impl ModelSpec {
                     let c_ = (c2 as f64 * e) as usize;
                     if c_ == 0 || !c_.is_multiple_of(4) {
                         return Err(err(format!(
-                            "C3Ghost hidden width int(c2 * e) = {c_} must be a positive multiple of 4"
+                            "{module} hidden width int(c2 * e) = {c_} must be a positive multiple of 4"
                         )));
                     }
-                    (LayerKind::C3Ghost { c1, c2, n, c_ }, c2)
+                    if module == "C3TR" {
+                        (LayerKind::C3Tr { c1, c2, n, c_ }, c2)
+                    } else {
+                        (LayerKind::C3Ghost { c1, c2, n, c_ }, c2)
+                    }
                 }
                 "SPPF" | "SPP" => {
                     let f = single_from()?;
@@ -802,7 +813,7 @@ impl ModelSpec {
                 }
                 other => {
                     return Err(err(format!(
-                        "module type '{other}' is not supported (supported: Conv, Focus, C3, Bottleneck, GhostConv, DWConv, GhostBottleneck, C3Ghost, SPPF, SPP, nn.MaxPool2d, nn.ZeroPad2d, nn.Upsample, Concat, Detect)"
+                        "module type '{other}' is not supported (supported: Conv, Focus, C3, Bottleneck, GhostConv, DWConv, GhostBottleneck, C3Ghost, C3TR, SPPF, SPP, nn.MaxPool2d, nn.ZeroPad2d, nn.Upsample, Concat, Detect)"
                     )));
                 }
             };
@@ -898,8 +909,9 @@ mod tests {
     #[test]
     fn refuses_unknown_modules_by_name() {
         let mut y = v5s_yaml(0.33, 0.5);
-        y["backbone"][2][2] = Value::String("C3TR".into());
+        // v1-v4's BottleneckCSP (before C3) is not built here.
+        y["backbone"][2][2] = Value::String("BottleneckCSP".into());
         let e = ModelSpec::parse(&y).unwrap_err();
-        assert!(e.contains("C3TR") && e.contains("layer 2"), "{e}");
+        assert!(e.contains("BottleneckCSP") && e.contains("layer 2"), "{e}");
     }
 }

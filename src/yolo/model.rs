@@ -9,7 +9,7 @@
 //! 0.5) * stride`, `wh = (2s)^2 * anchor`) in parallel straight into the output rows.
 
 use super::layers::{PConv, max_pool, max_pool_s1, upsample2x, zero_pad};
-use super::spec::{ConvAct, ConvSpec, LayerKind, ModelSpec};
+use super::spec::{ConvAct, ConvSpec, LayerKind, ModelSpec, repeat_prefix};
 use super::transformer::TransformerBlock;
 use crate::nn::conv::depthwise_nchw::{DwGeom, depthwise_conv};
 use crate::nn::kernels::Act;
@@ -674,11 +674,7 @@ impl YoloModel {
                     let a = if conv.act { act } else { Act::None };
                     let mut y = x;
                     for j in 0..*n {
-                        let q = if *n == 1 {
-                            p.clone()
-                        } else {
-                            format!("{p}.{j}")
-                        };
+                        let q = repeat_prefix(&p, *n, j);
                         y = b.ghost_conv(&q, y, conv.c1, conv.c2, conv.k, conv.s, a)?;
                     }
                     y
@@ -687,11 +683,7 @@ impl YoloModel {
                     let a = if conv.act { act } else { Act::None };
                     let mut y = x;
                     for j in 0..*n {
-                        let q = if *n == 1 {
-                            p.clone()
-                        } else {
-                            format!("{p}.{j}")
-                        };
+                        let q = repeat_prefix(&p, *n, j);
                         y = b.dw_op(&q, y, conv.c2, conv.k, conv.s, a)?;
                     }
                     y
@@ -699,11 +691,7 @@ impl YoloModel {
                 LayerKind::GhostBottleneck { c1, c2, k, s, n } => {
                     let mut y = x;
                     for j in 0..*n {
-                        let q = if *n == 1 {
-                            p.clone()
-                        } else {
-                            format!("{p}.{j}")
-                        };
+                        let q = repeat_prefix(&p, *n, j);
                         let cin = if j == 0 { *c1 } else { *c2 };
                         y = b.ghost_bottleneck(&q, y, cin, *c2, *k, *s)?;
                     }
@@ -1211,6 +1199,14 @@ impl YoloModel {
                 } => {
                     self.convs[*first].flops(shapes[*src].1, shapes[*src].2)
                         + self.convs[*second].flops(shapes[*mid].1, shapes[*mid].2)
+                }
+                Op::DwConv { dw, dst, .. } => {
+                    let g = &self.dws[*dw].geom;
+                    let (c, oh, ow) = shapes[*dst];
+                    2.0 * (c * oh * ow * g.k * g.k) as f64
+                }
+                Op::Transformer { tr, src, .. } => {
+                    2.0 * self.trs[*tr].products(shapes[*src].1 * shapes[*src].2) as f64
                 }
                 _ => 0.0,
             })

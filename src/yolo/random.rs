@@ -7,7 +7,7 @@
 //! the yaml's anchors divided by the strides (not random; `anchors: N` as ultralytics starts
 //! them, `0, 1, ..., 2N - 1` pixels per level).
 
-use super::spec::{ConvAct, FORMAT, LayerKind, ModelSpec};
+use super::spec::{ConvAct, FORMAT, LayerKind, ModelSpec, repeat_prefix};
 use crate::nn::Weights;
 use crate::nn::rng::SplitMix64;
 use crate::{Error, Result};
@@ -152,11 +152,7 @@ pub fn state_dict_shapes(spec: &ModelSpec) -> BTreeMap<String, Vec<usize>> {
             }
             LayerKind::Bottleneck { c1, c2, c_, n, .. } => {
                 for j in 0..*n {
-                    let q = if *n == 1 {
-                        p.clone()
-                    } else {
-                        format!("{p}.{j}")
-                    };
+                    let q = repeat_prefix(&p, *n, j);
                     let cin = if j == 0 { *c1 } else { *c2 };
                     conv(&format!("{q}.cv1"), cin, *c_, 1);
                     conv(&format!("{q}.cv2"), *c_, *c2, 3);
@@ -164,31 +160,19 @@ pub fn state_dict_shapes(spec: &ModelSpec) -> BTreeMap<String, Vec<usize>> {
             }
             LayerKind::GhostConv { conv: c, n } => {
                 for j in 0..*n {
-                    let q = if *n == 1 {
-                        p.clone()
-                    } else {
-                        format!("{p}.{j}")
-                    };
+                    let q = repeat_prefix(&p, *n, j);
                     ghost(&mut conv, &q, c.c1, c.c2, c.k);
                 }
             }
             LayerKind::DwConv { conv: c, n } => {
                 for j in 0..*n {
-                    let q = if *n == 1 {
-                        p.clone()
-                    } else {
-                        format!("{p}.{j}")
-                    };
+                    let q = repeat_prefix(&p, *n, j);
                     conv(&q, 1, c.c2, c.k);
                 }
             }
             LayerKind::GhostBottleneck { c1, c2, k, s, n } => {
                 for j in 0..*n {
-                    let q = if *n == 1 {
-                        p.clone()
-                    } else {
-                        format!("{p}.{j}")
-                    };
+                    let q = repeat_prefix(&p, *n, j);
                     ghost_bottleneck(&mut conv, &q, *c1, *c2, *k, *s);
                 }
             }

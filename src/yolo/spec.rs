@@ -220,6 +220,16 @@ fn get_f64(yaml: &Value, key: &str, default: Option<f64>) -> std::result::Result
     }
 }
 
+/// The state-dict prefix of block `j` of a layer at `p` repeated `n` times: ultralytics
+/// wraps `n > 1` copies in an `nn.Sequential` (`p.j`), a single one stays `p`.
+pub fn repeat_prefix(p: &str, n: usize, j: usize) -> String {
+    if n == 1 {
+        p.to_string()
+    } else {
+        format!("{p}.{j}")
+    }
+}
+
 fn gcd(a: usize, b: usize) -> usize {
     if b == 0 { a } else { gcd(b, a % b) }
 }

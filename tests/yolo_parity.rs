@@ -354,6 +354,27 @@ fn random_p6_four_levels_nc4_matches_torch() {
     check_random("n6");
 }
 
+/// The model of `w` on golden `key`'s input gives its rows (2e-3 px, 2e-4 on scores).
+fn check_hub_rows(g: &Golden, key: &str, meta: &serde_json::Value, w: &Weights) {
+    let mut m = YoloModel::from_weights(w).unwrap_or_else(|e| panic!("{key}: {e}"));
+    let x = input(meta["input_seed"].as_u64().unwrap(), meta_shape(meta));
+    let y = m.forward(&x).unwrap().to_vec();
+    assert_eq!(
+        y.len() / m.no(),
+        meta["rows"].as_u64().unwrap() as usize,
+        "{key}: rows"
+    );
+    check_rows(
+        key,
+        &y,
+        m.no(),
+        &g.i32s(&format!("{key}_idx")),
+        &g.f32s(&format!("{key}_rows")),
+        2e-3,
+        2e-4,
+    );
+}
+
 /// The architectures of the `yolov5` package's `models/hub/` (tools/goldens_yolo_hub.py):
 /// YOLOv3 (-SPP, -tiny: nn.MaxPool2d and nn.ZeroPad2d), the BiFPN / FPN / PANet heads, P2
 /// (stride 4), P3-P4, P6 and P7 (`anchors: 3`), LeakyReLU, Ghost (GhostConv, C3Ghost,
@@ -384,23 +405,7 @@ fn hub_architectures_match_torch() {
             meta["tensors"].as_u64().unwrap(),
             "{key}: tensor count differs from the torch model's state dict"
         );
-        let mut m = YoloModel::from_weights(&w).unwrap_or_else(|e| panic!("{key}: {e}"));
-        let x = input(meta["input_seed"].as_u64().unwrap(), meta_shape(&meta));
-        let y = m.forward(&x).unwrap().to_vec();
-        assert_eq!(
-            y.len() / m.no(),
-            meta["rows"].as_u64().unwrap() as usize,
-            "{key}: rows"
-        );
-        check_rows(
-            key,
-            &y,
-            m.no(),
-            &g.i32s(&format!("{key}_idx")),
-            &g.f32s(&format!("{key}_rows")),
-            2e-3,
-            2e-4,
-        );
+        check_hub_rows(&g, key, &meta, &w);
     }
 }
 
@@ -444,23 +449,7 @@ fn hub_checkpoints_convert_and_match_torch() {
             w.metadata().get("names").map(String::as_str),
             Some(r#"["red", "green", "blue"]"#)
         );
-        let mut m = YoloModel::from_weights(&w).unwrap_or_else(|e| panic!("{key}: {e}"));
-        let x = input(meta["input_seed"].as_u64().unwrap(), meta_shape(&meta));
-        let y = m.forward(&x).unwrap().to_vec();
-        assert_eq!(
-            y.len() / m.no(),
-            meta["rows"].as_u64().unwrap() as usize,
-            "{key}: rows"
-        );
-        check_rows(
-            key,
-            &y,
-            m.no(),
-            &g.i32s(&format!("{key}_idx")),
-            &g.f32s(&format!("{key}_rows")),
-            2e-3,
-            2e-4,
-        );
+        check_hub_rows(&g, key, &meta, &w);
     }
     std::fs::remove_dir_all(&dir).ok();
 }

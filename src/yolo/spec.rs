@@ -541,7 +541,7 @@ impl ModelSpec {
                         (LayerKind::Conv { conv, n }, c2)
                     }
                 }
-                "C3" | "Bottleneck" => {
+                "C3" | "Bottleneck" | "C3Ghost" | "C3TR" => {
                     let f = single_from()?;
                     let c1 = ch_of(&f);
                     let c2 = width(0)?;
@@ -556,7 +556,17 @@ impl ModelSpec {
                     if c_ == 0 {
                         return Err(err("hidden width int(c2 * e) is 0".into()));
                     }
-                    if module == "C3" {
+                    // Ghost bottlenecks halve c_ twice; the transformer has 4 heads.
+                    if matches!(module, "C3Ghost" | "C3TR") && !c_.is_multiple_of(4) {
+                        return Err(err(format!(
+                            "{module} hidden width int(c2 * e) = {c_} must be a multiple of 4"
+                        )));
+                    }
+                    if module == "C3Ghost" {
+                        (LayerKind::C3Ghost { c1, c2, n, c_ }, c2)
+                    } else if module == "C3TR" {
+                        (LayerKind::C3Tr { c1, c2, n, c_ }, c2)
+                    } else if module == "C3" {
                         (
                             LayerKind::C3 {
                                 c1,
@@ -655,28 +665,6 @@ impl ModelSpec {
                         )));
                     }
                     (LayerKind::GhostBottleneck { c1, c2, k, s, n }, c2)
-                }
-                "C3Ghost" | "C3TR" => {
-                    let f = single_from()?;
-                    let c1 = ch_of(&f);
-                    let c2 = width(0)?;
-                    check_groups(2)?;
-                    let e = match arg(3) {
-                        None => 0.5,
-                        Some(Arg::Num(x)) if *x > 0.0 => *x,
-                        Some(o) => return Err(err(format!("bad expansion e = {o:?}"))),
-                    };
-                    let c_ = (c2 as f64 * e) as usize;
-                    if c_ == 0 || !c_.is_multiple_of(4) {
-                        return Err(err(format!(
-                            "{module} hidden width int(c2 * e) = {c_} must be a positive multiple of 4"
-                        )));
-                    }
-                    if module == "C3TR" {
-                        (LayerKind::C3Tr { c1, c2, n, c_ }, c2)
-                    } else {
-                        (LayerKind::C3Ghost { c1, c2, n, c_ }, c2)
-                    }
                 }
                 "SPPF" | "SPP" => {
                     let f = single_from()?;

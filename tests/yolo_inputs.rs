@@ -613,6 +613,10 @@ fn detect_saves_and_takes_sources_as_detect_py() {
     assert!(d.join("p/n/labels/c.txt").is_file() && !d.join("p/n/c.jpg").exists());
     let o = run(&["a.png", "--save-dir", "x", "--name", "n"]);
     assert!(!o.status.success() && stderr(&o).contains("cannot be used with"));
+    // detect.py's --nosave alone (its way to print results only) saves nothing, as without it.
+    let o = run(&["a.png", "--nosave"]);
+    common::assert_ok(&o);
+    assert_eq!(json_images(&o), ["a.png"]);
     // A pattern (quoted: the shell leaves it) and a list, relative to the working folder.
     let o = run(&["*.png", "--source", "*.jpg"]);
     common::assert_ok(&o);

@@ -79,10 +79,11 @@ pub struct DetectArgs {
     #[arg(long, conflicts_with = "save_dir")]
     pub name: Option<String>,
     /// Save into PROJECT/NAME even where it exists, instead of a new NAME2, NAME3, ...
-    #[arg(long, requires = "save")]
+    #[arg(long)]
     pub exist_ok: bool,
-    /// No annotated copies (labels and crops are still written, as detect.py's --nosave).
-    #[arg(long, requires = "save")]
+    /// No annotated copies (labels and crops are still written), as detect.py's --nosave;
+    /// without --save-dir, --project or --name nothing is saved anyway.
+    #[arg(long)]
     pub nosave: bool,
     /// Also write YOLO label files, as detect.py's --save-txt: `SAVE_DIR/labels/NAME.txt`
     /// (NAME the annotated copy's), a line `class x_center y_center width height` per box,

@@ -141,12 +141,12 @@ fn class_count_disagreements_are_clear_errors() {
     assert!(e.to_string().contains("export_weights.py yolov5"), "{e}");
     let e = tweak_metadata(|m| {
         let mut y: serde_json::Value = serde_json::from_str(&m["yaml"]).unwrap();
-        y["backbone"][2][2] = "BottleneckCSP".into();
+        y["backbone"][2][2] = "RepConv".into();
         m.insert("yaml".into(), y.to_string());
     })
     .err()
     .unwrap();
-    assert!(e.to_string().contains("BottleneckCSP"), "{e}");
+    assert!(e.to_string().contains("RepConv"), "{e}");
     // A supported module whose weights are not in the file: the missing tensor is named.
     let e = tweak_metadata(|m| {
         let mut y: serde_json::Value = serde_json::from_str(&m["yaml"]).unwrap();

@@ -378,7 +378,8 @@ fn check_hub_rows(g: &Golden, key: &str, meta: &serde_json::Value, w: &Weights) 
 /// The architectures of the `yolov5` package's `models/hub/` (tools/goldens_yolo_hub.py):
 /// YOLOv3 (-SPP, -tiny: nn.MaxPool2d and nn.ZeroPad2d), the BiFPN / FPN / PANet heads, P2
 /// (stride 4), P3-P4, P6 and P7 (`anchors: 3`), LeakyReLU, Ghost (GhostConv, C3Ghost,
-/// depthwise 5x5) and transformer (C3TR) YOLOv5s, with seeded random weights, against torch.
+/// depthwise 5x5) and transformer (C3TR) YOLOv5s, and a v3.1-style model (Hardswish,
+/// BottleneckCSP), with seeded random weights, against torch.
 #[test]
 fn hub_architectures_match_torch() {
     let g = Golden::open_file("yolo_hub.safetensors");
@@ -392,7 +393,7 @@ fn hub_architectures_match_torch() {
         .cloned()
         .collect();
     keys.sort();
-    assert_eq!(keys.len(), 13, "{keys:?}");
+    assert_eq!(keys.len(), 14, "{keys:?}");
     for key in &keys {
         let meta = g.meta(key);
         let w = yolo::random::random_weights(&meta["yaml"], meta["seed"].as_u64().unwrap())
@@ -410,7 +411,8 @@ fn hub_architectures_match_torch() {
 }
 
 /// Pickled checkpoints of hub architectures (YOLOv3-tiny, the Ghost and the transformer
-/// YOLOv5s; fp16 model
+/// YOLOv5s) and of the v3.1-style model (BottleneckCSP's own LeakyReLU: metadata `csp_act`;
+/// fp16 model
 /// objects as train.py saves them, tests/golden/yolo_hub_ckpt/) through
 /// `tools/export_weights.py yolov5`: the converted weights give torch's output.
 #[test]
@@ -422,6 +424,7 @@ fn hub_checkpoints_convert_and_match_torch() {
         "ckpt_yolov3_tiny",
         "ckpt_yolov5s_ghost",
         "ckpt_yolov5s_transformer",
+        "ckpt_v3_csp",
     ] {
         let meta = g.meta(key);
         let pt = Path::new(ROOT)
@@ -449,6 +452,14 @@ fn hub_checkpoints_convert_and_match_torch() {
             w.metadata().get("names").map(String::as_str),
             Some(r#"["red", "green", "blue"]"#)
         );
+        if key == "ckpt_v3_csp" {
+            let md = w.metadata();
+            assert_eq!(md.get("act").map(String::as_str), Some("Hardswish"));
+            assert_eq!(
+                md.get("csp_act").map(String::as_str),
+                Some("LeakyReLU(0.1)")
+            );
+        }
         check_hub_rows(&g, key, &meta, &w);
     }
     std::fs::remove_dir_all(&dir).ok();

@@ -16,7 +16,10 @@ inert stand-in (nothing from the file is ever executed); tensors are read from t
     strides       JSON list, e.g. [8, 16, 32]
     anchors       JSON list per level of [w0, h0, w1, h1, ...] in input pixels
     modules       JSON list of the top-level module types, e.g. ["Conv", "Conv", "C3", ...]
-    act           the activation of every Conv ("SiLU", "LeakyReLU(0.1)", "ReLU", "Identity")
+    act           the activation of every Conv ("SiLU", "LeakyReLU(0.1)", "ReLU", "Hardswish",
+                  "Identity")
+    csp_act       only with BottleneckCSP layers (v1-v3): their own activation after the
+                  BatchNorm on the concat ("LeakyReLU(0.1)" there)
     bn_eps        the BatchNorm eps (0.001 in ultralytics models)
     source        the checkpoint's file name
 
@@ -361,6 +364,12 @@ def extract(ckpt, source="checkpoint"):
     if len(shared) > 1:
         raise ValueError(f"mixed Conv activations {sorted(shared)} are not supported")
     act = shared.pop() if shared else ("Identity" if acts else "SiLU")
+    # v1-v3's BottleneckCSP applies its own activation after the BatchNorm on its concat
+    # (LeakyReLU(0.1) there; SiLU in later code).
+    csp_acts = {_act_name(m.__dict__["_modules"]["act"]) for m in _walk(model)
+                if _short(m) == "BottleneckCSP" and (m.__dict__.get("_modules") or {}).get("act")}
+    if len(csp_acts) > 1:
+        raise ValueError(f"mixed BottleneckCSP activations {sorted(csp_acts)} are not supported")
     eps = {float(m.__dict__.get("eps", 1e-5)) for m in _walk(model) if _short(m) == "BatchNorm2d"}
     if len(eps) > 1:
         raise ValueError(f"mixed BatchNorm eps {sorted(eps)} are not supported")
@@ -378,6 +387,7 @@ def extract(ckpt, source="checkpoint"):
         "modules": json.dumps([_short(m) for m in layers]),
         "act": act,
         "bn_eps": repr(eps.pop()) if eps else "0.001",
+        **({"csp_act": csp_acts.pop()} if csp_acts else {}),
         "source": source,
     }
     return tensors, meta

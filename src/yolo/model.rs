@@ -232,6 +232,7 @@ fn to_act(a: ConvAct) -> Act {
         ConvAct::Relu => Act::Relu,
         ConvAct::LeakyRelu(s) => Act::LeakyRelu(s),
         ConvAct::Identity => Act::None,
+        ConvAct::Hardswish => Act::Hardswish,
     }
 }
 
@@ -264,6 +265,8 @@ struct DwLayer {
 struct Builder<'a> {
     w: &'a Weights,
     act: Act,
+    /// A BottleneckCSP's own activation ([`ModelSpec::csp_act`]).
+    csp_act: Act,
     eps: f32,
     convs: Vec<PConv>,
     dws: Vec<DwLayer>,
@@ -491,6 +494,63 @@ impl Builder<'_> {
         Ok(dst)
     }
 
+    /// v1-v3's `BottleneckCSP` at `p`: `cv4(act(bn(cat(cv3(m(cv1(x))), cv2(x)))))`. The
+    /// BatchNorm on the concat is folded into the two plain convs that make its halves
+    /// (`cv3` its first `c_` channels, `cv2` the rest), each with the block's activation.
+    #[allow(clippy::too_many_arguments)]
+    fn bottleneck_csp(
+        &mut self,
+        p: &str,
+        x: Vid,
+        c1: usize,
+        c2: usize,
+        c_: usize,
+        n: usize,
+        shortcut: bool,
+    ) -> Result<Vid> {
+        let (act, csp_act) = (self.act, self.csp_act);
+        let cv1 = self.load_conv_raw(&format!("{p}.cv1"), c1, c_, 1, 1, 0)?;
+        let mut t = self.conv_op(cv1, x, None, act);
+        for j in 0..n {
+            t = self.bottleneck(&format!("{p}.m.{j}"), t, c_, c_, c_, shortcut)?;
+        }
+        let s = self.w.scope(p);
+        let g = s.get("bn.weight", &[2 * c_])?;
+        let be = s.get("bn.bias", &[2 * c_])?;
+        let m = s.get("bn.running_mean", &[2 * c_])?;
+        let v = s.get("bn.running_var", &[2 * c_])?;
+        let mut half = |name: &str, cin: usize, off: usize| -> Result<usize> {
+            let mut wt = s.get(&format!("{name}.weight"), &[c_, cin, 1, 1])?;
+            let mut b = vec![0f32; c_];
+            for o in 0..c_ {
+                let d = v[off + o] + self.eps;
+                if !(d > 0.0 && d.is_finite()) {
+                    return Err(werr(
+                        self.w,
+                        format!(
+                            "tensor '{p}.bn.running_var'[{}] = {} is not a valid variance",
+                            off + o,
+                            v[off + o]
+                        ),
+                    ));
+                }
+                let sc = g[off + o] / d.sqrt();
+                wt[o * cin..(o + 1) * cin].iter_mut().for_each(|x| *x *= sc);
+                b[o] = be[off + o] - m[off + o] * sc;
+            }
+            self.convs
+                .push(PConv::new(wt, b, cin, c_, (1, 1), (1, 1), (0, 0))?);
+            Ok(self.convs.len() - 1)
+        };
+        let cv3 = half("cv3", c_, 0)?;
+        let cv2 = half("cv2", c1, c_)?;
+        let y1 = self.conv_op(cv3, t, None, csp_act);
+        let y2 = self.conv_op(cv2, x, None, csp_act);
+        let cat = self.concat(vec![y1, y2]);
+        let cv4 = self.load_conv_raw(&format!("{p}.cv4"), 2 * c_, c2, 1, 1, 0)?;
+        Ok(self.conv_op(cv4, cat, None, act))
+    }
+
     /// Channels `off .. off + c` of `of` (whose buffer holds them) as a value of their own.
     fn view(&mut self, of: Vid, off: usize, c: usize) -> Vid {
         self.values.push(Value {
@@ -608,6 +668,7 @@ impl YoloModel {
         let mut b = Builder {
             w,
             act: to_act(spec.act),
+            csp_act: to_act(spec.csp_act),
             eps,
             convs: Vec::new(),
             dws: Vec::new(),
@@ -664,6 +725,13 @@ impl YoloModel {
                         shortcut: *shortcut,
                     },
                 )?,
+                LayerKind::BottleneckCsp {
+                    c1,
+                    c2,
+                    n,
+                    shortcut,
+                    c_,
+                } => b.bottleneck_csp(&p, x, *c1, *c2, *c_, *n, *shortcut)?,
                 LayerKind::C3Ghost { c1, c2, n, c_ } => {
                     b.c3(&p, x, *c1, *c2, *c_, *n, C3Block::Ghost)?
                 }

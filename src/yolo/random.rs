@@ -184,6 +184,19 @@ pub fn state_dict_shapes(spec: &ModelSpec) -> BTreeMap<String, Vec<usize>> {
                     ghost_bottleneck(&mut conv, &format!("{p}.m.{j}"), *c_, *c_, 3, 1);
                 }
             }
+            LayerKind::BottleneckCsp { c1, c2, n, c_, .. } => {
+                conv(&format!("{p}.cv1"), *c1, *c_, 1);
+                conv(&format!("{p}.cv4"), 2 * c_, *c2, 1);
+                for j in 0..*n {
+                    conv(&format!("{p}.m.{j}.cv1"), *c_, *c_, 1);
+                    conv(&format!("{p}.m.{j}.cv2"), *c_, *c_, 3);
+                }
+                extra.push((format!("{p}.cv2.weight"), vec![*c_, *c1, 1, 1]));
+                extra.push((format!("{p}.cv3.weight"), vec![*c_, *c_, 1, 1]));
+                for t in ["weight", "bias", "running_mean", "running_var"] {
+                    extra.push((format!("{p}.bn.{t}"), vec![2 * c_]));
+                }
+            }
             LayerKind::C3Tr { c1, c2, n, c_ } => {
                 conv(&format!("{p}.cv1"), *c1, *c_, 1);
                 conv(&format!("{p}.cv2"), *c1, *c_, 1);
@@ -332,6 +345,7 @@ pub fn random_weights(yaml: &Value, seed: u64) -> Result<Weights> {
         ConvAct::Relu => "ReLU".to_string(),
         ConvAct::LeakyRelu(a) => format!("LeakyReLU({a})"),
         ConvAct::Identity => "Identity".to_string(),
+        ConvAct::Hardswish => "Hardswish".to_string(),
     };
     meta.insert("act".to_string(), act);
     meta.insert("source".to_string(), format!("random seed {seed}"));

@@ -80,6 +80,15 @@ pub enum LayerKind {
         n: usize,
         c_: usize,
     },
+    /// v1-v3's `BottleneckCSP(c1, c2, n, shortcut, g, e)`: `cv4(act(bn(cat(cv3(m(cv1(x))),
+    /// cv2(x)))))`, `cv2` / `cv3` plain 1x1 convs, `m` n Bottleneck(c_, c_, e=1).
+    BottleneckCsp {
+        c1: usize,
+        c2: usize,
+        n: usize,
+        shortcut: bool,
+        c_: usize,
+    },
     /// `C3TR(c1, c2, n, shortcut, g, e)`: a C3 whose `m` is `TransformerBlock(c_, c_, 4, n)`.
     C3Tr {
         c1: usize,
@@ -118,6 +127,8 @@ pub enum ConvAct {
     Relu,
     LeakyRelu(f32),
     Identity,
+    /// v2.0-v3.1 checkpoints' `nn.Hardswish`.
+    Hardswish,
 }
 
 /// Everything the model needs from the metadata.
@@ -129,6 +140,9 @@ pub struct ModelSpec {
     /// Input channels (`ch`, 3).
     pub ch: usize,
     pub act: ConvAct,
+    /// The activation a `BottleneckCSP` applies after its BatchNorm (its own `act`:
+    /// LeakyReLU(0.1) in v1-v3 checkpoints, SiLU in the v6+ code; metadata `csp_act`).
+    pub csp_act: ConvAct,
     /// Strides stored by the converter (cross-checked against the graph), if any.
     pub strides: Option<Vec<f32>>,
 }
@@ -240,6 +254,7 @@ fn parse_act(s: &str) -> Option<ConvAct> {
         "SiLU" | "nn.SiLU()" | "SiLU()" => ConvAct::Silu,
         "ReLU" | "nn.ReLU()" | "ReLU()" => ConvAct::Relu,
         "Identity" | "nn.Identity()" => ConvAct::Identity,
+        "Hardswish" | "nn.Hardswish()" | "Hardswish()" => ConvAct::Hardswish,
         _ => {
             let inner = s
                 .strip_prefix("nn.LeakyReLU(")
@@ -336,6 +351,14 @@ impl ModelSpec {
                     format!(
                         "Conv activation {a:?} is not supported (SiLU, ReLU, LeakyReLU, Identity)"
                     ),
+                )
+            })?;
+        }
+        if let Some(a) = meta.get("csp_act") {
+            spec.csp_act = parse_act(a).ok_or_else(|| {
+                bad(
+                    label,
+                    format!("BottleneckCSP activation {a:?} is not supported"),
                 )
             })?;
         }
@@ -541,7 +564,7 @@ impl ModelSpec {
                         (LayerKind::Conv { conv, n }, c2)
                     }
                 }
-                "C3" | "Bottleneck" | "C3Ghost" | "C3TR" => {
+                "C3" | "Bottleneck" | "C3Ghost" | "C3TR" | "BottleneckCSP" => {
                     let f = single_from()?;
                     let c1 = ch_of(&f);
                     let c2 = width(0)?;
@@ -562,7 +585,18 @@ impl ModelSpec {
                             "{module} hidden width int(c2 * e) = {c_} must be a multiple of 4"
                         )));
                     }
-                    if module == "C3Ghost" {
+                    if module == "BottleneckCSP" {
+                        (
+                            LayerKind::BottleneckCsp {
+                                c1,
+                                c2,
+                                n,
+                                shortcut,
+                                c_,
+                            },
+                            c2,
+                        )
+                    } else if module == "C3Ghost" {
                         (LayerKind::C3Ghost { c1, c2, n, c_ }, c2)
                     } else if module == "C3TR" {
                         (LayerKind::C3Tr { c1, c2, n, c_ }, c2)
@@ -811,7 +845,7 @@ impl ModelSpec {
                 }
                 other => {
                     return Err(err(format!(
-                        "module type '{other}' is not supported (supported: Conv, Focus, C3, Bottleneck, GhostConv, DWConv, GhostBottleneck, C3Ghost, C3TR, SPPF, SPP, nn.MaxPool2d, nn.ZeroPad2d, nn.Upsample, Concat, Detect)"
+                        "module type '{other}' is not supported (supported: Conv, Focus, C3, Bottleneck, GhostConv, DWConv, GhostBottleneck, C3Ghost, C3TR, BottleneckCSP, SPPF, SPP, nn.MaxPool2d, nn.ZeroPad2d, nn.Upsample, Concat, Detect)"
                     )));
                 }
             };
@@ -836,6 +870,7 @@ impl ModelSpec {
             names: (0..nc).map(|i| format!("class{i}")).collect(),
             ch: ch_in,
             act,
+            csp_act: ConvAct::Silu,
             strides: None,
         })
     }
@@ -907,9 +942,9 @@ mod tests {
     #[test]
     fn refuses_unknown_modules_by_name() {
         let mut y = v5s_yaml(0.33, 0.5);
-        // v1-v4's BottleneckCSP (before C3) is not built here.
-        y["backbone"][2][2] = Value::String("BottleneckCSP".into());
+        // YOLOR's and YOLOv7's modules are not built here.
+        y["backbone"][2][2] = Value::String("RepConv".into());
         let e = ModelSpec::parse(&y).unwrap_err();
-        assert!(e.contains("BottleneckCSP") && e.contains("layer 2"), "{e}");
+        assert!(e.contains("RepConv") && e.contains("layer 2"), "{e}");
     }
 }

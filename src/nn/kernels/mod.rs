@@ -53,6 +53,8 @@ pub enum Act {
     LeakyRelu(f32),
     Sigmoid,
     Tanh,
+    /// `x * relu6(x + 3) / 6` (torch's `nn.Hardswish`; YOLOv5 v2-v3 checkpoints).
+    Hardswish,
 }
 
 impl Act {
@@ -72,6 +74,7 @@ impl Act {
             }
             Act::Sigmoid => 1.0 / (1.0 + (-x).exp()),
             Act::Tanh => x.tanh(),
+            Act::Hardswish => x * (x + 3.0).clamp(0.0, 6.0) / 6.0,
         }
     }
 }

@@ -693,6 +693,12 @@ pub(crate) unsafe fn act_vec<S: Simd>(act: Act, x: S::V) -> S::V {
                 let one = S::splat(1.0);
                 S::div(one, S::add(one, S::exp_neg(x)))
             }
+            Act::Hardswish => {
+                // As torch's CPU kernel: x * min(max(x + 3, 0), 6) / 6.
+                let six = S::splat(6.0);
+                let r6 = S::min(S::max(S::add(x, S::splat(3.0)), S::zero()), six);
+                S::div(S::mul(x, r6), six)
+            }
             Act::Tanh => {
                 // tanh(x) = 1 - 2 / (1 + e^{2x}); saturates correctly at both ends.
                 let one = S::splat(1.0);

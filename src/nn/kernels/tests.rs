@@ -68,7 +68,7 @@ struct EpCase {
     after: bool,
 }
 
-const EPS: [EpCase; 8] = [
+const EPS: [EpCase; 9] = [
     EpCase {
         bias: false,
         act: Act::None,
@@ -116,6 +116,12 @@ const EPS: [EpCase; 8] = [
         act: Act::Tanh,
         residual: true,
         after: false,
+    },
+    EpCase {
+        bias: true,
+        act: Act::Hardswish,
+        residual: true,
+        after: true,
     },
 ];
 
@@ -495,6 +501,7 @@ fn vector_activations_match_scalar() {
             Act::Tanh,
             Act::LeakyRelu(0.2),
             Act::Relu,
+            Act::Hardswish,
         ] {
             let ep = Epilogue {
                 act,

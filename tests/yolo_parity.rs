@@ -276,12 +276,8 @@ fn meta_shape(meta: &serde_json::Value) -> [usize; 4] {
     shape.try_into().unwrap()
 }
 
-fn check_random(name: &str) {
-    let g = Golden::open();
-    let meta = g.meta(&format!("rand_{name}"));
-    let yaml = meta["yaml"].clone();
-    let w = yolo::random::random_weights(&yaml, meta["seed"].as_u64().unwrap()).unwrap();
-    // Same tensor list as the torch model's state dict (minus anchors).
+/// The random weights hold the torch model's state dict (minus anchors): `meta["tensors"]`.
+fn assert_state_dict_count(w: &Weights, meta: &serde_json::Value, name: &str) {
     assert_eq!(
         w.names()
             .iter()
@@ -290,6 +286,14 @@ fn check_random(name: &str) {
         meta["tensors"].as_u64().unwrap(),
         "{name}: tensor count differs from the torch model's state dict"
     );
+}
+
+fn check_random(name: &str) {
+    let g = Golden::open();
+    let meta = g.meta(&format!("rand_{name}"));
+    let yaml = meta["yaml"].clone();
+    let w = yolo::random::random_weights(&yaml, meta["seed"].as_u64().unwrap()).unwrap();
+    assert_state_dict_count(&w, &meta, name);
     let mut m = YoloModel::from_weights(&w).unwrap();
     drop(w);
     let x = input(meta["input_seed"].as_u64().unwrap(), meta_shape(&meta));
@@ -398,14 +402,7 @@ fn hub_architectures_match_torch() {
         let meta = g.meta(key);
         let w = yolo::random::random_weights(&meta["yaml"], meta["seed"].as_u64().unwrap())
             .unwrap_or_else(|e| panic!("{key}: {e}"));
-        assert_eq!(
-            w.names()
-                .iter()
-                .filter(|n| !n.ends_with(".anchors"))
-                .count() as u64,
-            meta["tensors"].as_u64().unwrap(),
-            "{key}: tensor count differs from the torch model's state dict"
-        );
+        assert_state_dict_count(&w, &meta, key);
         check_hub_rows(&g, key, &meta, &w);
     }
 }

@@ -1,11 +1,12 @@
 //! The YOLOv5 network built from the layer list in the weights' metadata ([`ModelSpec`]).
 //!
 //! The layers are lowered once to a flat list of ops on values (conv, max pool, upsample,
-//! copy); a `Concat` is not an op: each of its inputs is written by its producer straight
-//! into its channel slice of the concat buffer. For each input size a memory plan assigns
-//! buffers to a few reusable slots by liveness (a buffer's slot is free again after its last
-//! reader), so peak memory is the weights plus the live activations, and after the first run
-//! of a size nothing is allocated. The Detect head decodes (sigmoid, v6+ `xy = (2s + grid -
+//! copy; for the `models/hub/` and v3 architectures also depthwise conv, zero padding, add and
+//! C3TR's transformer); a `Concat` is not an op: each of its inputs is written by its
+//! producer straight into its channel slice of the concat buffer. For each input size a
+//! memory plan assigns buffers to a few reusable slots by liveness (a buffer's slot is free
+//! again after its last reader), so peak memory is the weights plus the live activations,
+//! and after the first run of a size nothing is allocated. The Detect head decodes (sigmoid, v6+ `xy = (2s + grid -
 //! 0.5) * stride`, `wh = (2s)^2 * anchor`) in parallel straight into the output rows.
 
 use super::layers::{PConv, max_pool, max_pool_s1, upsample2x, zero_pad};

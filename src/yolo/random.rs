@@ -126,7 +126,8 @@ pub fn state_dict_shapes(spec: &ModelSpec) -> BTreeMap<String, Vec<usize>> {
         }
     };
     let mut detect = Vec::new();
-    // Tensors other than conv + BatchNorm (a transformer's linear layers).
+    // Tensors outside the `conv` + `bn` pattern (a transformer's linear layers, a
+    // BottleneckCSP's plain convs and its BatchNorm on the concat).
     let mut extra: Vec<(String, Vec<usize>)> = Vec::new();
     for l in &spec.layers {
         let p = format!("model.{}", l.index);

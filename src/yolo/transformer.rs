@@ -82,10 +82,12 @@ impl TransformerBlock {
         self.c
     }
 
-    /// Multiply-adds of one pass over `l` pixels.
+    /// Multiply-adds of one pass over `l` pixels: the position embedding, then per layer
+    /// nine `c x c` products (q, k, v, their input projections, the output projection, fc1,
+    /// fc2) and the attention's two `l x l` ones over all heads.
     pub fn products(&self, l: usize) -> u64 {
         let (c, l) = (self.c as u64, l as u64);
-        c * c * l + self.layers.len() as u64 * (8 * c * c * l + 2 * c * l * l)
+        c * c * l + self.layers.len() as u64 * (9 * c * c * l + 2 * c * l * l)
     }
 
     /// `dst` `[c, l]` = the block applied to `src` `[c, l]`; `scratch` is reused.

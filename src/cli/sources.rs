@@ -94,7 +94,7 @@ fn expand_one(p: &Path) -> Result<Vec<PathBuf>> {
     let text = p.to_string_lossy();
     if text.contains('*') {
         // detect.py resolves the path first, which drops a trailing `/`.
-        return glob(text.trim_end_matches('/'));
+        return Ok(glob(text.trim_end_matches('/')));
     }
     if p.is_dir() {
         let mut found = Vec::new();
@@ -137,7 +137,7 @@ fn media(files: Vec<PathBuf>, keep_missing: bool) -> Option<Vec<PathBuf>> {
 }
 
 /// Python's `glob.glob(pattern, recursive=True)`, sorted and without repeats.
-pub fn glob(pattern: &str) -> Result<Vec<PathBuf>> {
+pub fn glob(pattern: &str) -> Vec<PathBuf> {
     let absolute = pattern.starts_with('/');
     let comps: Vec<&str> = pattern.split('/').filter(|c| !c.is_empty()).collect();
     let dir_only = pattern.ends_with('/');
@@ -177,9 +177,6 @@ pub fn glob(pattern: &str) -> Result<Vec<PathBuf>> {
         }
         current = next;
     }
-    if comps.is_empty() {
-        current.retain(|p| !p.as_os_str().is_empty());
-    }
     let mut out: Vec<PathBuf> = current
         .into_iter()
         .filter(|p| !p.as_os_str().is_empty() && (!dir_only || p.is_dir()))
@@ -187,7 +184,7 @@ pub fn glob(pattern: &str) -> Result<Vec<PathBuf>> {
     // As Python sorts the strings (not path components: `a.b` before `a/b`).
     out.sort_by(|a, b| a.as_os_str().cmp(b.as_os_str()));
     out.dedup();
-    Ok(out)
+    out
 }
 
 /// The entries of `dir` (the working directory for an empty path) with whether each is a
@@ -457,7 +454,7 @@ mod tests {
             std::fs::write(root.join(f), b"").unwrap();
         }
         let r = root.to_string_lossy().to_string();
-        let g = |p: &str| names(&root, &glob(&format!("{r}/{p}")).unwrap());
+        let g = |p: &str| names(&root, &glob(&format!("{r}/{p}")));
         assert_eq!(
             g("**"),
             [
@@ -494,7 +491,7 @@ mod tests {
         std::fs::create_dir_all(root.join("a")).unwrap();
         std::fs::write(root.join("a/x.jpg"), b"x").unwrap();
         std::os::unix::fs::symlink(&root, root.join("a/up")).unwrap();
-        let got = glob(&format!("{}/**/*.jpg", root.display())).unwrap();
+        let got = glob(&format!("{}/**/*.jpg", root.display()));
         assert_eq!(names(&root, &got), ["a/x.jpg"]);
         std::fs::remove_dir_all(&root).unwrap();
     }

@@ -2013,7 +2013,7 @@ unsafe fn run_op(
             let _s = crate::nn::profile::span(|| format!("transformer {c} @{h}x{w}"));
             let t = &trs[*tr];
             crate::nn::profile::products("transformer", || t.products(h * w));
-            t.forward(src_slice(*src)?, h * w, dslice, scratch);
+            t.forward(src_slice(*src)?, h * w, dslice, scratch)?;
         }
         Op::Add { src, other, .. } => {
             let _s = crate::nn::profile::span(|| "add".to_string());

@@ -90,12 +90,36 @@ impl TransformerBlock {
         c * c * l + self.layers.len() as u64 * (9 * c * c * l + 2 * c * l * l)
     }
 
-    /// `dst` `[c, l]` = the block applied to `src` `[c, l]`; `scratch` is reused.
-    pub fn forward(&self, src: &[f32], l: usize, dst: &mut [f32], scratch: &mut Vec<f32>) {
+    /// `dst` `[c, l]` = the block applied to `src` `[c, l]`; `scratch` is reused. An error
+    /// (not an abort) when the `l x l` attention scores cannot be allocated (a very large
+    /// `--imgsz`).
+    pub fn forward(
+        &self,
+        src: &[f32],
+        l: usize,
+        dst: &mut [f32],
+        scratch: &mut Vec<f32>,
+    ) -> Result<()> {
         let c = self.c;
         let n = c * l;
         let d = c / self.heads;
-        scratch.resize(7 * n + l * l + l * d + 2 * l, 0.0);
+        let need = l
+            .checked_mul(l)
+            .and_then(|ll| ll.checked_add(7 * n + l * d + 2 * l))
+            .filter(|&f| f <= isize::MAX as usize / 4);
+        let too_big = || {
+            Error::invalid(format!(
+                "the transformer's attention over {l} map pixels needs {:.1} GB of scores: use a smaller --imgsz",
+                (l as f64).powi(2) * 4e-9
+            ))
+        };
+        let need = need.ok_or_else(too_big)?;
+        if need > scratch.len() {
+            scratch
+                .try_reserve(need - scratch.len())
+                .map_err(|_| too_big())?;
+        }
+        scratch.resize(need, 0.0);
         let (x, rest) = scratch.split_at_mut(n);
         let (t0, rest) = rest.split_at_mut(n);
         let (t1, rest) = rest.split_at_mut(n);
@@ -190,5 +214,37 @@ impl TransformerBlock {
             gemm(&ly.fc2, t0, None, x, Some(t1));
         }
         dst[..n].copy_from_slice(x);
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Attention scores too large to allocate are an error naming `--imgsz`, not an abort
+    /// (checked before any buffer is touched).
+    #[test]
+    fn oversized_attention_is_an_error() {
+        let c = 4;
+        let t = TransformerBlock {
+            c,
+            heads: 4,
+            pos_w: vec![0.0; c * c],
+            pos_b: vec![0.0; c],
+            layers: Vec::new(),
+        };
+        let mut scratch = Vec::new();
+        let e = t
+            .forward(&[], 1 << 31, &mut [], &mut scratch)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("smaller --imgsz"), "{e}");
+        assert!(scratch.is_empty());
+        // A small map runs: no layers, so p + linear(p) with zero weights is p.
+        let src: Vec<f32> = (0..c * 6).map(|i| i as f32).collect();
+        let mut dst = vec![0f32; c * 6];
+        t.forward(&src, 6, &mut dst, &mut scratch).unwrap();
+        assert_eq!(dst, src);
     }
 }

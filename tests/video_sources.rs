@@ -4,7 +4,8 @@ mod common;
 
 use std::io::Cursor;
 use twinchange::video::{
-    AviReader, FrameSource, ImageFolder, MjpegReader, RawFormat, RawReader, Y4mReader, frames,
+    AviReader, AviWriter, FrameSource, ImageFolder, MjpegReader, RawFormat, RawReader, Y4mReader,
+    frames,
 };
 
 fn tmpdir(name: &str) -> std::path::PathBuf {
@@ -916,5 +917,183 @@ fn mjpeg_frames_are_what_cv2_videocapture_reads() {
             want["max_diff_imread"].as_u64().unwrap(),
             "{name}"
         );
+    }
+}
+
+fn u32le(b: &[u8], at: usize) -> u32 {
+    u32::from_le_bytes(b[at..at + 4].try_into().unwrap())
+}
+
+/// The chunks of a RIFF body `b[from..to]`: (id, position of the header, size).
+fn riff_chunks(b: &[u8], from: usize, to: usize) -> Vec<([u8; 4], usize, usize)> {
+    let mut out = Vec::new();
+    let mut at = from;
+    while at + 8 <= to {
+        let size = u32le(b, at + 4) as usize;
+        out.push((b[at..at + 4].try_into().unwrap(), at, size));
+        at += 8 + size + size % 2;
+    }
+    assert_eq!(at, to, "chunks end where their list does");
+    out
+}
+
+/// The writer's files read back frame for frame, through every index a player uses: the
+/// RIFF / LIST sizes, `idx1` (the first RIFF's frames), the OpenDML super index and its
+/// `ix00`s (every frame, across the `AVIX` extensions), the header's counts; a writer
+/// dropped before `finish` leaves a file whose frames all read.
+#[test]
+fn avi_writer_files_read_back_through_every_index() {
+    // Frames of odd and even sizes (padding), over RIFFs of at most 6 KB (the header takes 4.5).
+    let jpegs: Vec<Vec<u8>> = (0..40u8)
+        .map(|k| {
+            let img = gray(16, 8, k.wrapping_mul(37));
+            let mut out = Vec::new();
+            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 50 + k)
+                .encode(img.as_raw(), 16, 8, image::ExtendedColorType::L8)
+                .unwrap();
+            out
+        })
+        .collect();
+    assert!(jpegs.iter().any(|j| j.len() % 2 == 1));
+    let limit = 6144u64;
+    let mut w =
+        AviWriter::with_riff_limit(Cursor::new(Vec::new()), "t.avi", 16, 8, 12.5, limit).unwrap();
+    for j in &jpegs {
+        w.write_frame(j).unwrap();
+    }
+    assert_eq!(w.frames(), 40);
+    let file = w.finish().unwrap().into_inner();
+
+    // Our reader: every frame as written, the stated rate and length.
+    let mut r = AviReader::new(Cursor::new(file.clone()), "t.avi", 30.0).unwrap();
+    assert_eq!((r.fps(), FrameSource::fps(&r)), (12.5, Some(12.5)));
+    assert_eq!(r.len_hint(), Some(40));
+    let mut n = 0;
+    while let Some(f) = r.next_frame().unwrap() {
+        assert_eq!((f.width, f.height), (16, 8));
+        let (bytes, ext) = f.kept_file().unwrap();
+        assert_eq!((&bytes[..], ext), (&jpegs[n][..], "jpg"), "frame {n}");
+        n += 1;
+    }
+    assert_eq!(n, 40);
+
+    // The structure: RIFF 'AVI ' then 'AVIX's, each within the limit and sized exactly.
+    let riffs = riff_chunks(&file, 0, file.len());
+    assert!(riffs.len() >= 3, "{} RIFFs", riffs.len());
+    let frame_at = |at: usize, k: usize| {
+        assert_eq!(&file[at..at + 4], b"00dc");
+        let len = u32le(&file, at + 4) as usize;
+        assert_eq!(&file[at + 8..at + 8 + len], &jpegs[k][..], "frame {k}");
+    };
+    let (mut k, mut ix_seen) = (0usize, Vec::new());
+    for (i, &(id, at, size)) in riffs.iter().enumerate() {
+        assert_eq!(&id, b"RIFF");
+        assert!(size as u64 + 8 <= limit, "RIFF {i}: {size} bytes");
+        let kind = &file[at + 8..at + 12];
+        assert_eq!(kind, if i == 0 { b"AVI " } else { b"AVIX" });
+        let parts = riff_chunks(&file, at + 12, at + 8 + size);
+        let movi = parts
+            .iter()
+            .find(|p| &p.0 == b"LIST" && &file[p.1 + 8..p.1 + 12] == b"movi")
+            .unwrap();
+        let inner = riff_chunks(&file, movi.1 + 12, movi.1 + 8 + movi.2);
+        let (ix, frames_here) = inner.split_last().unwrap();
+        assert_eq!(&ix.0, b"ix00");
+        for f in frames_here {
+            frame_at(f.1, k);
+            k += 1;
+        }
+        // ix00: base + offset is each frame's data.
+        let b = ix.1 + 8;
+        assert_eq!(u32le(&file, b + 4) as usize, frames_here.len());
+        assert_eq!(file[b + 3], 1);
+        let base = u64::from_le_bytes(file[b + 12..b + 20].try_into().unwrap()) as usize;
+        for (e, f) in frames_here.iter().enumerate() {
+            let off = u32le(&file, b + 24 + 8 * e) as usize;
+            assert_eq!(base + off, f.1 + 8);
+            assert_eq!(u32le(&file, b + 28 + 8 * e) as usize, f.2);
+        }
+        ix_seen.push((ix.1, ix.2 + 8, frames_here.len()));
+        if i == 0 {
+            // idx1, after the frame list: offsets from the `movi` tag, keyframes.
+            let idx = parts.iter().find(|p| &p.0 == b"idx1").unwrap();
+            assert_eq!(idx.2, 16 * frames_here.len());
+            for (e, f) in frames_here.iter().enumerate() {
+                let at = idx.1 + 8 + 16 * e;
+                assert_eq!(&file[at..at + 4], b"00dc");
+                assert_eq!(u32le(&file, at + 4), 0x10);
+                assert_eq!(u32le(&file, at + 8) as usize + movi.1 + 8, f.1);
+                assert_eq!(u32le(&file, at + 12) as usize, f.2);
+            }
+            // avih counts the first RIFF's frames; strh the stream's.
+            assert_eq!(u32le(&file, 48) as usize, frames_here.len());
+        }
+    }
+    assert_eq!(k, 40);
+    // The header: strh length and rate, the super index, dmlh's total.
+    let hdrl = riff_chunks(&file, 24, 20 + u32le(&file, 16) as usize);
+    let strl = hdrl.iter().find(|p| &p.0 == b"LIST").unwrap();
+    let strl = riff_chunks(&file, strl.1 + 12, strl.1 + 8 + strl.2);
+    let strh = strl[0].1 + 8;
+    assert_eq!(&file[strh..strh + 8], b"vidsMJPG");
+    assert_eq!((u32le(&file, strh + 20), u32le(&file, strh + 24)), (2, 25));
+    assert_eq!(u32le(&file, strh + 32), 40);
+    let indx = strl.iter().find(|p| &p.0 == b"indx").unwrap().1 + 8;
+    assert_eq!(u32le(&file, indx + 4) as usize, riffs.len());
+    for (e, &(at, size, n)) in ix_seen.iter().enumerate() {
+        let p = indx + 24 + 16 * e;
+        assert_eq!(
+            u64::from_le_bytes(file[p..p + 8].try_into().unwrap()) as usize,
+            at
+        );
+        assert_eq!(u32le(&file, p + 8) as usize, size);
+        assert_eq!(u32le(&file, p + 12) as usize, n);
+    }
+    let odml = hdrl
+        .iter()
+        .find(|p| &file[p.1 + 8..p.1 + 12] == b"odml")
+        .unwrap();
+    assert_eq!(u32le(&file, odml.1 + 20), 40);
+
+    // Cut short: a writer dropped before `finish` (sizes still 0) reads to its last frame,
+    // and a file cut inside a frame gives the frames before it, then a clear error.
+    let mut cur = Cursor::new(Vec::new());
+    let mut w = AviWriter::with_riff_limit(&mut cur, "live.avi", 16, 8, 30.0, limit).unwrap();
+    for j in &jpegs[..25] {
+        w.write_frame(j).unwrap();
+    }
+    drop(w);
+    let live = cur.into_inner();
+    let read_all = |b: &[u8]| {
+        let mut r = AviReader::new(Cursor::new(b.to_vec()), "live.avi", 30.0).unwrap();
+        let mut got = Vec::new();
+        loop {
+            match r.next_frame() {
+                Ok(Some(f)) => got.push(f.kept_file().unwrap().0.into_owned()),
+                Ok(None) => return (got, None),
+                Err(e) => return (got, Some(e.to_string())),
+            }
+        }
+    };
+    let (got, err) = read_all(&live);
+    assert_eq!((got.len(), err), (25, None));
+    assert!(got.iter().zip(&jpegs).all(|(g, j)| g == j));
+    let (got, err) = read_all(&live[..live.len() - 10]);
+    assert_eq!(got.len(), 24);
+    assert!(err.unwrap().contains("truncated"));
+
+    // Sizes and rates an AVI cannot hold are refused by name.
+    for (w, h, fps) in [
+        (0, 8, 30.0),
+        (16, 0, 30.0),
+        (70_000, 8, 30.0),
+        (16, 8, f64::NAN),
+        (16, 8, 0.0),
+    ] {
+        let e = AviWriter::new(Cursor::new(Vec::new()), "bad.avi", w, h, fps)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("bad.avi"), "{e}");
     }
 }

@@ -611,6 +611,12 @@ fn detect_saves_and_takes_sources_as_detect_py() {
     ]);
     common::assert_ok(&o);
     assert!(d.join("p/n/labels/c.txt").is_file() && !d.join("p/n/c.jpg").exists());
+    // A label file is named after the copy's whole stem (detect.py's `p.stem`), dots and all.
+    std::fs::create_dir_all(d.join("sub")).unwrap();
+    pic(6).save(d.join("sub/my.photo.png")).unwrap();
+    let o = run(&["sub/my.photo.png", "--save-dir", "dots", "--save-txt"]);
+    common::assert_ok(&o);
+    assert!(d.join("dots/my.photo.png").is_file() && d.join("dots/labels/my.photo.txt").is_file());
     let o = run(&["a.png", "--save-dir", "x", "--name", "n"]);
     assert!(!o.status.success() && stderr(&o).contains("cannot be used with"));
     // detect.py's --nosave alone (its way to print results only) saves nothing, as without it.
@@ -809,9 +815,30 @@ fn tiff_claiming_more_pixels_than_it_codes_is_refused() {
 
 /// Videos as detect.py takes them: every frame of an MJPEG stream (file, or stdin), a
 /// Motion JPEG AVI or a y4m, numbered from 1; each JPEG frame gives what the same JPEG gives
-/// as an image, and its annotated copy and label file are named `STEM_N` as detect.py
-/// names a video's labels. A folder's videos are among its inputs. Output cut short by a
-/// closed pipe ends the run without a panic.
+/// as an image, its label file is named `STEM_N` as detect.py names a video's labels, and
+/// the annotated copy is one video, `STEM.avi` (with `--save-frames`, an image per frame,
+/// `STEM_N.jpg`); a stream cut short leaves a complete copy of the frames before the cut.
+/// A folder's videos are among its inputs. Output cut short by a closed pipe ends the run
+/// without a panic.
+/// The frames of an AVI file (as `detect` reads them) and its frame rate; the file must
+/// be complete: every frame in its `idx1` index, ended by it.
+fn read_avi(p: &Path) -> (Vec<RgbImage>, f64) {
+    let bytes = std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    let mut r =
+        twinchange::video::AviReader::new(std::io::Cursor::new(bytes.clone()), "a", 1.0).unwrap();
+    let mut frames = Vec::new();
+    while let Some(f) = r.next_frame().unwrap() {
+        frames.push(f.video_rgb().unwrap());
+    }
+    // A finished file: its RIFF sized, closed by the first RIFF's idx1 of every frame.
+    let riff = u32::from_le_bytes(bytes[4..8].try_into().unwrap()) as usize;
+    assert_eq!(riff + 8, bytes.len(), "{}", p.display());
+    let idx1 = bytes.windows(4).rposition(|w| w == b"idx1").unwrap();
+    let n = u32::from_le_bytes(bytes[idx1 + 4..idx1 + 8].try_into().unwrap()) as usize;
+    assert_eq!((idx1 + 8 + n, n / 16), (bytes.len(), frames.len()));
+    (frames, FrameSource::fps(&r).unwrap())
+}
+
 #[test]
 fn detect_reads_videos_frame_by_frame() {
     let d = fresh_dir("detect-video");
@@ -871,13 +898,54 @@ fn detect_reads_videos_frame_by_frame() {
         ));
         assert!(still[0].get("frame").is_none());
         assert_eq!(v["detections"], still[0]["detections"], "frame {}", k + 1);
-        assert!(save.join(format!("clip_{}.jpg", k + 1)).is_file());
+        assert!(!save.join(format!("clip_{}.jpg", k + 1)).exists());
         let has = !v["detections"].as_array().unwrap().is_empty();
         assert_eq!(
             save.join(format!("labels/clip_{}.txt", k + 1)).is_file(),
             has
         );
     }
+    // The copy: one Motion JPEG AVI of the three annotated frames, at the 30 fps of a
+    // stream without a rate.
+    let copy = read_avi(&save.join("clip.avi"));
+    assert_eq!((copy.0.len(), copy.1), (3, 30.0));
+    // Cut inside its last frame: the first two frames' copy is complete, the run fails.
+    let cut = d.join("cut.mjpeg");
+    let all = jpegs.concat();
+    std::fs::write(&cut, &all[..all.len() - 100]).unwrap();
+    let save_cut = d.join("out_cut");
+    let out = detect_cli(
+        &d,
+        &[cut.as_os_str(), "--save-dir".as_ref(), save_cut.as_os_str()],
+    );
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("cut.mjpeg"));
+    assert_eq!(read_avi(&save_cut.join("cut.avi")).0.len(), 2);
+    // A stream whose frames change size stops there (the sources refuse the frame); its
+    // copy holds the frames before it.
+    let small = {
+        let img =
+            image::RgbImage::from_fn(32, 16, |x, y| image::Rgb([x as u8 * 8, y as u8 * 9, 7]));
+        let mut out = Vec::new();
+        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 90)
+            .encode(img.as_raw(), 32, 16, image::ExtendedColorType::Rgb8)
+            .unwrap();
+        out
+    };
+    let mixed_sizes = d.join("sizes.mjpeg");
+    std::fs::write(&mixed_sizes, [&jpegs[0][..], &jpegs[1], &small].concat()).unwrap();
+    let save_sizes = d.join("out_sizes");
+    let out = detect_cli(
+        &d,
+        &[
+            mixed_sizes.as_os_str(),
+            "--save-dir".as_ref(),
+            save_sizes.as_os_str(),
+        ],
+    );
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("frame 2: frame is 32x16"));
+    assert_eq!(read_avi(&save_sizes.join("sizes.avi")).0.len(), 2);
     // --vid-stride 2: frame 2 only (of three), numbered 1 as detect.py numbers it.
     let save2 = d.join("out2");
     let strided = lines(&detect_cli(
@@ -894,7 +962,9 @@ fn detect_reads_videos_frame_by_frame() {
     assert_eq!(strided.len(), 1);
     assert_eq!(strided[0]["frame"], 1);
     assert_eq!(strided[0]["detections"], video[1]["detections"]);
-    assert!(save2.join("clip_1.jpg").is_file() && !save2.join("clip_2.jpg").exists());
+    // Its copy plays in real time: one frame where the source had two.
+    assert_eq!(read_avi(&save2.join("clip.avi")).0.len(), 1);
+    assert_eq!(read_avi(&save2.join("clip.avi")).1, 15.0);
     let out = detect_cli(
         &d,
         &[clip.as_os_str(), "--vid-stride".as_ref(), "0".as_ref()],
@@ -954,6 +1024,30 @@ fn detect_reads_videos_frame_by_frame() {
             ("a.y4m".to_string(), Some(2), 32),
         ]
     );
+    // The y4m's copy, at its 25 fps, frame for frame what --save-frames writes as
+    // (lossless) PNGs.
+    let (avi_dir, frames_dir) = (d.join("y4m_avi"), d.join("y4m_frames"));
+    for (dir, more) in [(&avi_dir, None), (&frames_dir, Some("--save-frames"))] {
+        let y = folder.join("a.y4m");
+        let mut a = vec![y.as_os_str(), "--save-dir".as_ref(), dir.as_os_str()];
+        a.extend(more.map(std::ffi::OsStr::new));
+        common::assert_ok(&detect_cli(&d, &a));
+    }
+    assert!(!frames_dir.join("a.avi").exists());
+    let (copy, fps) = read_avi(&avi_dir.join("a.avi"));
+    assert_eq!((copy.len(), fps), (2, 25.0));
+    for (k, f) in copy.iter().enumerate() {
+        let png = RgbImage::open(frames_dir.join(format!("a_{}.png", k + 1))).unwrap();
+        assert_eq!((f.width, f.height), (png.width, png.height));
+        // The AVI holds it as a JPEG of quality 95.
+        let diff = f
+            .data
+            .iter()
+            .zip(&png.data)
+            .map(|(a, b)| f64::from(a.abs_diff(*b)));
+        let mean = diff.sum::<f64>() / f.data.len() as f64;
+        assert!(mean < 3.0, "frame {}: mean difference {mean}", k + 1);
+    }
     // `detect ... | head -1`: the closed pipe ends the process by SIGPIPE, not a panic.
     let mut child = detect_cmd(&d)
         .args(std::iter::repeat_n(clip.as_os_str(), 50))

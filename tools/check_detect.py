@@ -122,7 +122,7 @@ def run_ours(binary, weights, source, out, opts):
     """Our label files for `source` under `out`/labels, and {file name: error} of the inputs
     it refused."""
     cmd = [binary, "detect", "--weights", weights, source, "--save-dir", out, "--save-txt",
-           "--save-conf", "--imgsz", *map(str, opts.imgsz), "--conf", repr(opts.conf),
+           "--save-conf", "--nosave", "--imgsz", *map(str, opts.imgsz), "--conf", repr(opts.conf),
            "--iou", repr(opts.iou), "--max-det", str(opts.max_det)]
     if opts.classes is not None:
         cmd += ["--classes", *map(str, opts.classes)]

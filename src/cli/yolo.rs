@@ -65,11 +65,17 @@ pub struct DetectArgs {
     #[arg(long)]
     pub json: bool,
     /// Write a copy of each image with labelled boxes into this folder, under the image's
-    /// name (`.jpg` for JPEGs, `.png` otherwise; video frame N of `clip.avi` as `clip_N.jpg`,
-    /// of a y4m as `clip_N.png`). A name that would overwrite one of the input images or a
-    /// copy written earlier in the same run gets `_2`, `_3`, ... instead.
+    /// name (`.jpg` for JPEGs, `.png` otherwise), and of each video as one Motion JPEG AVI
+    /// (`clip.y4m` as `clip.avi`, as detect.py writes one video per video; at the source's
+    /// frame rate, 30 fps for a raw MJPEG stream, divided by --vid-stride, so it plays in
+    /// real time). A name that would overwrite one of the input files or a copy written
+    /// earlier in the same run gets `_2`, `_3`, ... instead.
     #[arg(long)]
     pub save_dir: Option<PathBuf>,
+    /// Videos: save each frame's copy as an image instead of one video: frame N of
+    /// `clip.avi` as `clip_N.jpg`, of a y4m or GIF as `clip_N.png`.
+    #[arg(long, requires = "save")]
+    pub save_frames: bool,
     /// Save as detect.py does, into PROJECT/NAME (default `runs/detect`), a new folder per
     /// run: NAME, then NAME2, NAME3, ... where it exists (unless --exist-ok). The folder is
     /// printed (to stderr) at the end.
@@ -86,9 +92,10 @@ pub struct DetectArgs {
     #[arg(long)]
     pub nosave: bool,
     /// Also write YOLO label files, as detect.py's --save-txt: `SAVE_DIR/labels/NAME.txt`
-    /// (NAME the annotated copy's), a line `class x_center y_center width height` per box,
-    /// normalised by the image size, lowest confidence first; none for an image without
-    /// detections. Needs --save-dir (or --project / --name).
+    /// (NAME the annotated copy's stem, `_N` added for a video's frame N), a line `class
+    /// x_center y_center width height` per box, normalised by the image size, lowest
+    /// confidence first; none for an image without detections. Needs --save-dir (or
+    /// --project / --name).
     #[arg(long, requires = "save")]
     pub save_txt: bool,
     /// With --save-txt: the confidence at the end of each line.
@@ -225,7 +232,7 @@ pub fn detect(args: DetectArgs) -> Result<()> {
                     &label,
                     None,
                     img,
-                    path,
+                    CopyTo::Image(path.clone()),
                     &stem,
                     &opt,
                     &args,
@@ -281,7 +288,8 @@ fn undecoded_video(path: &Path, e: Error) -> Error {
 
 /// Every frame of the video at `path` (`-`: stdin), in colour as detect.py's
 /// `cv2.VideoCapture` gives it ([`twinchange::video::Frame::video_rgb`]).
-/// Frames before a break in the stream are reported; the break is the error.
+/// Frames before a break in the stream are reported (and their video copy completed); the
+/// break is the error.
 fn detect_video(
     det: &mut Detector,
     path: &Path,
@@ -303,31 +311,135 @@ fn detect_video(
         _ => "stdin".to_string(),
     };
     let stride = args.vid_stride as usize;
-    while let Some(frame) = source.next_frame()? {
-        // detect.py grabs `vid_stride` frames and keeps the last, counting kept frames.
-        if (frame.index + 1) % stride != 0 {
-            continue;
+    let mut video = match names.as_deref_mut() {
+        Some(n) if !args.nosave && !args.save_frames => Some(VideoCopy::new(n, &stem)),
+        _ => None,
+    };
+    let mut run = || -> Result<()> {
+        while let Some(frame) = source.next_frame()? {
+            // detect.py grabs `vid_stride` frames and keeps the last, counting kept frames.
+            if (frame.index + 1) % stride != 0 {
+                continue;
+            }
+            let n = (frame.index + 1) / stride;
+            let img = frame.video_rgb()?;
+            let copy = match video.as_mut() {
+                Some(v) => {
+                    // The copy plays in real time: one kept frame per `stride` of the source's.
+                    v.fps = source.fps().unwrap_or(DEFAULT_FPS) / stride as f64;
+                    CopyTo::Video(v, n)
+                }
+                None => {
+                    let ext = match &frame.original {
+                        Some(twinchange::video::Original::Encoded { ext, .. }) => ext.as_str(),
+                        _ => "png",
+                    };
+                    CopyTo::Image(PathBuf::from(format!("{stem}_{n}.{ext}")))
+                }
+            };
+            detect_one(
+                det,
+                &label,
+                Some(n),
+                img,
+                copy,
+                &stem,
+                opt,
+                args,
+                names.as_deref_mut(),
+            )?;
         }
-        let n = (frame.index + 1) / stride;
-        let ext = match &frame.original {
-            Some(twinchange::video::Original::Encoded { ext, .. }) => ext.as_str(),
-            _ => "png",
-        };
-        let copy_as = PathBuf::from(format!("{stem}_{n}.{ext}"));
-        let img = frame.video_rgb()?;
-        detect_one(
-            det,
-            &label,
-            Some(n),
-            img,
-            &copy_as,
-            &stem,
-            opt,
-            args,
-            names.as_deref_mut(),
-        )?;
+        Ok(())
+    };
+    let run = run();
+    // What was written of the copy is completed even when the stream broke.
+    let done = video.map_or(Ok(()), VideoCopy::finish);
+    run.and(done)
+}
+
+/// Frames per second of a video copy whose source states no rate (raw MJPEG): detect.py's
+/// for streams.
+const DEFAULT_FPS: f64 = 30.0;
+/// JPEG quality of the frames of video copies (as of the crops).
+const COPY_QUALITY: u8 = 95;
+
+/// One video's annotated copy, a Motion JPEG AVI opened at its first frame.
+struct VideoCopy {
+    /// The file's stem: the frames' label files are `labels/STEM_N.txt`.
+    label_stem: String,
+    path: PathBuf,
+    /// The rate a file opened next is written at.
+    fps: f64,
+    out: Option<(
+        twinchange::video::AviWriter<std::io::BufWriter<std::fs::File>>,
+        usize,
+        usize,
+    )>,
+}
+
+impl VideoCopy {
+    fn new(names: &mut SaveNames, stem: &str) -> VideoCopy {
+        let path = names.next_named(stem, "avi");
+        VideoCopy {
+            label_stem: file_stem(&path, stem),
+            path,
+            fps: DEFAULT_FPS,
+            out: None,
+        }
     }
-    Ok(())
+
+    /// Append the annotated frame `img`.
+    fn write(&mut self, img: &RgbImage) -> Result<()> {
+        let size = (img.width, img.height);
+        if let Some((_, w, h)) = &self.out
+            && (*w, *h) != size
+        {
+            // The video sources refuse such a frame first; an AVI's frames share one size.
+            return Err(Error::invalid(format!(
+                "{}: a {}x{} frame in a {w}x{h} video",
+                self.path.display(),
+                size.0,
+                size.1
+            )));
+        }
+        if self.out.is_none() {
+            let file = std::fs::File::create(&self.path).map_err(|e| Error::io(&self.path, e))?;
+            let w = twinchange::video::AviWriter::new(
+                std::io::BufWriter::new(file),
+                self.path.display().to_string(),
+                size.0,
+                size.1,
+                self.fps,
+            )?;
+            self.out = Some((w, size.0, size.1));
+        }
+        let mut jpeg = Vec::new();
+        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, COPY_QUALITY)
+            .encode(
+                &img.data,
+                img.width as u32,
+                img.height as u32,
+                image::ExtendedColorType::Rgb8,
+            )
+            .map_err(|e| Error::invalid(format!("{}: {e}", self.path.display())))?;
+        let (w, ..) = self.out.as_mut().expect("opened above");
+        w.write_frame(&jpeg)
+    }
+
+    fn finish(self) -> Result<()> {
+        match self.out {
+            Some((w, ..)) => w.finish().map(drop),
+            None => Ok(()),
+        }
+    }
+}
+
+/// Where [`detect_one`] puts an annotated copy.
+enum CopyTo<'a> {
+    /// An image file, named after this path by [`SaveNames::next`].
+    Image(PathBuf),
+    /// Frame `N` of a video's copy.
+    Video(&'a mut VideoCopy, usize),
 }
 
 /// detect.py's `increment_path(path, exist_ok)`: `path` where it does not exist yet (or
@@ -423,6 +535,12 @@ impl SaveNames {
             Some(e) if e.eq_ignore_ascii_case("jpg") || e.eq_ignore_ascii_case("jpeg") => "jpg",
             _ => "png",
         };
+        self.next_named(&stem, ext)
+    }
+
+    /// The path `STEM.EXT`, else `STEM_2.EXT`, ...: the first that is neither an input nor
+    /// reserved (and reserve it).
+    fn next_named(&mut self, stem: &str, ext: &str) -> PathBuf {
         let mut k = 1;
         loop {
             let file = if k == 1 {
@@ -442,15 +560,15 @@ impl SaveNames {
 }
 
 /// Detect in `img` (named `label`, frame `frame` of a video) and report: a line (JSON or
-/// text), and with `--save-dir` the annotated copy under the name `copy_as` gives (and
-/// with `--save-crop` the boxes' crops under `crop_stem`, the input's name).
+/// text), and with `--save-dir` the annotated copy where `copy` says (and with
+/// `--save-crop` the boxes' crops under `crop_stem`, the input's name).
 #[allow(clippy::too_many_arguments)]
 fn detect_one(
     det: &mut Detector,
     label: &str,
     frame: Option<usize>,
     img: RgbImage,
-    copy_as: &Path,
+    copy: CopyTo<'_>,
     crop_stem: &str,
     opt: &DetectOptions,
     args: &DetectArgs,
@@ -512,10 +630,17 @@ fn detect_one(
                 .map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
             }
         }
-        let copy = names.next(copy_as);
+        // An image's copy gets its name now: its label file is named after it.
+        let copy = match copy {
+            CopyTo::Image(p) => CopyTo::Image(names.next(&p)),
+            video => video,
+        };
+        let labels_stem = match &copy {
+            CopyTo::Image(p) => file_stem(p, "image"),
+            CopyTo::Video(v, n) => format!("{}_{n}", v.label_stem),
+        };
         if args.save_txt && !dets.is_empty() {
-            let stem = copy.file_stem().unwrap_or_default();
-            let txt = names.dir.join("labels").join(stem).with_extension("txt");
+            let txt = names.dir.join("labels").join(labels_stem + ".txt");
             let text = yolo_labels(&dets, img_w, img_h, args.save_conf);
             std::fs::write(&txt, text).map_err(|e| Error::io(&txt, e))?;
         }
@@ -538,7 +663,10 @@ fn detect_one(
                 args.line_thickness,
             );
         }
-        out.save(copy)?;
+        match copy {
+            CopyTo::Image(p) => out.save(p)?,
+            CopyTo::Video(v, _) => v.write(&out)?,
+        }
     }
     Ok(())
 }

@@ -26,6 +26,8 @@ pub struct AviReader<R: Read> {
     what: String,
     r: R,
     fps: f64,
+    /// The frame rate the file states (`fps` is the caller's without one).
+    stated_fps: Option<f64>,
     /// The video stream's two-digit chunk prefix (`00` for `00dc`).
     stream: [u8; 2],
     codec: [u8; 4],
@@ -86,6 +88,7 @@ impl<R: Read> AviReader<R> {
             } else {
                 30.0
             },
+            stated_fps: None,
             stream: *b"00",
             codec: [0; 4],
             size: (0, 0),
@@ -261,6 +264,7 @@ impl<R: Read> AviReader<R> {
         let bad = |msg: String| Error::format(&self.what, msg);
         let mut avih_fps = None;
         let mut video: Option<(usize, f64, [u8; 4], [u8; 4])> = None;
+        let mut length = 0usize;
         let mut streams = 0usize;
         let mut at = 0usize;
         while at + 8 <= h.len() {
@@ -303,6 +307,7 @@ impl<R: Read> AviReader<R> {
                         let handler = four(strh, 4);
                         let compression = strf.map_or([0; 4], |f| four(f, 16));
                         video = Some((streams, fps, handler, compression));
+                        length = u32_at(strh, 32) as usize;
                     }
                     streams += 1;
                 }
@@ -337,9 +342,16 @@ impl<R: Read> AviReader<R> {
         };
         self.stream = [b'0' + (index / 10) as u8, b'0' + (index % 10) as u8];
         if fps > 0.0 && fps.is_finite() {
-            self.fps = fps;
+            self.stated_fps = Some(fps);
         } else if let Some(f) = avih_fps.filter(|f| f.is_finite() && *f > 0.0) {
+            self.stated_fps = Some(f);
+        }
+        if let Some(f) = self.stated_fps {
             self.fps = f;
+        }
+        if length > 0 {
+            // The stream's length counts every RIFF of an OpenDML file (avih only the first).
+            self.total = Some(length);
         }
         Ok(())
     }
@@ -447,5 +459,9 @@ impl<R: Read> FrameSource for AviReader<R> {
 
     fn len_hint(&self) -> Option<usize> {
         self.total
+    }
+
+    fn fps(&self) -> Option<f64> {
+        self.stated_fps
     }
 }

@@ -317,4 +317,9 @@ impl FrameSource for GifReader {
     fn describe(&self) -> String {
         format!("gif {} {}x{}", self.what, self.width, self.height)
     }
+
+    /// The first frame's rate (its delay as the timestamps count it), once it is read.
+    fn fps(&self) -> Option<f64> {
+        (self.next > 0 && self.time_ms > 0).then(|| 1000.0 / self.time_ms as f64)
+    }
 }

@@ -10,6 +10,7 @@
 //! | [`RawReader`] | raw I420 (`libcamera-vid --codec yuv420`), NV12, YUYV or gray frames of a given size |
 //! | [`MjpegReader`] | concatenated JPEGs (MJPEG), split on the JPEG marker structure |
 //! | [`AviReader`] | AVI files of Motion JPEG (webcams, IP cameras, OpenCV's `MJPG` writer), OpenDML too |
+//! | [`AviWriter`] | (the other way) writes Motion JPEG AVI, OpenDML past 1 GiB: `detect`'s annotated videos |
 //! | [`GifReader`] | animated GIF, frames composited as ffmpeg (`cv2.VideoCapture`) shows them |
 //! | [`SyntheticSource`] | the built-in procedurally generated clip with ground truth ([`synthetic`]) |
 //!
@@ -19,6 +20,7 @@
 //! returns every frame before the failure and then an [`crate::Error`] naming the frame.
 
 mod avi;
+mod avi_write;
 mod folder;
 mod gif;
 mod mjpeg;
@@ -29,6 +31,7 @@ mod y4m;
 pub mod yuv;
 
 pub use avi::AviReader;
+pub use avi_write::{AviWriter, avi_rate};
 pub use folder::ImageFolder;
 pub use gif::{GifReader, is_gif};
 pub use mjpeg::MjpegReader;
@@ -251,6 +254,11 @@ pub trait FrameSource {
     fn len_hint(&self) -> Option<usize> {
         None
     }
+    /// Frames per second the stream states (a y4m's `F`, an AVI's header, a GIF's first
+    /// delay once its first frame is read); `None` where it states none.
+    fn fps(&self) -> Option<f64> {
+        None
+    }
 }
 
 impl<S: FrameSource + ?Sized> FrameSource for Box<S> {
@@ -262,6 +270,9 @@ impl<S: FrameSource + ?Sized> FrameSource for Box<S> {
     }
     fn len_hint(&self) -> Option<usize> {
         (**self).len_hint()
+    }
+    fn fps(&self) -> Option<f64> {
+        (**self).fps()
     }
 }
 

@@ -273,4 +273,7 @@ impl<R: Read> FrameSource for Y4mReader<R> {
             self.what, self.width, self.height, self.cs_tag, self.fps
         )
     }
+    fn fps(&self) -> Option<f64> {
+        Some(self.fps)
+    }
 }

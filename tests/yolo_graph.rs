@@ -216,3 +216,95 @@ fn named_configurations_have_ultralytics_parameter_counts() {
     }
     assert!(named_yaml("y", 80).is_err());
 }
+
+/// Every layer's output, as `forward_layers` shows it (detect.py's `--visualize`): once per
+/// layer but Detect, in layer order, of the layer's shape; a concat is its inputs one after
+/// the other, an upsample its input doubled, and the pass returns the head output of
+/// `forward` (the values themselves are checked against torch's by
+/// `tools/check_visualize.py`). A model with its graph rewrites does not
+/// materialise the folded upsamples: an error naming the layer. An error from the visitor
+/// ends the pass.
+#[test]
+fn layer_outputs_are_the_layers_outputs() {
+    use twinchange::yolo::model::LayerOutput;
+    use twinchange::yolo::random::named_yaml;
+    let yaml = named_yaml("yolov5n", 5).unwrap();
+    let wts = random_weights(&yaml, 3).unwrap();
+    let mut m = YoloModel::from_weights_as_written(&wts).unwrap();
+    let (h, w) = (96, 64);
+    let x = test_input(h, w, 0x2545_f491);
+    let want = m.forward(&x).unwrap().to_vec();
+    let mut seen: Vec<(usize, String, [usize; 3], Vec<f32>)> = Vec::new();
+    let got = m
+        .forward_layers(&x, &mut |l: LayerOutput<'_>| {
+            seen.push((l.index, l.module.to_string(), l.shape, l.data.to_vec()));
+            Ok(())
+        })
+        .unwrap()
+        .to_vec();
+    assert_eq!(got, want);
+    let spec = m.spec().clone();
+    let layers = &spec.layers;
+    assert_eq!(seen.len(), layers.len() - 1);
+    let modules: Vec<&str> = seen.iter().map(|s| s.1.as_str()).collect();
+    assert_eq!(modules[..4], ["Conv", "Conv", "C3", "Conv"]);
+    assert_eq!(
+        (modules[9], modules[11], modules[12]),
+        ("SPPF", "Upsample", "Concat")
+    );
+    let mut hw = std::collections::BTreeMap::new();
+    for (k, (index, _, shape, data)) in seen.iter().enumerate() {
+        assert_eq!(*index, k);
+        assert_eq!(shape[0], layers[k].c2, "layer {k}");
+        assert_eq!(data.len(), shape.iter().product::<usize>());
+        assert!(data.iter().all(|v| v.is_finite()));
+        hw.insert(k, (shape[1], shape[2]));
+    }
+    assert_eq!(hw[&0], (h / 2, w / 2));
+    let out = |i: usize| &seen[i].3;
+    for (k, l) in layers.iter().enumerate().take(seen.len()) {
+        let from: Vec<usize> = l.from.iter().map(|f| f.unwrap_or(usize::MAX)).collect();
+        match seen[k].1.as_str() {
+            "Concat" => {
+                let parts: Vec<f32> = from.iter().flat_map(|&f| out(f).clone()).collect();
+                assert_eq!(out(k), &parts, "layer {k}");
+            }
+            "Upsample" => {
+                let [c, hh, ww] = seen[k].2;
+                let src = out(from[0]);
+                for ch in 0..c {
+                    for y in 0..hh {
+                        for xx in 0..ww {
+                            let s = src[(ch * (hh / 2) + y / 2) * (ww / 2) + xx / 2];
+                            assert_eq!(out(k)[(ch * hh + y) * ww + xx], s, "layer {k}");
+                        }
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+    // The rewritten model chains the stem into layer 1 and folds the upsamples away.
+    let mut rewritten = YoloModel::from_weights(&wts).unwrap();
+    let e = rewritten
+        .forward_layers(&x, &mut |_| Ok(()))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("layer 0 (Conv): its output is not materialised")
+            && e.contains("from_weights_as_written"),
+        "{e}"
+    );
+    // The visitor's error ends the pass.
+    let e = m
+        .forward_layers(&x, &mut |l| {
+            if l.index == 5 {
+                Err(twinchange::Error::invalid("stop at 5"))
+            } else {
+                Ok(())
+            }
+        })
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("stop at 5"), "{e}");
+}

@@ -1116,3 +1116,102 @@ fn bench_yolo_times_the_detection_of_an_image() {
         "{err}"
     );
 }
+
+/// `--visualize`, as detect.py's: per image a folder named after it (then `STEM2`, ... as
+/// its `increment_path` numbers them, one per video frame), per layer but Detect the
+/// `.npy` of the whole output and a `.png` grid; it needs a save folder; the detections are
+/// those without it.
+#[test]
+fn detect_visualize_saves_every_layers_features() {
+    let d = fresh_dir("detect-visualize");
+    image::RgbImage::from_fn(64, 48, |x, y| image::Rgb([x as u8 * 3, y as u8 * 5, 60]))
+        .save(d.join("a.png"))
+        .unwrap();
+    let run = |args: &[&str]| {
+        detect_cmd(&d)
+            .current_dir(&d)
+            .args(args)
+            .arg("--json")
+            .output()
+            .unwrap()
+    };
+    let plain = run(&["a.png"]);
+    common::assert_ok(&plain);
+    let o = run(&["a.png", "--save-dir", "out", "--visualize", "--nosave"]);
+    common::assert_ok(&o);
+    // The same detections, up to the rounding of the rewritten graph's sums.
+    let dets = |o: &std::process::Output| -> Vec<(u64, f64, Vec<f64>)> {
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        v["detections"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|d| {
+                let xyxy = d["xyxy"].as_array().unwrap();
+                (
+                    d["class_id"].as_u64().unwrap(),
+                    d["conf"].as_f64().unwrap(),
+                    xyxy.iter().map(|x| x.as_f64().unwrap()).collect(),
+                )
+            })
+            .collect()
+    };
+    let (a, b) = (dets(&o), dets(&plain));
+    assert!(
+        !a.is_empty() && a.len() == b.len(),
+        "{} vs {} boxes",
+        a.len(),
+        b.len()
+    );
+    let by_class = |v: &[(u64, f64, Vec<f64>)]| {
+        let mut k: Vec<u64> = v.iter().map(|d| d.0).collect();
+        k.sort_unstable();
+        k
+    };
+    assert_eq!(by_class(&a), by_class(&b));
+    let max_conf = |v: &[(u64, f64, Vec<f64>)]| v.iter().fold(0f64, |m, d| m.max(d.1));
+    assert!((max_conf(&a) - max_conf(&b)).abs() < 1e-5);
+    let mut files: Vec<String> = std::fs::read_dir(d.join("out/a"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    files.sort();
+    // yolov5n's 24 layers before Detect, all at least 2x2 at 64x64.
+    assert_eq!(files.len(), 48, "{files:?}");
+    assert!(files.contains(&"stage9_SPPF_features.npy".to_string()));
+    assert!(files.contains(&"stage11_Upsample_features.png".to_string()));
+    let npy = std::fs::read(d.join("out/a/stage0_Conv_features.npy")).unwrap();
+    let hl = u16::from_le_bytes([npy[8], npy[9]]) as usize;
+    let header = std::str::from_utf8(&npy[10..10 + hl]).unwrap();
+    assert!(header.contains("'shape': (16, 32, 32)"), "{header}");
+    assert_eq!(npy.len(), 10 + hl + 4 * 16 * 32 * 32);
+    let png = image::open(d.join("out/a/stage0_Conv_features.png")).unwrap();
+    assert_eq!(png.width(), 8 * 128 + 7 * 4);
+    // Again: a2, as detect.py numbers a second run's folder for the same image.
+    common::assert_ok(&run(&[
+        "a.png",
+        "--save-dir",
+        "out",
+        "--visualize",
+        "--nosave",
+    ]));
+    assert!(d.join("out/a2/stage23_C3_features.npy").is_file());
+    // A video: a folder per frame.
+    let mut jpeg = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 90)
+        .encode(
+            &vec![120u8; 64 * 48 * 3],
+            64,
+            48,
+            image::ExtendedColorType::Rgb8,
+        )
+        .unwrap();
+    std::fs::write(d.join("clip.mjpeg"), [&jpeg[..], &jpeg].concat()).unwrap();
+    common::assert_ok(&run(&["clip.mjpeg", "--save-dir", "vid", "--visualize"]));
+    assert!(d.join("vid/clip/stage0_Conv_features.png").is_file());
+    assert!(d.join("vid/clip2/stage0_Conv_features.png").is_file());
+    assert!(d.join("vid/clip.avi").is_file());
+    let o = run(&["a.png", "--visualize"]);
+    assert!(!o.status.success());
+    let _ = std::fs::remove_dir_all(&d);
+}

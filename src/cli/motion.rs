@@ -302,7 +302,7 @@ pub fn motion(args: MotionArgs) -> Result<()> {
     };
     let mut detector = match &args.detect {
         Some(w) => {
-            let d = super::yolo::open_detector(w, &det_opt)?;
+            let d = super::yolo::open_detector(w, &det_opt, false)?;
             // Loading's transient buffers back to the OS (this command keeps the C
             // allocator's default policy, see `main.rs`).
             twinchange::runtime::trim_freed_memory();

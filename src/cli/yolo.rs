@@ -111,6 +111,15 @@ pub struct DetectArgs {
     /// `max(round((h + w + 3) / 2 * 0.003), 2)`, as ultralytics' Annotator without one.
     #[arg(long, default_value_t = 3, requires = "save")]
     pub line_thickness: u32,
+    /// Save each layer's feature maps, as detect.py's --visualize: for image or video frame
+    /// `STEM`, into `SAVE_DIR/STEM/` (then `STEM2/`, ... as detect.py numbers them), per
+    /// layer but Detect with outputs of at least 2x2: `stage{i}_{Module}_features.npy` (the
+    /// whole output, float32 `[c, h, w]`) and `.png` (its first 32 channels, 8 to a row, each
+    /// through viridis from its minimum to its maximum). Runs the network without its graph
+    /// rewrites (every layer's output materialised), so slower. With --augment nothing is
+    /// saved, as detect.py saves nothing then. Needs --save-dir (or --project / --name).
+    #[arg(long, requires = "save")]
+    pub visualize: bool,
     /// Boxes of the copies without their labels.
     #[arg(long, requires = "save")]
     pub hide_labels: bool,
@@ -141,12 +150,23 @@ struct ImageResult<'a> {
 /// The detector of `weights` with the options checked against it: `--conf` / `--iou` in
 /// [0, 1], `--imgsz` a size the model takes (one error, not one per image), `--classes`
 /// within its class count.
-pub(crate) fn open_detector(weights: &Path, opt: &DetectOptions) -> Result<Detector> {
+/// With `as_written`, the model is built without its graph rewrites, every layer's output
+/// materialised ([`yolo::YoloModel::from_weights_as_written`], for `--visualize`).
+pub(crate) fn open_detector(
+    weights: &Path,
+    opt: &DetectOptions,
+    as_written: bool,
+) -> Result<Detector> {
     let (conf, iou) = (opt.nms.conf, opt.nms.iou);
     if !(0.0..=1.0).contains(&conf) || !(0.0..=1.0).contains(&iou) {
         return Err(Error::invalid("--conf and --iou must be between 0 and 1"));
     }
-    let mut det = Detector::open(weights)?;
+    let mut det = if as_written {
+        let w = twinchange::nn::Weights::open(weights)?;
+        Detector::from_model(yolo::YoloModel::from_weights_as_written(&w)?)
+    } else {
+        Detector::open(weights)?
+    };
     yolo::letterbox::check_img_size(opt.imgsz, det.model().max_stride())?;
     if let Some(cl) = &opt.nms.classes {
         let nc = det.names().len();
@@ -189,7 +209,7 @@ pub fn detect(args: DetectArgs) -> Result<()> {
         },
         augment: args.augment,
     };
-    let mut det = open_detector(&args.weights, &opt)?;
+    let mut det = open_detector(&args.weights, &opt, args.visualize)?;
     let given: Vec<PathBuf> = args.images.iter().chain(&args.source).cloned().collect();
     if given.is_empty() {
         return Err(Error::invalid(
@@ -575,7 +595,17 @@ fn detect_one(
     names: Option<&mut SaveNames>,
 ) -> Result<()> {
     let (img_w, img_h) = (img.width, img.height);
-    let dets = det.detect(&img, opt)?;
+    let dets = match names.as_deref() {
+        Some(names) if args.visualize => {
+            // detect.py's `increment_path(save_dir / Path(path).stem, mkdir=True)`.
+            let dir = increment_path(&names.dir.join(crop_stem), false)?;
+            std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+            det.detect_layers(&img, opt, &mut |l| {
+                yolo::features::save_layer(&dir, &l).map(drop)
+            })?
+        }
+        _ => det.detect(&img, opt)?,
+    };
     if args.json {
         let r = ImageResult {
             image: label.to_string(),

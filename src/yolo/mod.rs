@@ -14,6 +14,7 @@
 
 pub mod augment;
 pub mod draw;
+pub mod features;
 pub mod image_io;
 pub mod jpeg;
 pub mod layers;
@@ -89,6 +90,13 @@ pub fn crop_rect(xyxy: [f32; 4], w: usize, h: usize) -> Option<[usize; 4]> {
 }
 
 /// A loaded detector: model, class names and reusable input buffer.
+/// Which forward pass a detection runs.
+enum Pass<'v> {
+    Candidates,
+    FullHead,
+    Layers(model::LayerVisit<'v>),
+}
+
 pub struct Detector {
     model: YoloModel,
     input: Tensor,
@@ -103,10 +111,15 @@ impl Detector {
 
     /// Build from loaded weights (the weights can be dropped afterwards).
     pub fn from_weights(w: &Weights) -> Result<Detector> {
-        Ok(Detector {
-            model: YoloModel::from_weights(w)?,
+        Ok(Self::from_model(YoloModel::from_weights(w)?))
+    }
+
+    /// A detector running `model`.
+    pub fn from_model(model: YoloModel) -> Detector {
+        Detector {
+            model,
             input: Tensor::new(),
-        })
+        }
     }
 
     pub fn model(&mut self) -> &mut YoloModel {
@@ -132,7 +145,7 @@ impl Detector {
     /// Detect objects in `img` (the Detect head on the candidate cells only:
     /// [`YoloModel::forward_candidates`]).
     pub fn detect(&mut self, img: &RgbImage, opt: &DetectOptions) -> Result<Vec<Detection>> {
-        self.detect_with(img, opt, false)
+        self.detect_with(img, opt, Pass::Candidates)
     }
 
     /// [`Detector::detect`] through the full head output ([`YoloModel::forward`], as
@@ -143,14 +156,27 @@ impl Detector {
         img: &RgbImage,
         opt: &DetectOptions,
     ) -> Result<Vec<Detection>> {
-        self.detect_with(img, opt, true)
+        self.detect_with(img, opt, Pass::FullHead)
+    }
+
+    /// [`Detector::detect_full_head`], showing `visit` each layer's output but Detect's
+    /// ([`YoloModel::forward_layers`]: the detector's model must be built by
+    /// [`YoloModel::from_weights_as_written`], [`Detector::from_model`]). With
+    /// `opt.augment` nothing is shown, as ultralytics' augmented pass shows nothing.
+    pub fn detect_layers(
+        &mut self,
+        img: &RgbImage,
+        opt: &DetectOptions,
+        visit: model::LayerVisit<'_>,
+    ) -> Result<Vec<Detection>> {
+        self.detect_with(img, opt, Pass::Layers(visit))
     }
 
     fn detect_with(
         &mut self,
         img: &RgbImage,
         opt: &DetectOptions,
-        full_head: bool,
+        pass: Pass<'_>,
     ) -> Result<Vec<Detection>> {
         let info = self.preprocess(img, opt)?;
         let no = self.model.no();
@@ -158,10 +184,12 @@ impl Detector {
         let pred = if opt.augment {
             augmented = augment::augmented_output(&mut self.model, &self.input)?;
             &augmented[..]
-        } else if full_head {
-            self.model.forward(&self.input)?
         } else {
-            self.model.forward_candidates(&self.input, opt.nms.conf)?
+            match pass {
+                Pass::FullHead => self.model.forward(&self.input)?,
+                Pass::Candidates => self.model.forward_candidates(&self.input, opt.nms.conf)?,
+                Pass::Layers(visit) => self.model.forward_layers(&self.input, visit)?,
+            }
         };
         let mut raw = nms::non_max_suppression(pred, no, &opt.nms);
         nms::scale_boxes(&mut raw, &info, img.width, img.height);

@@ -217,7 +217,24 @@ pub struct YoloModel {
     /// Convs that run the low-resolution part of a product over an upsampled value
     /// ([`YoloModel::fold_upsamples`]); [`YoloModel::flops`] counts them at full size.
     folded: Vec<usize>,
+    /// Each layer's output value (`model.{i}`, in layer order; Detect's is the input).
+    layer_outs: Vec<Vid>,
 }
+
+/// One layer's output during a forward pass ([`YoloModel::forward_layers`]).
+pub struct LayerOutput<'a> {
+    /// The layer's index (`model.{index}`).
+    pub index: usize,
+    /// Its module's class name, as ultralytics' `m.type` ends (`Conv`, `C3`, ...).
+    pub module: &'a str,
+    /// `[c, h, w]`.
+    pub shape: [usize; 3],
+    /// The output, NCHW of batch 1: `c * h * w` values.
+    pub data: &'a [f32],
+}
+
+/// A visitor of layer outputs.
+pub type LayerVisit<'v> = &'v mut (dyn FnMut(LayerOutput<'_>) -> Result<()> + Send);
 
 /// Base pointer and length of one activation slot, valid during one forward pass.
 #[derive(Clone, Copy)]
@@ -643,9 +660,9 @@ impl YoloModel {
     }
 
     /// As [`YoloModel::from_weights`] without the graph rewrites (upsampled parts folded to
-    /// low resolution, convs chained): every op runs as the network is written (for tests
-    /// of the rewrites).
-    #[doc(hidden)]
+    /// low resolution, convs chained): every op runs as the network is written and every
+    /// layer's output is materialised ([`YoloModel::forward_layers`]; and tests of the
+    /// rewrites). Slower by what the rewrites save.
     pub fn from_weights_as_written(w: &Weights) -> Result<YoloModel> {
         Self::build(w, false)
     }
@@ -934,6 +951,7 @@ impl YoloModel {
             outs.push(out);
         }
         let detect = detect.ok_or_else(|| werr(w, "the model has no Detect head"))?;
+        let layer_outs = outs;
         let mut m = YoloModel {
             spec,
             convs: b.convs,
@@ -948,6 +966,7 @@ impl YoloModel {
             scratch: Vec::new(),
             head_offs: (Vec::new(), Vec::new()),
             folded: Vec::new(),
+            layer_outs,
         };
         if rewrite {
             m.fold_upsamples()?;
@@ -1416,10 +1435,10 @@ impl YoloModel {
         Ok(shapes)
     }
 
-    fn make_plan(&self, h: usize, w: usize) -> Result<Plan> {
-        let shapes = self.infer_shapes(h, w)?;
+    /// The root buffer of every value (the concat it is placed in, through any nesting, or
+    /// itself) and its float offset inside it, for the value shapes `shapes`.
+    fn roots(&self, shapes: &[(usize, usize, usize)]) -> (Vec<usize>, Vec<usize>) {
         let nv = self.values.len();
-        // Root buffer of every value and its float offset inside it.
         let mut root = vec![0usize; nv];
         let mut off = vec![0usize; nv];
         for v in 0..nv {
@@ -1432,6 +1451,44 @@ impl YoloModel {
             root[v] = r;
             off[v] = o;
         }
+        (root, off)
+    }
+
+    /// For each layer but Detect, the op after which its output is complete: the last op
+    /// writing any part of the output's memory (a concat's is its last part's). The output
+    /// of a layer that no op materialises (a folded upsample, the middle of a chain) is an
+    /// error: the model must be built by [`YoloModel::from_weights_as_written`].
+    fn layer_completions(&self, plan: &Plan) -> Result<Vec<(usize, usize)>> {
+        let (root, off) = self.roots(&plan.shapes);
+        let size = |v: usize| plan.shapes[v].0 * plan.shapes[v].1 * plan.shapes[v].2;
+        let mut done = Vec::new();
+        for (l, &v) in self.spec.layers.iter().zip(&self.layer_outs) {
+            if matches!(l.kind, LayerKind::Detect { .. }) {
+                continue;
+            }
+            let (a, b) = (off[v], off[v] + size(v));
+            let last = self.ops.iter().rposition(|op| {
+                let w = op.writes();
+                root[w] == root[v] && off[w] < b && a < off[w] + size(w)
+            });
+            match last {
+                Some(t) if plan.loc[v].is_some() => done.push((t, l.index)),
+                _ => {
+                    return Err(Error::invalid(format!(
+                        "layer {} ({}): its output is not materialised in this build of the model (build it with YoloModel::from_weights_as_written)",
+                        l.index, l.module
+                    )));
+                }
+            }
+        }
+        done.sort_unstable();
+        Ok(done)
+    }
+
+    fn make_plan(&self, h: usize, w: usize) -> Result<Plan> {
+        let shapes = self.infer_shapes(h, w)?;
+        let nv = self.values.len();
+        let (root, off) = self.roots(&shapes);
         // Live interval per root buffer (op indices; the decode reads after the last op).
         let end = self.ops.len();
         let mut first = vec![usize::MAX; nv];
@@ -1530,7 +1587,16 @@ impl YoloModel {
     /// Returns the decoded head output `[rows, 5 + nc]` (xywh in input pixels, obj, classes),
     /// the tensor ultralytics' Detect returns in eval mode.
     pub fn forward(&mut self, x: &Tensor) -> Result<&[f32]> {
-        crate::runtime::hot(|| self.forward_pass(x, None))
+        crate::runtime::hot(|| self.forward_pass(x, None, None))
+    }
+
+    /// [`YoloModel::forward`], showing `visit` each layer's output but Detect's (what
+    /// ultralytics' `visualize` sees), in layer order, each as soon as it is complete (a
+    /// concat's as soon as its last part is). The model must materialise every layer's
+    /// output, as [`YoloModel::from_weights_as_written`] builds it; on another build this
+    /// is an error naming the first layer it does not. An error from `visit` ends the pass.
+    pub fn forward_layers(&mut self, x: &Tensor, visit: LayerVisit<'_>) -> Result<&[f32]> {
+        crate::runtime::hot(|| self.forward_pass(x, None, Some(visit)))
     }
 
     /// [`YoloModel::forward`] for detection at confidence threshold `conf`: only the rows of
@@ -1546,10 +1612,15 @@ impl YoloModel {
     /// at 640, and the head (7% of yolov5s's multiply-adds, 11% of yolov5n's) nearly
     /// vanishes; with `conf <= 0` every row is a candidate.
     pub fn forward_candidates(&mut self, x: &Tensor, conf: f32) -> Result<&[f32]> {
-        crate::runtime::hot(|| self.forward_pass(x, Some(conf)))
+        crate::runtime::hot(|| self.forward_pass(x, Some(conf), None))
     }
 
-    fn forward_pass(&mut self, x: &Tensor, conf: Option<f32>) -> Result<&[f32]> {
+    fn forward_pass(
+        &mut self,
+        x: &Tensor,
+        conf: Option<f32>,
+        mut visit: Option<LayerVisit<'_>>,
+    ) -> Result<&[f32]> {
         let (n, c, h, w) = x.dims4()?;
         if n != 1 {
             return Err(Error::shape("YOLOv5 input batch", 1, n));
@@ -1585,13 +1656,18 @@ impl YoloModel {
             self.plan = Some(plan);
         }
         let plan = self.plan.as_ref().expect("plan set above");
+        let completions = match visit {
+            Some(_) => self.layer_completions(plan)?,
+            None => Vec::new(),
+        };
+        let mut pending = completions.iter().peekable();
         self.slot_ptrs.clear();
         self.slot_ptrs.extend(
             self.slots
                 .iter_mut()
                 .map(|s| SlotPtr(s.as_mut_ptr(), s.len())),
         );
-        for op in &self.ops {
+        for (t, op) in self.ops.iter().enumerate() {
             // SAFETY: `slot_ptrs` point into `self.slots`, which is not touched while ops run.
             unsafe {
                 run_op(
@@ -1603,6 +1679,26 @@ impl YoloModel {
                     &mut self.scratch,
                 )?
             };
+            while let Some(&(_, index)) = pending.next_if(|&&(at, _)| at == t) {
+                let v = self.layer_outs[index];
+                let (c, h, w) = plan.shapes[v];
+                let (slot, o) = plan.loc[v].expect("checked by layer_completions");
+                let len = c * h * w;
+                if o + len > self.slot_ptrs[slot].1 {
+                    return Err(Error::invalid("internal: a layer output outside its slot"));
+                }
+                // SAFETY: inside the slot (checked); no op runs while `visit` reads it.
+                let data =
+                    unsafe { std::slice::from_raw_parts(self.slot_ptrs[slot].0.add(o), len) };
+                if let Some(visit) = visit.as_mut() {
+                    visit(LayerOutput {
+                        index,
+                        module: &self.spec.layers[index].module,
+                        shape: [c, h, w],
+                        data,
+                    })?;
+                }
+            }
         }
         // Decode.
         let no = self.detect.no;

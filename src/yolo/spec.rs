@@ -21,6 +21,9 @@ pub struct LayerSpec {
     pub kind: LayerKind,
     /// Output channels.
     pub c2: usize,
+    /// The module's class name as ultralytics' `m.type` ends (`Conv`, `C3`, `Upsample`,
+    /// ...): the yaml's module with its package path dropped.
+    pub module: String,
 }
 
 /// Conv geometry of a `Conv` module (conv + BN + activation).
@@ -855,6 +858,7 @@ impl ModelSpec {
                 from,
                 kind,
                 c2,
+                module: module.rsplit('.').next().unwrap_or(module).to_string(),
             });
         }
         match layers.last() {

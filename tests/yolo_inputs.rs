@@ -352,6 +352,17 @@ fn detect_cmd(dir: &Path) -> std::process::Command {
     cmd
 }
 
+/// [`detect_cmd`] with `args` and `--json`, run in `dir` (relative paths from there) to its
+/// end.
+fn detect_json_in(dir: &Path, args: &[&str]) -> std::process::Output {
+    detect_cmd(dir)
+        .current_dir(dir)
+        .args(args)
+        .arg("--json")
+        .output()
+        .unwrap()
+}
+
 /// [`detect_cmd`] with `args`, run to its end.
 fn detect_cli(dir: &Path, args: &[&std::ffi::OsStr]) -> std::process::Output {
     detect_cmd(dir).args(args).output().unwrap()
@@ -577,14 +588,7 @@ fn detect_saves_and_takes_sources_as_detect_py() {
     pic(5).save(d.join("c.jpg")).unwrap();
     // An MP4's first box (ftyp), which the video opener recognises.
     std::fs::write(d.join("clip.mp4"), b"\0\0\0\x18ftypmp42\0\0\0\0mp42isom").unwrap();
-    let run = |args: &[&str]| {
-        detect_cmd(&d)
-            .current_dir(&d)
-            .args(args)
-            .arg("--json")
-            .output()
-            .unwrap()
-    };
+    let run = |args: &[&str]| detect_json_in(&d, args);
     let stderr = |o: &std::process::Output| String::from_utf8_lossy(&o.stderr).into_owned();
     let o = run(&["a.png", "--name", "exp"]);
     common::assert_ok(&o);
@@ -1127,14 +1131,7 @@ fn detect_visualize_saves_every_layers_features() {
     image::RgbImage::from_fn(64, 48, |x, y| image::Rgb([x as u8 * 3, y as u8 * 5, 60]))
         .save(d.join("a.png"))
         .unwrap();
-    let run = |args: &[&str]| {
-        detect_cmd(&d)
-            .current_dir(&d)
-            .args(args)
-            .arg("--json")
-            .output()
-            .unwrap()
-    };
+    let run = |args: &[&str]| detect_json_in(&d, args);
     let plain = run(&["a.png"]);
     common::assert_ok(&plain);
     let o = run(&["a.png", "--save-dir", "out", "--visualize", "--nosave"]);

@@ -627,6 +627,15 @@ fn detect_saves_and_takes_sources_as_detect_py() {
     let o = run(&["a.png", "--nosave"]);
     common::assert_ok(&o);
     assert_eq!(json_images(&o), ["a.png"]);
+    // detect.py's camera and stream sources fail one by one, naming the pipe to use.
+    let o = run(&["0", "rtsp://cam.local/live", "a.png"]);
+    assert!(!o.status.success());
+    assert_eq!(json_images(&o), ["a.png"]);
+    let err = stderr(&o);
+    assert!(
+        err.contains("0: detect.py's webcam 0") && err.contains("ffmpeg -i rtsp://cam.local/live"),
+        "{err}"
+    );
     // A pattern (quoted: the shell leaves it) and a list, relative to the working folder.
     let o = run(&["*.png", "--source", "*.jpg"]);
     common::assert_ok(&o);

@@ -79,6 +79,54 @@ pub fn expand(given: &[PathBuf]) -> Result<Vec<PathBuf>> {
     Ok(out)
 }
 
+/// Why `source`, a path that does not exist, is none of the inputs read here when detect.py
+/// would take it as a camera, a stream, a URL or the screen (its `run()`'s tests: a number is
+/// a webcam, `*.streams` a list of streams, `rtsp://`, `rtmp://`, `http://`, `https://` a
+/// download or a stream, `screen [N [left top width height]]` a screenshot), with the pipe
+/// that brings it in;
+/// `None` for anything else.
+pub fn stream_source(source: &Path) -> Option<String> {
+    if source.as_os_str() == "-" || std::fs::symlink_metadata(source).is_ok() {
+        return None;
+    }
+    let s = source.to_string_lossy();
+    let lower = s.to_lowercase();
+    let pipe = "-f yuv4mpegpipe - | twinchange detect --weights W -";
+    if !s.is_empty() && s.chars().all(|c| c.is_ascii_digit()) {
+        return Some(format!(
+            "detect.py's webcam {s}: cameras are read through a pipe, e.g. \
+             `ffmpeg -f v4l2 -i /dev/video{s} {pipe}`, or a Raspberry Pi camera's Motion JPEG: \
+             `rpicam-vid -t 0 --codec mjpeg -o - | twinchange detect --weights W -`"
+        ));
+    }
+    let is_url = ["rtsp://", "rtmp://", "http://", "https://"]
+        .iter()
+        .any(|p| lower.starts_with(p));
+    if is_url {
+        let file = Path::new(s.split(['?', '#']).next().unwrap_or(&s));
+        return Some(if is_in(file, &IMG_FORMATS) || is_in(file, &VID_FORMATS) {
+            "a URL: nothing is downloaded here; fetch the file first (`curl -LO URL`) and name it"
+                .to_string()
+        } else {
+            format!("a stream URL: streams are read through a pipe, e.g. `ffmpeg -i {s} {pipe}`")
+        });
+    }
+    if lower.ends_with(".streams") {
+        return Some(format!(
+            "a list of streams: each is read through a pipe, e.g. `ffmpeg -i URL {pipe}`"
+        ));
+    }
+    // `screen`, `screen 0`, `screen 0 100 100 512 256` (a missing `screenshots/a.jpg` is
+    // a missing file, not detect.py's screen).
+    if lower == "screen" || lower.starts_with("screen ") {
+        return Some(format!(
+            "detect.py's screenshot source: the screen is read through a pipe, e.g. \
+             `ffmpeg -f x11grab -i :0.0 {pipe}`"
+        ));
+    }
+    None
+}
+
 fn formats_text() -> String {
     let all: Vec<String> = IMG_FORMATS
         .iter()
@@ -359,6 +407,29 @@ fn one(tok: &Token, ch: char) -> bool {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn stream_sources_are_named_with_their_pipe() {
+        use super::stream_source;
+        use std::path::Path;
+        let says = |s: &str| stream_source(Path::new(s)).unwrap_or_default();
+        assert!(says("0").contains("webcam 0") && says("0").contains("/dev/video0"));
+        assert!(says("rtsp://cam.local/live").contains("ffmpeg -i rtsp://cam.local/live -f"));
+        assert!(says("https://example.com/a.jpg?x=1").contains("curl"));
+        assert!(says("HTTP://example.com/feed").contains("stream URL"));
+        assert!(says("list.streams").contains("list of streams"));
+        assert!(says("screen 0 100 100 512 256").contains("x11grab"));
+        for other in ["no/such.jpg", "-", "zero", "", "screenshots/a.jpg"] {
+            assert_eq!(stream_source(Path::new(other)), None, "{other}");
+        }
+        // A file of that name is a file.
+        let d = std::env::temp_dir().join(format!("twinchange-streams-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        std::fs::write(d.join("x.streams"), b"x").unwrap();
+        assert_eq!(stream_source(&d.join("x.streams")), None);
+        assert!(stream_source(&d.join("y.streams")).is_some());
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
     use super::*;
 
     #[test]

@@ -241,7 +241,9 @@ pub fn detect(args: DetectArgs) -> Result<()> {
     };
     let mut failed = 0usize;
     for path in &images {
-        let run = if is_video(path) {
+        let run = if let Some(why) = super::sources::stream_source(path) {
+            Err(Error::invalid(format!("{}: {why}", path.display())))
+        } else if is_video(path) {
             detect_video(&mut det, path, &opt, &args, names.as_mut())
         } else {
             RgbImage::open(path).and_then(|img| {

@@ -377,6 +377,32 @@ fn check_hub_rows(g: &Golden, key: &str, meta: &serde_json::Value, w: &Weights) 
         2e-3,
         2e-4,
     );
+    // Built as written, every layer's output is shown once, in order, of the layer's width
+    // (`--visualize`), and the pass gives the same rows.
+    let mut plain = YoloModel::from_weights_as_written(w).unwrap();
+    let mut seen = Vec::new();
+    let z = plain
+        .forward_layers(&x, &mut |l| {
+            seen.push((l.index, l.shape[0]));
+            Ok(())
+        })
+        .unwrap_or_else(|e| panic!("{key}: {e}"))
+        .to_vec();
+    let layers = &plain.spec().layers;
+    let want: Vec<(usize, usize)> = layers[..layers.len() - 1]
+        .iter()
+        .map(|l| (l.index, l.c2))
+        .collect();
+    assert_eq!(seen, want, "{key}: layers shown");
+    check_rows(
+        key,
+        &z,
+        m.no(),
+        &g.i32s(&format!("{key}_idx")),
+        &g.f32s(&format!("{key}_rows")),
+        2e-3,
+        2e-4,
+    );
 }
 
 /// The architectures of the `yolov5` package's `models/hub/` (tools/goldens_yolo_hub.py):

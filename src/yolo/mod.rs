@@ -89,7 +89,6 @@ pub fn crop_rect(xyxy: [f32; 4], w: usize, h: usize) -> Option<[usize; 4]> {
     (r[0] < r[2] && r[1] < r[3]).then_some(r)
 }
 
-/// A loaded detector: model, class names and reusable input buffer.
 /// Which forward pass a detection runs.
 enum Pass<'v> {
     Candidates,
@@ -97,6 +96,7 @@ enum Pass<'v> {
     Layers(model::LayerVisit<'v>),
 }
 
+/// A loaded detector: model, class names and reusable input buffer.
 pub struct Detector {
     model: YoloModel,
     input: Tensor,

@@ -627,6 +627,22 @@ fn detect_saves_and_takes_sources_as_detect_py() {
     let o = run(&["a.png", "--nosave"]);
     common::assert_ok(&o);
     assert_eq!(json_images(&o), ["a.png"]);
+    // detect.py's options that do not apply: refused by name, or (--data) a note.
+    for (flag, says) in [
+        ("--view-img", "opens no window"),
+        ("--half", "FP32"),
+        ("--dnn", "export_weights.py"),
+    ] {
+        let o = run(&["a.png", flag]);
+        assert!(
+            !o.status.success() && stderr(&o).contains(says),
+            "{flag}: {}",
+            stderr(&o)
+        );
+    }
+    let o = run(&["a.png", "--data", "data/coco128.yaml"]);
+    common::assert_ok(&o);
+    assert!(stderr(&o).contains("--data data/coco128.yaml: not read"));
     // detect.py's camera and stream sources fail one by one, naming the pipe to use.
     let o = run(&["0", "rtsp://cam.local/live", "a.png"]);
     assert!(!o.status.success());

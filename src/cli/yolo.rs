@@ -49,6 +49,21 @@ pub struct DetectArgs {
     /// refused, naming --device cpu.
     #[arg(long, value_name = "cpu")]
     pub device: Option<String>,
+    /// detect.py's --view-img (a window per image): refused, there is no window here; save
+    /// the copies with --save-dir (or --project / --name) instead.
+    #[arg(long)]
+    pub view_img: bool,
+    /// detect.py's --half (FP16): refused, twinchange computes in FP32.
+    #[arg(long)]
+    pub half: bool,
+    /// detect.py's --dnn (ONNX weights through OpenCV DNN): refused, twinchange runs the
+    /// converted weights on its own engine.
+    #[arg(long)]
+    pub dnn: bool,
+    /// detect.py's --data (a dataset yaml, read by detect.py only for weights without class
+    /// names): not read, the converted weights carry the checkpoint's names (a note says so).
+    #[arg(long, value_name = "YAML")]
+    pub data: Option<PathBuf>,
     /// Augmented inference, as detect.py's --augment: the network at scales 1, 0.83 (flipped
     /// left to right) and 0.67 of the letterboxed input, the outputs merged for NMS (three
     /// passes over 1 + 0.69 + 0.45 times the pixels).
@@ -195,8 +210,41 @@ fn check_device(device: Option<&str>) -> Result<()> {
     )))
 }
 
+/// detect.py's options that do not apply here: an error naming the way to go, or a note.
+fn check_detect_py_options(args: &DetectArgs) -> Result<()> {
+    if args.view_img {
+        return Err(Error::Unsupported(
+            "--view-img: twinchange opens no window; save the labelled copies with --save-dir \
+             (or --project / --name)"
+                .into(),
+        ));
+    }
+    if args.half {
+        return Err(Error::Unsupported(
+            "--half: twinchange computes in FP32 (its kernels have no FP16 path); leave it out"
+                .into(),
+        ));
+    }
+    if args.dnn {
+        return Err(Error::Unsupported(
+            "--dnn: twinchange runs converted weights on its own engine, not ONNX through OpenCV; \
+             convert the .pt with tools/export_weights.py yolov5 and leave --dnn out"
+                .into(),
+        ));
+    }
+    if let Some(d) = &args.data {
+        eprintln!(
+            "note: --data {}: not read; the class names are the weights' own (detect.py reads \
+             --data only for weights without names)",
+            d.display()
+        );
+    }
+    Ok(())
+}
+
 pub fn detect(args: DetectArgs) -> Result<()> {
     check_device(args.device.as_deref())?;
+    check_detect_py_options(&args)?;
     let opt = DetectOptions {
         imgsz: imgsz_of(&args.imgsz)?,
         rect: !args.square,

@@ -368,15 +368,12 @@ fn check_hub_rows(g: &Golden, key: &str, meta: &serde_json::Value, w: &Weights) 
         meta["rows"].as_u64().unwrap() as usize,
         "{key}: rows"
     );
-    check_rows(
-        key,
-        &y,
-        m.no(),
-        &g.i32s(&format!("{key}_idx")),
-        &g.f32s(&format!("{key}_rows")),
-        2e-3,
-        2e-4,
+    let (idx, rows) = (
+        g.i32s(&format!("{key}_idx")),
+        g.f32s(&format!("{key}_rows")),
     );
+    let check = |out: &[f32]| check_rows(key, out, m.no(), &idx, &rows, 2e-3, 2e-4);
+    check(&y);
     // Built as written, every layer's output is shown once, in order, of the layer's width
     // (`--visualize`), and the pass gives the same rows.
     let mut plain = YoloModel::from_weights_as_written(w).unwrap();
@@ -394,15 +391,7 @@ fn check_hub_rows(g: &Golden, key: &str, meta: &serde_json::Value, w: &Weights) 
         .map(|l| (l.index, l.c2))
         .collect();
     assert_eq!(seen, want, "{key}: layers shown");
-    check_rows(
-        key,
-        &z,
-        m.no(),
-        &g.i32s(&format!("{key}_idx")),
-        &g.f32s(&format!("{key}_rows")),
-        2e-3,
-        2e-4,
-    );
+    check(&z);
 }
 
 /// The architectures of the `yolov5` package's `models/hub/` (tools/goldens_yolo_hub.py):

@@ -430,8 +430,15 @@ fn detect_video(
 /// Frames per second of a video copy whose source states no rate (raw MJPEG): detect.py's
 /// for streams.
 const DEFAULT_FPS: f64 = 30.0;
-/// JPEG quality of the frames of video copies (as of the crops).
-const COPY_QUALITY: u8 = 95;
+/// JPEG quality of the crops and of the frames of video copies.
+const JPEG_QUALITY: u8 = 95;
+
+/// `w x h` RGB `px` as a JPEG of [`JPEG_QUALITY`] into `out`; errors name `path`.
+fn encode_jpeg(out: impl std::io::Write, px: &[u8], w: usize, h: usize, path: &Path) -> Result<()> {
+    image::codecs::jpeg::JpegEncoder::new_with_quality(out, JPEG_QUALITY)
+        .encode(px, w as u32, h as u32, image::ExtendedColorType::Rgb8)
+        .map_err(|e| Error::invalid(format!("{}: {e}", path.display())))
+}
 
 /// One video's annotated copy, a Motion JPEG AVI opened at its first frame.
 struct VideoCopy {
@@ -440,6 +447,8 @@ struct VideoCopy {
     path: PathBuf,
     /// The rate a file opened next is written at.
     fps: f64,
+    /// The frame being written, encoded (reused from frame to frame).
+    jpeg: Vec<u8>,
     out: Option<(
         twinchange::video::AviWriter<std::io::BufWriter<std::fs::File>>,
         usize,
@@ -454,6 +463,7 @@ impl VideoCopy {
             label_stem: file_stem(&path, stem),
             path,
             fps: DEFAULT_FPS,
+            jpeg: Vec::new(),
             out: None,
         }
     }
@@ -483,17 +493,10 @@ impl VideoCopy {
             )?;
             self.out = Some((w, size.0, size.1));
         }
-        let mut jpeg = Vec::new();
-        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, COPY_QUALITY)
-            .encode(
-                &img.data,
-                img.width as u32,
-                img.height as u32,
-                image::ExtendedColorType::Rgb8,
-            )
-            .map_err(|e| Error::invalid(format!("{}: {e}", self.path.display())))?;
+        self.jpeg.clear();
+        encode_jpeg(&mut self.jpeg, &img.data, size.0, size.1, &self.path)?;
         let (w, ..) = self.out.as_mut().expect("opened above");
-        w.write_frame(&jpeg)
+        w.write_frame(&self.jpeg)
     }
 
     fn finish(self) -> Result<()> {
@@ -702,12 +705,7 @@ fn detect_one(
                     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
                 }
                 let file = std::fs::File::create(&path).map_err(|e| Error::io(&path, e))?;
-                image::codecs::jpeg::JpegEncoder::new_with_quality(
-                    std::io::BufWriter::new(file),
-                    95,
-                )
-                .encode(&px, cw as u32, ch as u32, image::ExtendedColorType::Rgb8)
-                .map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
+                encode_jpeg(std::io::BufWriter::new(file), &px, cw, ch, &path)?;
             }
         }
         // An image's copy gets its name now: its label file is named after it.

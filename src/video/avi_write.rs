@@ -36,7 +36,7 @@ const INDX_SIZE: u32 = 8 + 24 + 16 * SUPER_ENTRIES as u32;
 
 /// `fps` as AVI's `dwRate / dwScale`: the smallest scale up to 1001 that gives it exactly
 /// (`25 / 2`, NTSC's `30000 / 1001`), else scale 1e6.
-pub fn avi_rate(fps: f64) -> Result<(u32, u32)> {
+fn avi_rate(fps: f64) -> Result<(u32, u32)> {
     if !(fps.is_finite() && fps > 0.0 && fps <= 1e6) {
         return Err(Error::invalid(format!(
             "frame rate {fps}: an AVI needs a positive rate up to 1e6 fps"
@@ -152,7 +152,7 @@ impl<W: Write + Seek> AviWriter<W> {
     }
 
     fn put(&mut self, b: &[u8]) -> Result<()> {
-        self.w.write_all(b).map_err(|e| Error::io(&self.what, e))?;
+        self.w.write_all(b).map_err(|e| self.io(e))?;
         self.pos += b.len() as u64;
         Ok(())
     }

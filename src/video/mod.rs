@@ -31,7 +31,7 @@ mod y4m;
 pub mod yuv;
 
 pub use avi::AviReader;
-pub use avi_write::{AviWriter, avi_rate};
+pub use avi_write::AviWriter;
 pub use folder::ImageFolder;
 pub use gif::{GifReader, is_gif};
 pub use mjpeg::MjpegReader;

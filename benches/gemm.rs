@@ -31,7 +31,11 @@ fn rand(len: usize, seed: u64) -> Vec<f32> {
 }
 
 fn bench(c: &mut Criterion) {
-    let fams = kernels::available_families();
+    // The native families (the emulated one is for tests, not speed).
+    let fams: Vec<_> = kernels::available_families()
+        .into_iter()
+        .filter(|f| !f.is_emulated())
+        .collect();
     eprintln!(
         "gemm bench: families {fams:?}, {} threads",
         rayon::current_num_threads()

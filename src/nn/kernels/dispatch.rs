@@ -1,5 +1,5 @@
 //! Choosing the kernel family: once per process from the CPU's features, overridable with
-//! `TWINCHANGE_KERNEL=scalar|avx2|avx512|neon`.
+//! `TWINCHANGE_KERNEL=scalar|avx2|avx512|neon|emu512`.
 
 use super::simd::{Deint4Fn, DotFn, EpilogueFn, GemvFn, Int4Fn, MicroFn, MicroRowsFn};
 use crate::{Error, Result};
@@ -16,11 +16,21 @@ pub enum Family {
     Avx512,
     /// aarch64 NEON (Advanced SIMD with FMA).
     Neon,
+    /// AVX-512's shapes in portable Rust (see `kernels/emu512.rs`): a test family, to run on
+    /// any machine the code AVX-512 machines run; never chosen by itself.
+    Emu512,
 }
 
 impl Family {
-    /// Every family, in order of preference from worst to best.
-    pub const ALL: [Family; 4] = [Family::Scalar, Family::Avx2, Family::Avx512, Family::Neon];
+    /// Every family: the native ones in order of preference from worst to best, then the
+    /// emulated one.
+    pub const ALL: [Family; 5] = [
+        Family::Scalar,
+        Family::Avx2,
+        Family::Avx512,
+        Family::Neon,
+        Family::Emu512,
+    ];
 
     /// The name used by `TWINCHANGE_KERNEL`.
     pub fn name(self) -> &'static str {
@@ -29,7 +39,14 @@ impl Family {
             Family::Avx2 => "avx2",
             Family::Avx512 => "avx512",
             Family::Neon => "neon",
+            Family::Emu512 => "emu512",
         }
+    }
+
+    /// Whether this is a test family that emulates another's shapes (never picked by
+    /// [`best_family`]).
+    pub fn is_emulated(self) -> bool {
+        self == Family::Emu512
     }
 
     /// Parse a family name (case-insensitive, surrounding spaces ignored).
@@ -40,7 +57,8 @@ impl Family {
             .find(|f| f.name() == t)
             .ok_or_else(|| {
                 Error::invalid(format!(
-                    "{s:?} is not a kernel family; expected one of scalar, avx2, avx512, neon"
+                    "{s:?} is not a kernel family; expected one of scalar, avx2, avx512, neon, \
+                     emu512"
                 ))
             })
     }
@@ -60,6 +78,7 @@ impl Family {
             Family::Avx512 => (super::x86_64::avx512::MR, super::x86_64::avx512::NR),
             #[cfg(target_arch = "aarch64")]
             Family::Neon => (super::aarch64::neon::MR, super::aarch64::neon::NR),
+            Family::Emu512 => (super::emu512::MR, super::emu512::NR),
             #[allow(unreachable_patterns)]
             _ => (super::scalar::MR, super::scalar::NR),
         }
@@ -82,6 +101,7 @@ impl Family {
             Family::Avx2 => "an x86-64 CPU with AVX2 and FMA",
             Family::Avx512 => "an x86-64 CPU with AVX-512F (and AVX2, FMA)",
             Family::Neon => "an aarch64 CPU (NEON)",
+            Family::Emu512 => "AVX2 and FMA on x86-64 (to run its 16-lane arrays at speed)",
         }
     }
 }
@@ -174,18 +194,21 @@ static AVX2: Kernels = Kernels {
     interleave4: super::x86_64::avx2::interleave4,
 };
 
+/// AVX-512's `(KC, MC, NC)`, which [`Family::Emu512`] shares. NC: a 1 MB B block per task
+/// (was 3072 columns, 3 MB): the same speed for YOLOv5's 1x1 layers and the 1024^3 SGEMM
+/// (`TWINCHANGE_GEMM_BLOCKS=256,128,N twinchange bench conv|gemm`, minima equal within 2%),
+/// 2 MB less resident for YOLOv5s on 2 threads.
+const AVX512_BLOCKS: (usize, usize, usize) = (256, 128, 1024);
+
 #[cfg(target_arch = "x86_64")]
 static AVX512: Kernels = Kernels {
     family: Family::Avx512,
     mr: super::x86_64::avx512::MR,
     nr: super::x86_64::avx512::NR,
     w: 16,
-    kc: 256,
-    mc: 128,
-    // A 1 MB B block per task (was 3072 columns, 3 MB): the same speed for YOLOv5's 1x1
-    // layers and the 1024^3 SGEMM (`TWINCHANGE_GEMM_BLOCKS=256,128,N twinchange bench
-    // conv|gemm`, minima equal within 2%), 2 MB less resident for YOLOv5s on 2 threads.
-    nc: 1024,
+    kc: AVX512_BLOCKS.0,
+    mc: AVX512_BLOCKS.1,
+    nc: AVX512_BLOCKS.2,
     micro: super::x86_64::avx512::micro,
     micro_rows: super::x86_64::avx512::micro_rows,
     epilogue: super::x86_64::avx512::epilogue,
@@ -193,6 +216,23 @@ static AVX512: Kernels = Kernels {
     dot: super::x86_64::avx512::dot,
     deinterleave4: super::x86_64::avx512::deinterleave4,
     interleave4: super::x86_64::avx512::interleave4,
+};
+
+static EMU512: Kernels = Kernels {
+    family: Family::Emu512,
+    mr: super::emu512::MR,
+    nr: super::emu512::NR,
+    w: 16,
+    kc: AVX512_BLOCKS.0,
+    mc: AVX512_BLOCKS.1,
+    nc: AVX512_BLOCKS.2,
+    micro: super::emu512::micro,
+    micro_rows: super::emu512::micro_rows,
+    epilogue: super::emu512::epilogue,
+    gemv: super::emu512::gemv,
+    dot: super::emu512::dot,
+    deinterleave4: super::emu512::deinterleave4,
+    interleave4: super::emu512::interleave4,
 };
 
 #[cfg(target_arch = "aarch64")]
@@ -228,12 +268,19 @@ pub(crate) fn kernels(f: Family) -> Option<&'static Kernels> {
         .then_some(&AVX512),
         #[cfg(target_arch = "aarch64")]
         Family::Neon => Some(&NEON),
+        #[cfg(target_arch = "x86_64")]
+        Family::Emu512 => (std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma"))
+        .then_some(&EMU512),
+        #[cfg(not(target_arch = "x86_64"))]
+        Family::Emu512 => Some(&EMU512),
         #[allow(unreachable_patterns)]
         _ => None,
     }
 }
 
-/// The families this build can run on this CPU (scalar first, best last).
+/// The families this build can run on this CPU (scalar first, the best native one before
+/// the emulated one).
 pub fn available_families() -> Vec<Family> {
     Family::ALL
         .into_iter()
@@ -241,9 +288,12 @@ pub fn available_families() -> Vec<Family> {
         .collect()
 }
 
-/// The fastest family this CPU supports.
+/// The fastest family this CPU supports (never an emulated one).
 pub fn best_family() -> Family {
-    *available_families().last().unwrap_or(&Family::Scalar)
+    available_families()
+        .into_iter()
+        .rfind(|f| !f.is_emulated())
+        .unwrap_or(Family::Scalar)
 }
 
 /// Resolve a `TWINCHANGE_KERNEL` value (`None` or empty: the best family).

@@ -241,9 +241,13 @@ fn families() -> Vec<Family> {
         if std::arch::is_x86_feature_detected!("avx512f") {
             assert!(fams.contains(&Family::Avx512));
         }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            assert!(fams.contains(&Family::Emu512));
+        }
     }
     #[cfg(target_arch = "aarch64")]
-    assert!(fams.contains(&Family::Neon));
+    assert!(fams.contains(&Family::Neon) && fams.contains(&Family::Emu512));
     assert!(fams.contains(&Family::Scalar));
     fams
 }
@@ -447,6 +451,11 @@ fn kernel_env_parsing() {
     assert!(e.to_string().contains("--family"), "{e}");
     assert_eq!(select(None).unwrap(), best_family());
     assert_eq!(select(Some("  ")).unwrap(), best_family());
+    // The emulated family runs only when asked for.
+    assert!(!best_family().is_emulated());
+    assert_eq!(Family::parse("EMU512").unwrap(), Family::Emu512);
+    #[cfg(target_arch = "x86_64")]
+    assert_eq!(Family::Emu512.tile(), Family::Avx512.tile());
     assert_eq!(select(Some("scalar")).unwrap(), Family::Scalar);
     for f in Family::ALL {
         match select(Some(f.name())) {

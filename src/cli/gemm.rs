@@ -17,8 +17,9 @@ pub struct BenchGemmArgs {
     /// Columns of A, rows of B.
     #[arg(long, default_value_t = 1024)]
     pub k: usize,
-    /// Kernel family (scalar, avx2, avx512, neon, or emu512: AVX-512's shapes emulated, for
-    /// tests; default: the process's choice). `all` runs every family this CPU supports.
+    /// Kernel family (scalar, avx2, avx512, neon, or emu512 / emuneon: AVX-512's or NEON's
+    /// shapes emulated, for tests; default: the process's choice). `all` runs every family
+    /// this CPU supports.
     #[arg(long)]
     pub family: Option<String>,
     /// Pack A once outside the timed loop (as the nn layers do with weights).

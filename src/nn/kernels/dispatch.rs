@@ -1,5 +1,5 @@
 //! Choosing the kernel family: once per process from the CPU's features, overridable with
-//! `TWINCHANGE_KERNEL=scalar|avx2|avx512|neon|emu512`.
+//! `TWINCHANGE_KERNEL=scalar|avx2|avx512|neon|emu512|emuneon`.
 
 use super::simd::{Deint4Fn, DotFn, EpilogueFn, GemvFn, Int4Fn, MicroFn, MicroRowsFn};
 use crate::{Error, Result};
@@ -16,20 +16,23 @@ pub enum Family {
     Avx512,
     /// aarch64 NEON (Advanced SIMD with FMA).
     Neon,
-    /// AVX-512's shapes in portable Rust (see `kernels/emu512.rs`): a test family, to run on
-    /// any machine the code AVX-512 machines run; never chosen by itself.
+    /// AVX-512's shapes in portable Rust (see `kernels/emulated.rs`): a test family, to run
+    /// on any machine the code AVX-512 machines run; never chosen by itself.
     Emu512,
+    /// NEON's shapes in portable Rust, likewise: the Raspberry Pi's code paths on any machine.
+    EmuNeon,
 }
 
 impl Family {
     /// Every family: the native ones in order of preference from worst to best, then the
-    /// emulated one.
-    pub const ALL: [Family; 5] = [
+    /// emulated ones.
+    pub const ALL: [Family; 6] = [
         Family::Scalar,
         Family::Avx2,
         Family::Avx512,
         Family::Neon,
         Family::Emu512,
+        Family::EmuNeon,
     ];
 
     /// The name used by `TWINCHANGE_KERNEL`.
@@ -40,13 +43,14 @@ impl Family {
             Family::Avx512 => "avx512",
             Family::Neon => "neon",
             Family::Emu512 => "emu512",
+            Family::EmuNeon => "emuneon",
         }
     }
 
     /// Whether this is a test family that emulates another's shapes (never picked by
     /// [`best_family`]).
     pub fn is_emulated(self) -> bool {
-        self == Family::Emu512
+        matches!(self, Family::Emu512 | Family::EmuNeon)
     }
 
     /// Parse a family name (case-insensitive, surrounding spaces ignored).
@@ -58,7 +62,7 @@ impl Family {
             .ok_or_else(|| {
                 Error::invalid(format!(
                     "{s:?} is not a kernel family; expected one of scalar, avx2, avx512, neon, \
-                     emu512"
+                     emu512, emuneon"
                 ))
             })
     }
@@ -78,7 +82,8 @@ impl Family {
             Family::Avx512 => (super::x86_64::avx512::MR, super::x86_64::avx512::NR),
             #[cfg(target_arch = "aarch64")]
             Family::Neon => (super::aarch64::neon::MR, super::aarch64::neon::NR),
-            Family::Emu512 => (super::emu512::MR, super::emu512::NR),
+            Family::Emu512 => (super::emulated::emu512::MR, super::emulated::emu512::NR),
+            Family::EmuNeon => (super::emulated::emuneon::MR, super::emulated::emuneon::NR),
             #[allow(unreachable_patterns)]
             _ => (super::scalar::MR, super::scalar::NR),
         }
@@ -101,7 +106,9 @@ impl Family {
             Family::Avx2 => "an x86-64 CPU with AVX2 and FMA",
             Family::Avx512 => "an x86-64 CPU with AVX-512F (and AVX2, FMA)",
             Family::Neon => "an aarch64 CPU (NEON)",
-            Family::Emu512 => "AVX2 and FMA on x86-64 (to run its 16-lane arrays at speed)",
+            Family::Emu512 | Family::EmuNeon => {
+                "AVX2 and FMA on x86-64 (to run its arrays of lanes at speed)"
+            }
         }
     }
 }
@@ -218,21 +225,47 @@ static AVX512: Kernels = Kernels {
     interleave4: super::x86_64::avx512::interleave4,
 };
 
-static EMU512: Kernels = Kernels {
-    family: Family::Emu512,
-    mr: super::emu512::MR,
-    nr: super::emu512::NR,
-    w: 16,
-    kc: AVX512_BLOCKS.0,
-    mc: AVX512_BLOCKS.1,
-    nc: AVX512_BLOCKS.2,
-    micro: super::emu512::micro,
-    micro_rows: super::emu512::micro_rows,
-    epilogue: super::emu512::epilogue,
-    gemv: super::emu512::gemv,
-    dot: super::emu512::dot,
-    deinterleave4: super::emu512::deinterleave4,
-    interleave4: super::emu512::interleave4,
+static EMU512: Kernels = {
+    use super::emulated::emu512 as e;
+    Kernels {
+        family: Family::Emu512,
+        mr: e::MR,
+        nr: e::NR,
+        w: 16,
+        kc: AVX512_BLOCKS.0,
+        mc: AVX512_BLOCKS.1,
+        nc: AVX512_BLOCKS.2,
+        micro: e::micro,
+        micro_rows: e::micro_rows,
+        epilogue: e::epilogue,
+        gemv: e::gemv,
+        dot: e::dot,
+        deinterleave4: e::deinterleave4,
+        interleave4: e::interleave4,
+    }
+};
+
+/// NEON's `(KC, MC, NC)`, which [`Family::EmuNeon`] shares.
+const NEON_BLOCKS: (usize, usize, usize) = (256, 128, 2048);
+
+static EMUNEON: Kernels = {
+    use super::emulated::emuneon as e;
+    Kernels {
+        family: Family::EmuNeon,
+        mr: e::MR,
+        nr: e::NR,
+        w: 4,
+        kc: NEON_BLOCKS.0,
+        mc: NEON_BLOCKS.1,
+        nc: NEON_BLOCKS.2,
+        micro: e::micro,
+        micro_rows: e::micro_rows,
+        epilogue: e::epilogue,
+        gemv: e::gemv,
+        dot: e::dot,
+        deinterleave4: e::deinterleave4,
+        interleave4: e::interleave4,
+    }
 };
 
 #[cfg(target_arch = "aarch64")]
@@ -241,9 +274,9 @@ static NEON: Kernels = Kernels {
     mr: super::aarch64::neon::MR,
     nr: super::aarch64::neon::NR,
     w: 4,
-    kc: 256,
-    mc: 128,
-    nc: 2048,
+    kc: NEON_BLOCKS.0,
+    mc: NEON_BLOCKS.1,
+    nc: NEON_BLOCKS.2,
     micro: super::aarch64::neon::micro,
     micro_rows: super::aarch64::neon::micro_rows,
     epilogue: super::aarch64::neon::epilogue,
@@ -268,14 +301,23 @@ pub(crate) fn kernels(f: Family) -> Option<&'static Kernels> {
         .then_some(&AVX512),
         #[cfg(target_arch = "aarch64")]
         Family::Neon => Some(&NEON),
-        #[cfg(target_arch = "x86_64")]
-        Family::Emu512 => (std::arch::is_x86_feature_detected!("avx2")
-            && std::arch::is_x86_feature_detected!("fma"))
-        .then_some(&EMU512),
-        #[cfg(not(target_arch = "x86_64"))]
-        Family::Emu512 => Some(&EMU512),
+        Family::Emu512 => emulated_ok().then_some(&EMU512),
+        Family::EmuNeon => emulated_ok().then_some(&EMUNEON),
         #[allow(unreachable_patterns)]
         _ => None,
+    }
+}
+
+/// Whether the emulated families can run: their entry points are compiled for AVX2 + FMA on
+/// x86-64.
+fn emulated_ok() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        true
     }
 }
 

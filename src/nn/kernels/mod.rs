@@ -28,7 +28,7 @@
 #[cfg(target_arch = "aarch64")]
 mod aarch64;
 mod dispatch;
-mod emu512;
+mod emulated;
 mod gemm;
 mod pack;
 pub(crate) use pack::with_pooled;

@@ -243,11 +243,15 @@ fn families() -> Vec<Family> {
         }
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
         {
-            assert!(fams.contains(&Family::Emu512));
+            assert!(fams.contains(&Family::Emu512) && fams.contains(&Family::EmuNeon));
         }
     }
     #[cfg(target_arch = "aarch64")]
-    assert!(fams.contains(&Family::Neon) && fams.contains(&Family::Emu512));
+    assert!(
+        [Family::Neon, Family::Emu512, Family::EmuNeon]
+            .iter()
+            .all(|f| fams.contains(f))
+    );
     assert!(fams.contains(&Family::Scalar));
     fams
 }
@@ -454,8 +458,11 @@ fn kernel_env_parsing() {
     // The emulated family runs only when asked for.
     assert!(!best_family().is_emulated());
     assert_eq!(Family::parse("EMU512").unwrap(), Family::Emu512);
+    assert_eq!(Family::parse("emuneon").unwrap(), Family::EmuNeon);
     #[cfg(target_arch = "x86_64")]
     assert_eq!(Family::Emu512.tile(), Family::Avx512.tile());
+    #[cfg(target_arch = "aarch64")]
+    assert_eq!(Family::EmuNeon.tile(), Family::Neon.tile());
     assert_eq!(select(Some("scalar")).unwrap(), Family::Scalar);
     for f in Family::ALL {
         match select(Some(f.name())) {

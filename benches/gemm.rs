@@ -31,7 +31,7 @@ fn rand(len: usize, seed: u64) -> Vec<f32> {
 }
 
 fn bench(c: &mut Criterion) {
-    // The native families (the emulated one is for tests, not speed).
+    // The native families (the emulated ones are for tests, not speed).
     let fams: Vec<_> = kernels::available_families()
         .into_iter()
         .filter(|f| !f.is_emulated())

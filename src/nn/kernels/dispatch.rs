@@ -322,7 +322,7 @@ fn emulated_ok() -> bool {
 }
 
 /// The families this build can run on this CPU (scalar first, the best native one before
-/// the emulated one).
+/// the emulated ones).
 pub fn available_families() -> Vec<Family> {
     Family::ALL
         .into_iter()

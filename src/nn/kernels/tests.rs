@@ -125,9 +125,17 @@ const EPS: [EpCase; 9] = [
     },
 ];
 
-/// One product on `family` through `path`, checked against the reference.
+/// One product on `family` through `path`, checked against the reference; returns C.
 #[allow(clippy::too_many_arguments)]
-fn check(family: Family, path: Path, m: usize, n: usize, k: usize, e: EpCase, seed: u64) {
+fn check(
+    family: Family,
+    path: Path,
+    m: usize,
+    n: usize,
+    k: usize,
+    e: EpCase,
+    seed: u64,
+) -> Vec<f32> {
     let mut rng = SplitMix64::new(seed);
     let (lda, ldb, ldc, ldr) = (k + 3, n + 5, n + 2, n + 7);
     let a = rand_vec(&mut rng, m * lda);
@@ -217,6 +225,40 @@ fn check(family: Family, path: Path, m: usize, n: usize, k: usize, e: EpCase, se
                 "{family} {path:?} m={m} n={n} k={k} {e:?}: C[{i},{j}] = {g}, reference {w} (S = {s})"
             );
         }
+    }
+    got
+}
+
+/// An emulated family computes what its real twin computes, bit for bit, where both run:
+/// the same tile, blocks, order of products and activation arithmetic (NEON's under qemu in
+/// the aarch64 CI, AVX-512's on machines with it). So the whole suite run with the emulated
+/// family (`.ci/run`) stands for a run on the real one, less its intrinsics.
+#[test]
+fn emulated_families_equal_their_twins() {
+    for (real, emu) in [
+        (Family::Avx512, Family::Emu512),
+        (Family::Neon, Family::EmuNeon),
+    ] {
+        if !(real.is_supported() && emu.is_supported()) {
+            eprintln!("kernels: {emu} against {real}: skipped, no {real} here");
+            continue;
+        }
+        let mut seed = 900;
+        for &(m, n, k) in &[(1, 1, 1), (9, 50, 7), (17, 97, 300), (70, 33, 520)] {
+            for path in PATHS {
+                for e in EPS {
+                    seed += 1;
+                    let r = check(real, path, m, n, k, e, seed);
+                    let g = check(emu, path, m, n, k, e, seed);
+                    let same = r.iter().zip(&g).all(|(x, y)| x.to_bits() == y.to_bits());
+                    assert!(
+                        same,
+                        "{emu} vs {real} {path:?} m={m} n={n} k={k} {e:?}: differ"
+                    );
+                }
+            }
+        }
+        eprintln!("kernels: {emu} equals {real} bit for bit");
     }
 }
 
@@ -455,7 +497,7 @@ fn kernel_env_parsing() {
     assert!(e.to_string().contains("--family"), "{e}");
     assert_eq!(select(None).unwrap(), best_family());
     assert_eq!(select(Some("  ")).unwrap(), best_family());
-    // The emulated family runs only when asked for.
+    // The emulated families run only when asked for.
     assert!(!best_family().is_emulated());
     assert_eq!(Family::parse("EMU512").unwrap(), Family::Emu512);
     assert_eq!(Family::parse("emuneon").unwrap(), Family::EmuNeon);

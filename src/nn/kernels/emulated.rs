@@ -11,14 +11,16 @@
 //!   panel, as NEON's by-lane microkernel does) and blocks, i.e. the Raspberry Pi's paths.
 //!
 //! `TWINCHANGE_KERNEL=emu512|emuneon` runs any command or test that way. They are test
-//! families, about 3x (emu512) and 5x (emuneon) slower than AVX2: [`super::best_family`]
-//! never picks them. Each operation does what the instruction does lane by lane: fused
-//! multiply-add, min and max in the instruction set's NaN order (x86's `vminps` returns the
-//! second operand where either is NaN; NEON's `fmin` returns NaN), rounding to nearest even,
-//! masked loads and stores of the first `n` lanes, and the family's own `e^-x`. Only the
-//! instructions themselves go unrun: the intrinsic calls in `x86_64/avx512.rs` and
-//! `aarch64/neon.rs`, and NEON's by-lane FMA microkernel (here the generic one, with the
-//! same tile and the same order of products).
+//! families, 2-2.5x slower than AVX2 on a 1024^3 SGEMM (`twinchange bench gemm --family
+//! all`): [`super::best_family`] never picks them. Each operation does what the instruction
+//! does lane by lane: fused multiply-add, min and max in the instruction set's NaN order
+//! (x86's `vminps` returns the second operand where either is NaN; NEON's `fmin` returns
+//! NaN), rounding to nearest even, masked loads and stores of the first `n` lanes, and the
+//! family's own `e^-x`. Only the instructions themselves go unrun: the intrinsic calls in
+//! `x86_64/avx512.rs` and `aarch64/neon.rs`, and NEON's by-lane FMA microkernel (here the
+//! generic one, with the same tile and the same order of products). The kernel test
+//! `emulated_families_equal_their_twins` checks, where both run, that a twin gives its real
+//! family's results bit for bit (`emuneon` and `neon` do, under qemu).
 //!
 //! On x86-64 the entry points are compiled for AVX2 + FMA (an array then runs as ymm or xmm
 //! registers, and `mul_add` is one instruction); the families are available where the CPU

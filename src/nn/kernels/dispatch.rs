@@ -166,40 +166,33 @@ impl Kernels {
     }
 }
 
-static SCALAR: Kernels = Kernels {
-    family: Family::Scalar,
-    mr: super::scalar::MR,
-    nr: super::scalar::NR,
-    w: 1,
-    kc: 256,
-    mc: 64,
-    nc: 1024,
-    micro: super::scalar::micro,
-    micro_rows: super::scalar::micro_rows,
-    epilogue: super::scalar::epilogue,
-    gemv: super::scalar::gemv,
-    dot: super::scalar::dot,
-    deinterleave4: super::scalar::deinterleave4,
-    interleave4: super::scalar::interleave4,
-};
+/// A family's [`Kernels`]: the entry points of module `$m` (which `simd::family_entries!`
+/// defines), `$w` lanes and cache blocks `(KC, MC, NC)`.
+macro_rules! kernels_of {
+    ($family:expr, [$($m:ident)::+], $w:expr, $blocks:expr) => {
+        Kernels {
+            family: $family,
+            mr: $($m)::+::MR,
+            nr: $($m)::+::NR,
+            w: $w,
+            kc: $blocks.0,
+            mc: $blocks.1,
+            nc: $blocks.2,
+            micro: $($m)::+::micro,
+            micro_rows: $($m)::+::micro_rows,
+            epilogue: $($m)::+::epilogue,
+            gemv: $($m)::+::gemv,
+            dot: $($m)::+::dot,
+            deinterleave4: $($m)::+::deinterleave4,
+            interleave4: $($m)::+::interleave4,
+        }
+    };
+}
+
+static SCALAR: Kernels = kernels_of!(Family::Scalar, [super::scalar], 1, (256, 64, 1024));
 
 #[cfg(target_arch = "x86_64")]
-static AVX2: Kernels = Kernels {
-    family: Family::Avx2,
-    mr: super::x86_64::avx2::MR,
-    nr: super::x86_64::avx2::NR,
-    w: 8,
-    kc: 256,
-    mc: 144,
-    nc: 3072,
-    micro: super::x86_64::avx2::micro,
-    micro_rows: super::x86_64::avx2::micro_rows,
-    epilogue: super::x86_64::avx2::epilogue,
-    gemv: super::x86_64::avx2::gemv,
-    dot: super::x86_64::avx2::dot,
-    deinterleave4: super::x86_64::avx2::deinterleave4,
-    interleave4: super::x86_64::avx2::interleave4,
-};
+static AVX2: Kernels = kernels_of!(Family::Avx2, [super::x86_64::avx2], 8, (256, 144, 3072));
 
 /// AVX-512's `(KC, MC, NC)`, which [`Family::Emu512`] shares. NC: a 1 MB B block per task
 /// (was 3072 columns, 3 MB): the same speed for YOLOv5's 1x1 layers and the 1024^3 SGEMM
@@ -208,83 +201,17 @@ static AVX2: Kernels = Kernels {
 const AVX512_BLOCKS: (usize, usize, usize) = (256, 128, 1024);
 
 #[cfg(target_arch = "x86_64")]
-static AVX512: Kernels = Kernels {
-    family: Family::Avx512,
-    mr: super::x86_64::avx512::MR,
-    nr: super::x86_64::avx512::NR,
-    w: 16,
-    kc: AVX512_BLOCKS.0,
-    mc: AVX512_BLOCKS.1,
-    nc: AVX512_BLOCKS.2,
-    micro: super::x86_64::avx512::micro,
-    micro_rows: super::x86_64::avx512::micro_rows,
-    epilogue: super::x86_64::avx512::epilogue,
-    gemv: super::x86_64::avx512::gemv,
-    dot: super::x86_64::avx512::dot,
-    deinterleave4: super::x86_64::avx512::deinterleave4,
-    interleave4: super::x86_64::avx512::interleave4,
-};
+static AVX512: Kernels = kernels_of!(Family::Avx512, [super::x86_64::avx512], 16, AVX512_BLOCKS);
 
-static EMU512: Kernels = {
-    use super::emulated::emu512 as e;
-    Kernels {
-        family: Family::Emu512,
-        mr: e::MR,
-        nr: e::NR,
-        w: 16,
-        kc: AVX512_BLOCKS.0,
-        mc: AVX512_BLOCKS.1,
-        nc: AVX512_BLOCKS.2,
-        micro: e::micro,
-        micro_rows: e::micro_rows,
-        epilogue: e::epilogue,
-        gemv: e::gemv,
-        dot: e::dot,
-        deinterleave4: e::deinterleave4,
-        interleave4: e::interleave4,
-    }
-};
+static EMU512: Kernels = kernels_of!(Family::Emu512, [super::emulated::emu512], 16, AVX512_BLOCKS);
 
 /// NEON's `(KC, MC, NC)`, which [`Family::EmuNeon`] shares.
 const NEON_BLOCKS: (usize, usize, usize) = (256, 128, 2048);
 
-static EMUNEON: Kernels = {
-    use super::emulated::emuneon as e;
-    Kernels {
-        family: Family::EmuNeon,
-        mr: e::MR,
-        nr: e::NR,
-        w: 4,
-        kc: NEON_BLOCKS.0,
-        mc: NEON_BLOCKS.1,
-        nc: NEON_BLOCKS.2,
-        micro: e::micro,
-        micro_rows: e::micro_rows,
-        epilogue: e::epilogue,
-        gemv: e::gemv,
-        dot: e::dot,
-        deinterleave4: e::deinterleave4,
-        interleave4: e::interleave4,
-    }
-};
-
 #[cfg(target_arch = "aarch64")]
-static NEON: Kernels = Kernels {
-    family: Family::Neon,
-    mr: super::aarch64::neon::MR,
-    nr: super::aarch64::neon::NR,
-    w: 4,
-    kc: NEON_BLOCKS.0,
-    mc: NEON_BLOCKS.1,
-    nc: NEON_BLOCKS.2,
-    micro: super::aarch64::neon::micro,
-    micro_rows: super::aarch64::neon::micro_rows,
-    epilogue: super::aarch64::neon::epilogue,
-    gemv: super::aarch64::neon::gemv,
-    dot: super::aarch64::neon::dot,
-    deinterleave4: super::aarch64::neon::deinterleave4,
-    interleave4: super::aarch64::neon::interleave4,
-};
+static NEON: Kernels = kernels_of!(Family::Neon, [super::aarch64::neon], 4, NEON_BLOCKS);
+
+static EMUNEON: Kernels = kernels_of!(Family::EmuNeon, [super::emulated::emuneon], 4, NEON_BLOCKS);
 
 /// The family's kernels if this build and CPU support it.
 pub(crate) fn kernels(f: Family) -> Option<&'static Kernels> {

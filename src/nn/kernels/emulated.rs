@@ -98,45 +98,15 @@ impl<const W: usize, const ISA: u8> Simd for Lanes<W, ISA> {
         zip(a, b, |x, y| x / y)
     }
     /// x86 `vmaxps`: `a > b ? a : b` (so `b` where either is NaN); NEON `fmax`: NaN where
-    /// either is.
+    /// either is, `+0` over `-0`.
     #[inline(always)]
     unsafe fn max(a: [f32; W], b: [f32; W]) -> [f32; W] {
-        zip(a, b, |x, y| match ISA {
-            X86 => {
-                if x > y {
-                    x
-                } else {
-                    y
-                }
-            }
-            _ => {
-                if x.is_nan() || y.is_nan() {
-                    f32::NAN
-                } else {
-                    x.max(y)
-                }
-            }
-        })
+        zip(a, b, min_max::<ISA, true>)
     }
-    /// x86 `vminps`: `a < b ? a : b`; NEON `fmin`: NaN where either is.
+    /// x86 `vminps`: `a < b ? a : b`; NEON `fmin`: NaN where either is, `-0` under `+0`.
     #[inline(always)]
     unsafe fn min(a: [f32; W], b: [f32; W]) -> [f32; W] {
-        zip(a, b, |x, y| match ISA {
-            X86 => {
-                if x < y {
-                    x
-                } else {
-                    y
-                }
-            }
-            _ => {
-                if x.is_nan() || y.is_nan() {
-                    f32::NAN
-                } else {
-                    x.min(y)
-                }
-            }
-        })
+        zip(a, b, min_max::<ISA, false>)
     }
     #[inline(always)]
     unsafe fn round(a: [f32; W]) -> [f32; W] {
@@ -179,6 +149,27 @@ impl<const W: usize, const ISA: u8> Simd for Lanes<W, ISA> {
             }
         }
         t[0]
+    }
+}
+
+/// The larger (`MAX`) or smaller of `x` and `y` as instruction set `ISA`'s vector max / min
+/// picks it.
+#[inline(always)]
+fn min_max<const ISA: u8, const MAX: bool>(x: f32, y: f32) -> f32 {
+    let first = if MAX { x > y } else { x < y };
+    if ISA == X86 {
+        return if first { x } else { y };
+    }
+    if x.is_nan() || y.is_nan() {
+        f32::NAN
+    } else if x == y {
+        // Equal values differ only in the sign of a zero.
+        let (xb, yb) = (x.to_bits(), y.to_bits());
+        f32::from_bits(if MAX { xb & yb } else { xb | yb })
+    } else if first {
+        x
+    } else {
+        y
     }
 }
 

@@ -7,8 +7,8 @@
 //! transforms that no other family takes. The bodies stay the same when only the vector
 //! type changes, so [`Lanes`] runs them with a family's numbers on `[f32; W]` arrays:
 //! - `emu512` ([`emu512`]): AVX-512's 16 lanes, `8 x 48` tile and blocks;
-//! - `emuneon` ([`emuneon`]): NEON's 4 lanes, `8 x 12` tile (all 8 rows computed on every
-//!   panel, as NEON's by-lane microkernel does) and blocks, i.e. the Raspberry Pi's paths.
+//! - `emuneon` ([`emuneon`]): NEON's 4 lanes, `8 x 12` tile and blocks, i.e. the Raspberry
+//!   Pi's paths.
 //!
 //! `TWINCHANGE_KERNEL=emu512|emuneon` runs any command or test that way. They are test
 //! families, 2-2.5x slower than AVX2 on a 1024^3 SGEMM (`twinchange bench gemm --family
@@ -178,23 +178,15 @@ fn zip<const W: usize>(a: [f32; W], b: [f32; W], f: impl Fn(f32, f32) -> f32) ->
     std::array::from_fn(|l| f(a[l], b[l]))
 }
 
-/// Target features of the emulated families' entry points.
+/// The emulated families' entry points (compiled for AVX2 + FMA on x86-64).
 macro_rules! emulated_entries {
-    (full $s:ty, $mr:expr, $tn:expr, $nvmax:tt) => {
+    ($s:ty, $mr:expr, $tn:expr, $nvmax:tt) => {
         #[cfg(target_arch = "x86_64")]
         crate::nn::kernels::simd::family_entries!($s, $mr, $tn, $nvmax, ["avx2", "fma"]);
         #[cfg(target_arch = "aarch64")]
         crate::nn::kernels::simd::family_entries!($s, $mr, $tn, $nvmax, ["neon"]);
         #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
         crate::nn::kernels::simd::family_entries!($s, $mr, $tn, $nvmax, []);
-    };
-    (rest $s:ty, $mr:expr, $tn:expr, $nvmax:tt) => {
-        #[cfg(target_arch = "x86_64")]
-        crate::nn::kernels::simd::family_entries!(@rest $s, $mr, $tn, $nvmax, ["avx2", "fma"]);
-        #[cfg(target_arch = "aarch64")]
-        crate::nn::kernels::simd::family_entries!(@rest $s, $mr, $tn, $nvmax, ["neon"]);
-        #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
-        crate::nn::kernels::simd::family_entries!(@rest $s, $mr, $tn, $nvmax, []);
     };
 }
 
@@ -204,38 +196,16 @@ pub(crate) mod emu512 {
     pub(crate) const MR: usize = 8;
     pub(crate) const NR: usize = 48;
     pub(crate) type S = super::Lanes<16, { super::X86 }>;
-    emulated_entries!(full S, MR, 1, 3);
+    emulated_entries!(S, MR, 1, 3);
 }
 
-/// NEON's shapes (see `aarch64/neon.rs`): every panel's 8 rows computed, as NEON's
-/// microkernel does.
+/// NEON's shapes (see `aarch64/neon.rs`: `MR`, `NR`, the GEMV's tile, three vectors per tile
+/// row). The packed microkernel is the generic one: on a last panel of 4 or 2 valid rows it
+/// computes those rows only, where NEON's by-lane kernel computes all 8 and stores the valid
+/// ones; the valid rows' products are the same, in the same order.
 pub(crate) mod emuneon {
-    use crate::nn::kernels::simd::{Tail, micro as m, seq_nv};
     pub(crate) const MR: usize = 8;
     pub(crate) const NR: usize = 12;
     pub(crate) type S = super::Lanes<4, { super::ARM }>;
-
-    /// The family's microkernel (see `simd::MicroFn`): all `MR` rows, as NEON's.
-    #[allow(clippy::too_many_arguments)]
-    #[cfg_attr(target_arch = "x86_64", target_feature(enable = "avx2,fma"))]
-    pub(crate) unsafe fn micro(
-        nv: usize,
-        kc: usize,
-        a: *const f32,
-        b: *const f32,
-        bs: usize,
-        c: *mut f32,
-        ldc: usize,
-        rows: usize,
-        cols: usize,
-        tail: &Tail,
-    ) {
-        unsafe {
-            seq_nv!(3, nv, |NV| m::<S, MR, MR, NV>(
-                kc, a, b, bs, c, ldc, rows, cols, tail
-            ))
-        }
-    }
-
-    emulated_entries!(rest S, MR, 2, 3);
+    emulated_entries!(S, MR, 2, 3);
 }

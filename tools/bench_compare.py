@@ -2,12 +2,14 @@
 """Side-by-side benchmarks: twinchange vs torch (and onnxruntime, numpy, PyDMD, OpenCV where
 they apply), same shapes, same thread count, one run. Prints one table with medians and ratios.
 
-    .venv/bin/python tools/bench_compare.py [--threads 1,2] [--bin target/release/twinchange] [AREA ...]
+    .venv/bin/python tools/bench_compare.py [--threads 1,2] [--bin target/release/twinchange] [--rounds N] [AREA ...]
 
 AREAS: each lives in `tools/bench_<area>.py` exposing `run(ctx, threads) -> list[dict]`, each
 row {"case": str, "ours": median_ms, "<other>": median_ms, ...}. `ctx.ours(args)` runs
 `twinchange --threads T bench ... --json` and returns {case: result-dict}; `ctx.median_ms(fn)`
-times a Python callable.
+times a Python callable; `ctx.rounds(default)` is how many rounds the engines take turns
+for (the area's default, one with `--quick`, or `--rounds`: more on a noisy machine, where a
+round's ratio can swing by 30% within seconds).
 """
 import argparse
 import importlib
@@ -23,9 +25,16 @@ AREAS = ["gemm", "conv", "yolo", "pose", "dmd"]
 
 
 class Ctx:
-    def __init__(self, binary, quick):
+    def __init__(self, binary, quick, rounds=None):
         self.binary = binary
         self.quick = quick
+        self._rounds = rounds
+
+    def rounds(self, default):
+        """Rounds of turns: `--rounds` if given, else one with `--quick`, else `default`."""
+        if self._rounds:
+            return self._rounds
+        return 1 if self.quick else default
 
     def ours(self, args, threads):
         cmd = [self.binary, "--threads", str(threads), "bench", *args, "--json"]
@@ -69,9 +78,13 @@ def main():
     p.add_argument("--bin", default=os.path.join(HERE, "..", "target", "release", "twinchange"))
     p.add_argument("--quick", action="store_true", help="fewer iterations")
     p.add_argument("--json", action="store_true", help="rows as JSON lines instead of a table")
+    p.add_argument("--rounds", type=int, default=None,
+                   help="rounds of turns per case (default: each area's own, 3 or 5; one with --quick)")
     p.add_argument("areas", nargs="*", default=AREAS)
     a = p.parse_args()
-    ctx = Ctx(a.bin, a.quick)
+    if a.rounds is not None and a.rounds < 1:
+        p.error("--rounds must be at least 1")
+    ctx = Ctx(a.bin, a.quick, a.rounds)
     rows = []
     for area in a.areas:
         try:

@@ -70,7 +70,7 @@ def run(ctx, threads):
     import cv2
     cv2.setNumThreads(threads)
     rows = []
-    rounds = 1 if ctx.quick else ROUNDS
+    rounds = ctx.rounds(ROUNDS)
     ours_runs = []
     with tempfile.TemporaryDirectory() as tmp, threads_limit(threads):
         windows = []

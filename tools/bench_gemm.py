@@ -31,7 +31,7 @@ def run(ctx, threads):
     import numpy as np
     import torch
 
-    rounds = 1 if ctx.quick else ROUNDS
+    rounds = ctx.rounds(ROUNDS)
     rows = []
     for case, m, n, k, packed in CASES:
         args = ["gemm", "--m", str(m), "--n", str(n), "--k", str(k), "--name", case]

@@ -83,7 +83,7 @@ def run(ctx, threads):
     import torch
 
     min_s = "0.5" if ctx.quick else "2.0"
-    rounds = 1 if ctx.quick else ROUNDS
+    rounds = ctx.rounds(ROUNDS)
     models = _models()
     tmp = tempfile.TemporaryDirectory()
     sessions, notes = {}, {}

@@ -95,7 +95,7 @@ def run(ctx, threads):
 
 def compare(ctx, threads, names, sizes, rounds, min_seconds=1.0, iters=None):
     """Rows for the models `names` at the input sizes `sizes`, the engines taking turns over
-    `rounds` rounds (one with `--quick`); ours runs at least `min_seconds` per round, torch
+    `rounds` rounds (`ctx.rounds(rounds)`: one with `--quick`, or `--rounds`); ours runs at least `min_seconds` per round, torch
     and onnxruntime `iters` timed runs (default: `Ctx.stats_ms`'), after as many warm-ups."""
     import numpy as np
     import torch
@@ -146,7 +146,7 @@ def compare(ctx, threads, names, sizes, rounds, min_seconds=1.0, iters=None):
     # The three engines take turns on each case, ROUNDS times over (this machine's speed
     # drifts by 20-40% over tens of seconds: one block per engine would compare different
     # minutes). Each engine's figure is the median of its per-round medians.
-    rounds = 1 if ctx.quick else rounds
+    rounds = ctx.rounds(rounds)
     # (median, fastest) per round, per case and engine; our peak RSS per case.
     times = {c[3]: {"ours": [], "torch": [], "onnxruntime": []} for c in cases}
     if detect is not None:

@@ -95,8 +95,9 @@ def run(ctx, threads):
 
 def compare(ctx, threads, names, sizes, rounds, min_seconds=1.0, iters=None):
     """Rows for the models `names` at the input sizes `sizes`, the engines taking turns over
-    `rounds` rounds (`ctx.rounds(rounds)`: one with `--quick`, or `--rounds`); ours runs at least `min_seconds` per round, torch
-    and onnxruntime `iters` timed runs (default: `Ctx.stats_ms`'), after as many warm-ups."""
+    `rounds` rounds (as `ctx.rounds(rounds)` gives them: one with `--quick`, N with `--rounds
+    N`); ours runs at least `min_seconds` per round, torch and onnxruntime `iters` timed runs
+    (default: `Ctx.stats_ms`'), after as many warm-ups."""
     import numpy as np
     import torch
     import onnxruntime as ort

@@ -79,7 +79,8 @@ def main():
     p.add_argument("--quick", action="store_true", help="fewer iterations")
     p.add_argument("--json", action="store_true", help="rows as JSON lines instead of a table")
     p.add_argument("--rounds", type=int, default=None,
-                   help="rounds of turns per case (default: each area's own, 3 or 5; one with --quick)")
+                   help="rounds of turns per case in the areas that take turns (gemm, yolo, "
+                        "yolo_large, pose, dmd; default: each area's own, 3 or 5; one with --quick)")
     p.add_argument("areas", nargs="*", default=AREAS)
     a = p.parse_args()
     if a.rounds is not None and a.rounds < 1:

@@ -12,6 +12,7 @@
 //!   values `B[p, j0..j0 + nv*W]` (zero padded past `n`).
 
 use super::{Act, Epilogue};
+use std::mem::MaybeUninit;
 
 /// The vector operations the kernel bodies need. All methods are `unsafe` because they
 /// are only sound inside a function compiled with the family's target features, and the
@@ -375,6 +376,28 @@ unsafe fn rank1<S: Simd, const MR: usize, const NV: usize>(
     }
 }
 
+/// The accumulators copied out with constant indices only, into memory that starts
+/// uninitialised, for [`store_tile`] to read. Any run-time index into the K loop's `acc`
+/// (the edge tiles' loops, a tile loop the compiler does not unroll) puts `acc` on the
+/// stack, where it is zeroed up front: for the 8x48 AVX-512 tile that was a 1.5 KB memset
+/// call in every microkernel call, hoisted ahead of the K loop (5% of the time of a 1x1
+/// 64->64 layer in `perf`). The copy is never zeroed, and `acc` stays in registers.
+#[inline(always)]
+unsafe fn detach<S: Simd, const MR: usize, const NV: usize>(
+    acc: &[[S::V; NV]; MR],
+) -> [[S::V; NV]; MR] {
+    unsafe {
+        let mut t = MaybeUninit::<[[S::V; NV]; MR]>::uninit();
+        let p = t.as_mut_ptr() as *mut S::V;
+        for (r, row) in acc.iter().enumerate() {
+            for (v, &x) in row.iter().enumerate() {
+                p.add(r * NV + v).write(x);
+            }
+        }
+        t.assume_init()
+    }
+}
+
 /// Store an accumulator tile: optionally add C, optionally apply the epilogue, then write
 /// only the `rows x cols` part that lies inside C (partial vectors at the right edge).
 #[inline(always)]
@@ -387,6 +410,8 @@ pub(crate) unsafe fn store_tile<S: Simd, const MR: usize, const NV: usize>(
     tail: &Tail,
 ) {
     unsafe {
+        let tile = detach::<S, MR, NV>(acc);
+        let acc = &tile;
         if rows == MR && cols == NV * S::W {
             // Full tile: no edge tests, so the accumulators stay in registers.
             match (tail.load_c, tail.ep) {
@@ -451,16 +476,8 @@ pub(crate) unsafe fn store_tile<S: Simd, const MR: usize, const NV: usize>(
             }
             return;
         }
-        // Edge tile: copy the accumulators out first, with constant indices only, so that
-        // `acc` itself is never indexed at run time: otherwise it lives on the stack in
-        // every call (zeroed by a memset call up front, spilled after the K loop).
-        let mut spill = [[S::zero(); NV]; MR];
-        for r in 0..MR {
-            for v in 0..NV {
-                spill[r][v] = acc[r][v];
-            }
-        }
-        for (r, accr) in spill.iter().enumerate() {
+        // Edge tile: `acc` is the detached copy, so indexing it at run time is fine.
+        for (r, accr) in acc.iter().enumerate() {
             if r >= rows {
                 break;
             }

@@ -394,6 +394,7 @@ unsafe fn detach<S: Simd, const MR: usize, const NV: usize>(
                 p.add(r * NV + v).write(x);
             }
         }
+        // SAFETY: all MR x NV elements were written above.
         t.assume_init()
     }
 }

@@ -81,6 +81,52 @@ pub fn release_freed_memory() {
     }
 }
 
+/// Buffers of at least this many bytes ask for transparent huge pages ([`advise_huge_pages`]).
+const HUGE_PAGE_MIN_BYTES: usize = 4 << 20;
+
+/// Ask the kernel to back the whole 2 MiB pages inside `bytes` bytes at `ptr` with
+/// transparent huge pages (Linux `madvise(MADV_HUGEPAGE)`), for a large buffer that is about
+/// to be written for the first time: the activation arena of a model and the pooled scratch
+/// buffers (Winograd's V and M, packed B blocks). Their passes touch 4 KiB pages by the
+/// thousand, more than the TLB holds. Only the aligned interior is advised, so no page
+/// outside the buffer becomes resident; buffers under 4 MiB, other systems, and kernels
+/// with huge pages off (`never`) are left as they are. Under `always` the kernel does this
+/// by itself. `TWINCHANGE_HUGE_PAGES=0` turns it off (for measurements).
+pub(crate) fn advise_huge_pages(ptr: *mut u8, bytes: usize) {
+    #[cfg(target_os = "linux")]
+    {
+        static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        let on = *ON.get_or_init(|| {
+            !matches!(std::env::var("TWINCHANGE_HUGE_PAGES").as_deref(), Ok("0"))
+        });
+        if !on || bytes < HUGE_PAGE_MIN_BYTES {
+            return;
+        }
+        const HUGE: usize = 2 << 20;
+        let start = (ptr as usize).next_multiple_of(HUGE);
+        let end = (ptr as usize + bytes) / HUGE * HUGE;
+        if end > start {
+            // SAFETY: the range lies inside the caller's allocation; MADV_HUGEPAGE changes
+            // only how its pages are backed, never their contents. A failure (no THP
+            // support) leaves the pages as they were, so its result is not needed.
+            unsafe {
+                libc::madvise(start as *mut libc::c_void, end - start, libc::MADV_HUGEPAGE);
+            }
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = (ptr, bytes, HUGE_PAGE_MIN_BYTES);
+}
+
+/// `len` zeros in a new vector whose pages may be huge ([`advise_huge_pages`]): advised
+/// before the zeros are written, so the first touch already faults in huge pages.
+pub(crate) fn zeroed_vec<T: Copy + Default>(len: usize) -> Vec<T> {
+    let mut v = Vec::with_capacity(len);
+    advise_huge_pages(v.as_mut_ptr() as *mut u8, len * std::mem::size_of::<T>());
+    v.resize(len, T::default());
+    v
+}
+
 /// Return the C allocator's free memory to the OS now (glibc's `malloc_trim(0)`: the free top
 /// of every arena and the whole free pages inside them), e.g. the transient buffers of loading
 /// a model, under glibc's default policy (see [`release_freed_memory`]). No-op elsewhere.

@@ -1650,7 +1650,8 @@ impl YoloModel {
             }
             for (s, &len) in self.slots.iter_mut().zip(&plan.slot_len) {
                 if s.len() < len {
-                    s.resize(len, 0.0);
+                    *s = Vec::new();
+                    *s = crate::runtime::zeroed_vec(len);
                 }
             }
             self.plan = Some(plan);

@@ -20,7 +20,8 @@ impl ABuf {
     /// contents unspecified.
     pub fn resized(mut self, len: usize) -> Self {
         if self.lines.len() * 16 < len {
-            self.lines = vec![Line::default(); len.div_ceil(16)];
+            self.lines = Vec::new();
+            self.lines = crate::runtime::zeroed_vec(len.div_ceil(16));
         }
         self.len = len;
         self

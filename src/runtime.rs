@@ -96,9 +96,8 @@ pub(crate) fn advise_huge_pages(ptr: *mut u8, bytes: usize) {
     #[cfg(target_os = "linux")]
     {
         static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-        let on = *ON.get_or_init(|| {
-            !matches!(std::env::var("TWINCHANGE_HUGE_PAGES").as_deref(), Ok("0"))
-        });
+        let on = *ON
+            .get_or_init(|| !matches!(std::env::var("TWINCHANGE_HUGE_PAGES").as_deref(), Ok("0")));
         if !on || bytes < HUGE_PAGE_MIN_BYTES {
             return;
         }

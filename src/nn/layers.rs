@@ -185,7 +185,7 @@ impl ConvAlgo {
         }
         let tiles = oh.div_ceil(4) * ow.div_ceil(4);
         if chosen == ConvAlgo::WinogradS2
-            && !(WINOGRAD_S2_MIN_TILES..=WINOGRAD_S2_MAX_TILES).contains(&tiles)
+            && !(WINOGRAD_S2_MIN_TILES..=winograd_s2_max_tiles()).contains(&tiles)
         {
             return ConvAlgo::Direct;
         }
@@ -322,7 +322,18 @@ pub const WINOGRAD_S2_MIN_TILES: usize = 20;
 /// (interleaved minima, `bench conv --act silu --rotate 4`, 1 / 2 threads, Zen 3 VM):
 /// YOLOv5s at 1280 (128->256 on 160x160, 400 tiles) 1.00-1.54x / 1.02-1.20x of direct,
 /// also in bands of 100-250 tiles; 256->512 on 80x80 (100 tiles) 0.53-0.62x.
+/// On the Zen 5 VM of session 34, YOLOv5s's 64->128 on 160x160 (400 tiles) alone ran 0.90x
+/// of direct (`bench conv --case yolov5s_conv3x3s2_64to128 --act silu --rotate 4`, 8
+/// interleaved rounds, 2 threads), but in the network, where its direct form chains to the
+/// 1x1 before it, 1.02x (`bench yolo --config s --imgsz 640 --imgsz 640x480` with
+/// `TWINCHANGE_WINOGRAD_S2_MAX_TILES=400`, 10 rounds, paired medians 1.026 and 1.021).
+/// `TWINCHANGE_WINOGRAD_S2_MAX_TILES` overrides it, for measurements.
 pub const WINOGRAD_S2_MAX_TILES: usize = 128;
+
+fn winograd_s2_max_tiles() -> usize {
+    static V: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    env_override(&V, "TWINCHANGE_WINOGRAD_S2_MAX_TILES", WINOGRAD_S2_MAX_TILES)
+}
 
 fn winograd_s2_min_channels() -> usize {
     static V: std::sync::OnceLock<usize> = std::sync::OnceLock::new();

@@ -288,3 +288,59 @@ mod hot_tests {
         }
     }
 }
+
+#[cfg(test)]
+mod memory_tests {
+    use super::zeroed_vec;
+
+    #[test]
+    fn zeroed_vecs_are_zeros_of_their_length() {
+        for len in [0usize, 1, 1000, (4 << 20) / 4 + 3, (9 << 20) / 4] {
+            let v: Vec<f32> = zeroed_vec(len);
+            assert_eq!(v.len(), len);
+            assert!(
+                v.iter().all(|&x| x.to_bits() == 0),
+                "len {len}: not all zeros"
+            );
+        }
+    }
+
+    /// The advice itself, as the kernel records it: the mapping holding a large buffer's
+    /// aligned middle carries `hg` (MADV_HUGEPAGE) in its `VmFlags`, whether or not huge
+    /// pages could be found for it just then. (Not the converse for small buffers: one may
+    /// reuse heap memory that an earlier large buffer advised.)
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn large_buffers_ask_for_huge_pages() {
+        let mode = std::fs::read_to_string("/sys/kernel/mm/transparent_hugepage/enabled")
+            .unwrap_or_default();
+        if mode.is_empty() || std::env::var("TWINCHANGE_HUGE_PAGES").as_deref() == Ok("0") {
+            eprintln!("runtime: no transparent huge pages here ({mode:?}), skipped");
+            return;
+        }
+        // The VmFlags of the mapping that holds address `a`.
+        let flags_at = |a: usize| -> String {
+            let smaps = std::fs::read_to_string("/proc/self/smaps").expect("/proc/self/smaps");
+            let mut inside = false;
+            for line in smaps.lines() {
+                if let Some((range, _)) = line.split_once(' ')
+                    && let Some((lo, hi)) = range.split_once('-')
+                    && let (Ok(lo), Ok(hi)) =
+                        (usize::from_str_radix(lo, 16), usize::from_str_radix(hi, 16))
+                {
+                    inside = (lo..hi).contains(&a);
+                } else if inside && let Some(f) = line.strip_prefix("VmFlags:") {
+                    return f.to_string();
+                }
+            }
+            panic!("no mapping holds {a:#x}")
+        };
+        let big: Vec<f32> = zeroed_vec((16 << 20) / 4);
+        let mid = (big.as_ptr() as usize + (8 << 20)) / (2 << 20) * (2 << 20);
+        let f = flags_at(mid);
+        assert!(
+            f.split_whitespace().any(|x| x == "hg"),
+            "16 MiB buffer: VmFlags{f}"
+        );
+    }
+}

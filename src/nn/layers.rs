@@ -332,7 +332,11 @@ pub const WINOGRAD_S2_MAX_TILES: usize = 128;
 
 fn winograd_s2_max_tiles() -> usize {
     static V: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
-    env_override(&V, "TWINCHANGE_WINOGRAD_S2_MAX_TILES", WINOGRAD_S2_MAX_TILES)
+    env_override(
+        &V,
+        "TWINCHANGE_WINOGRAD_S2_MAX_TILES",
+        WINOGRAD_S2_MAX_TILES,
+    )
 }
 
 fn winograd_s2_min_channels() -> usize {

@@ -1650,6 +1650,7 @@ impl YoloModel {
             }
             for (s, &len) in self.slots.iter_mut().zip(&plan.slot_len) {
                 if s.len() < len {
+                    // The old slot goes first, so the two are never resident at once.
                     *s = Vec::new();
                     *s = crate::runtime::zeroed_vec(len);
                 }

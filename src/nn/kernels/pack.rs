@@ -20,6 +20,7 @@ impl ABuf {
     /// contents unspecified.
     pub fn resized(mut self, len: usize) -> Self {
         if self.lines.len() * 16 < len {
+            // The old buffer goes first, so the two are never resident at once.
             self.lines = Vec::new();
             self.lines = crate::runtime::zeroed_vec(len.div_ceil(16));
         }

@@ -147,7 +147,7 @@ impl WinogradS2 {
                         let rl = v_row_len(group_points(g), t);
                         std::slice::from_raw_parts_mut(vp.ptr().add(vbase[g] + c * rl), rl)
                     });
-                    with_small_scratch(input_scratch_len(tw, t), |s| {
+                    with_small_scratch(input_scratch_len(th, t), |s| {
                         input_transform(&x[c * h * w..(c + 1) * h * w], h, w, th, tw, &mut rows, s);
                     });
                 });
@@ -356,10 +356,11 @@ fn weight_group_body(planes: &[f32], len: usize, u: usize, dst: &mut [f32]) {
     }
 }
 
-/// Scratch floats of [`input_transform`]: one padded input row and the 81 row-transformed
-/// streams of all `t` tiles.
-fn input_scratch_len(tw: usize, t: usize) -> usize {
-    8 * tw + 9 + 81 * t
+/// Scratch floats of [`input_transform`]: the strip of the tiles' window rows (`72 t`), its
+/// four-way split (`72 t`), the even column phases (`4 (9 t + 1)`), the windows' last
+/// columns (`9 th`) and the 81 row-transformed streams of all `t` tiles.
+fn input_scratch_len(th: usize, t: usize) -> usize {
+    72 * t + 72 * t + 4 * (9 * t + 1) + 9 * th + 81 * t
 }
 
 super::multiversion! {
@@ -385,54 +386,88 @@ fn input_transform_body(
     let t = th * tw;
     let base: [*mut f32; GROUPS] = std::array::from_fn(|u| rows[u].as_mut_ptr());
     let lens: [usize; GROUPS] = std::array::from_fn(|u| rows[u].len());
-    let (prow, xr) = s.split_at_mut(8 * tw + 9);
-    // Row pass: xr[r][cx][t], window row r of every tile (tile row ty: image row 8 ty + r - 1).
-    for ty in 0..th {
-        for r in 0..9 {
+    let (strip, rest) = s.split_at_mut(72 * t);
+    let (quad, rest) = rest.split_at_mut(72 * t);
+    let (even, rest) = rest.split_at_mut(4 * (9 * t + 1));
+    let (last, xr) = rest.split_at_mut(9 * th);
+    let xr = &mut xr[..81 * t];
+    // Row pass over the window rows of all tiles at once, so that every loop runs over
+    // `9 t` tiles (a tile row holds as few as 5): the strip holds, window row r of tile row
+    // ty at run `r th + ty` of `8 tw` floats, padded image row `8 ty + r - 1` (`[j]` = image
+    // column `j - 1`, zero outside the image); `last` the column `8 tw` of each (the last
+    // tile's ninth window column).
+    for r in 0..9 {
+        for ty in 0..th {
+            let run = r * th + ty;
+            let dst = &mut strip[run * 8 * tw..(run + 1) * 8 * tw];
             let iy = (8 * ty + r) as isize - 1;
-            let stream = |cx: usize| (r * 9 + cx) * t + ty * tw;
             if iy < 0 || iy as usize >= h {
-                for cx in 0..9 {
-                    xr[stream(cx)..stream(cx) + tw].fill(0.0);
-                }
+                dst.fill(0.0);
+                last[run] = 0.0;
                 continue;
             }
             let row = &x[iy as usize * w..(iy as usize + 1) * w];
-            // The padded row: prow[j] = x[j - 1], zero outside the image.
-            let pl = 8 * tw + 9;
-            let n = w.min(pl - 1);
-            prow[0] = 0.0;
-            prow[1..1 + n].copy_from_slice(&row[..n]);
-            prow[1 + n..pl].fill(0.0);
-            // Stream cx of this row at cx * t, this tile row's part of it at ty * tw.
-            let xrr = &mut xr[r * 9 * t + ty * tw..(r + 1) * 9 * t];
-            let (o0, x) = xrr.split_at_mut(t);
-            let (o1, x) = x.split_at_mut(t);
-            let (o2, x) = x.split_at_mut(t);
-            let (o3, x) = x.split_at_mut(t);
-            let (o4, x) = x.split_at_mut(t);
-            let (o5, x) = x.split_at_mut(t);
-            let (o6, x) = x.split_at_mut(t);
-            let (o7, o8) = x.split_at_mut(t);
-            // Window column j of tile tx is prow[8 tx + j].
-            let prow = &*prow;
-            split9(
-                |e| prow[8 * e..8 * e + 9].try_into().expect("9 columns"),
-                &mut o0[..tw],
-                &mut o1[..tw],
-                &mut o2[..tw],
-                &mut o3[..tw],
-                &mut o4[..tw],
-                &mut o5[..tw],
-                &mut o6[..tw],
-                &mut o7[..tw],
-                &mut o8[..tw],
-            );
+            let n = w.min(8 * tw - 1);
+            dst[0] = 0.0;
+            dst[1..1 + n].copy_from_slice(&row[..n]);
+            dst[1 + n..].fill(0.0);
+            last[run] = if 8 * tw <= w { row[8 * tw - 1] } else { 0.0 };
+        }
+    }
+    // Window column j of tile i (of `9 t`, in strip order) is `strip[8 i + j]` for j < 8:
+    // a four-way split (column j % 4 of pair of tiles) then two-way (j / 4), into the
+    // odd columns' streams (`xr[cx][r][t]`, cx 0..4: columns 1, 3, 5, 7) and the even
+    // columns (0, 2, 4, 6).
+    let n9 = 9 * t;
+    {
+        let mut q = quad.chunks_exact_mut(18 * t);
+        let q: [&mut [f32]; 4] = std::array::from_fn(|_| q.next().expect("4 quarters"));
+        kernels::deinterleave4(strip, q);
+    }
+    let (e0, rest) = even.split_at_mut(n9 + 1);
+    let (e2, rest) = rest.split_at_mut(n9 + 1);
+    let (e4, e6) = rest.split_at_mut(n9 + 1);
+    let (xo, xb) = xr.split_at_mut(4 * n9);
+    let (c1, rest) = xo.split_at_mut(n9);
+    let (c3, rest) = rest.split_at_mut(n9);
+    let (c5, c7) = rest.split_at_mut(n9);
+    let quarter = |k: usize| &quad[k * 18 * t..(k + 1) * 18 * t];
+    split2(quarter(0), &mut e0[..n9], &mut e4[..n9]);
+    split2(quarter(1), c1, c5);
+    split2(quarter(2), &mut e2[..n9], &mut e6[..n9]);
+    split2(quarter(3), c3, c7);
+    // B^T over the even columns, the ninth column being the next tile's first (then the
+    // last tile of each run corrected with its own).
+    e0[n9] = 0.0;
+    {
+        let (b0, rest) = xb.split_at_mut(n9);
+        let (b1, rest) = rest.split_at_mut(n9);
+        let (b2, rest) = rest.split_at_mut(n9);
+        let (b3, b4) = rest.split_at_mut(n9);
+        let (p0, p0n) = (&e0[..n9], &e0[1..n9 + 1]);
+        let (p2, p4, p6) = (&e2[..n9], &e4[..n9], &e6[..n9]);
+        for i in 0..n9 {
+            let b = bt5(p0[i], p2[i], p4[i], p6[i], p0n[i]);
+            b0[i] = b[0];
+            b1[i] = b[1];
+            b2[i] = b[2];
+            b3[i] = b[3];
+            b4[i] = b[4];
+        }
+        for (run, &l) in last.iter().enumerate() {
+            let i = run * tw + tw - 1;
+            let b = bt5(e0[i], e2[i], e4[i], e6[i], l);
+            b0[i] = b[0];
+            b1[i] = b[1];
+            b2[i] = b[2];
+            b3[i] = b[3];
+            b4[i] = b[4];
         }
     }
     // Column pass over all tiles at once, per column point cx: even rows pass through, odd
     // rows through B^T, into the nine points (py, cx) of `V`.
-    let xs = |r: usize, cx: usize| &xr[(r * 9 + cx) * t..(r * 9 + cx + 1) * t];
+    let xr = &*xr;
+    let xs = |r: usize, cx: usize| &xr[(cx * 9 + r) * t..(cx * 9 + r + 1) * t];
     for cx in 0..9 {
         let o: [&mut [f32]; 9] = std::array::from_fn(|py| {
             let (u, p) = group_of(py, cx);
@@ -456,6 +491,18 @@ fn input_transform_body(
             o7,
             o8,
         );
+    }
+}
+
+/// `a[e] = src[2 e]`, `b[e] = src[2 e + 1]` for `e` below the shorter of `a` and `b` (a loop
+/// the compiler vectorises with two-source permutes).
+#[inline(always)]
+fn split2(src: &[f32], a: &mut [f32], b: &mut [f32]) {
+    let n = a.len().min(b.len()).min(src.len() / 2);
+    let (a, b) = (&mut a[..n], &mut b[..n]);
+    for (e, c) in src[..2 * n].chunks_exact(2).enumerate() {
+        a[e] = c[0];
+        b[e] = c[1];
     }
 }
 

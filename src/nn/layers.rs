@@ -359,6 +359,10 @@ pub const SMALL_IMAGE_PIXELS: usize = 64;
 /// [`ConvAlgo::WinogradF23T`]). Measured, 2 threads: ResNet-18 layer3 256->256 on 14x14
 /// (16 tiles) 0.41 ms F43T vs 0.52 F43, 0.48 F23T; layer4 512->512 on 7x7 0.47 ms F23T vs
 /// 0.52 F43T, 0.75 im2col_t; YOLOv5s 256->256 on 20x20 (25 tiles) 0.59 ms F43 vs 0.69 F43T.
+/// On the Zen 5 VM of session 35 that last layer ran faster as F43T (`--threads 2 bench conv
+/// --case yolov5s_c3_bottleneck_3x3_256 --act silu --rotate 4`, two rounds: medians 0.83-0.97
+/// vs 1.01-1.02 ms), but F43T keeps its 9.4 MB of transformed weights, and yolov5s's two such
+/// layers would take its peak RSS from 70 MB past the 72.8 MB target: the bound stays.
 pub const WINOGRAD_T_MAX_TILES: usize = 16;
 
 impl Conv2d {

@@ -395,7 +395,12 @@ fn input_transform_body(
     // `9 t` tiles (a tile row holds as few as 5): the strip holds, window row r of tile row
     // ty at run `r th + ty` of `8 tw` floats, padded image row `8 ty + r - 1` (`[j]` = image
     // column `j - 1`, zero outside the image); `last` the column `8 tw` of each (the last
-    // tile's ninth window column).
+    // tile's ninth window column). Before session 35 each tile row's window rows were split
+    // on their own (runs of 5-20 tiles: scalar code). The input transform's span in
+    // `twinchange --threads 1 bench conv --case yolov5s_conv3x3s2 --act silu --rotate 4
+    // --profile`, two rounds: 128->256 on 80x80 1.19-1.24 -> 0.89 ms, 256->512 on 40x40
+    // 0.82-0.87 -> 0.78; in `bench yolo --config s --profile` (2 threads) 2.61 / 1.82 ->
+    // 2.41 / 1.55 ms a pass; the whole pass level (8 interleaved rounds: paired 1.009, 0.983).
     for r in 0..9 {
         for ty in 0..th {
             let run = r * th + ty;

@@ -384,6 +384,9 @@ fn input_transform_body(
     s: &mut [f32],
 ) {
     let t = th * tw;
+    if t == 0 {
+        return;
+    }
     let base: [*mut f32; GROUPS] = std::array::from_fn(|u| rows[u].as_mut_ptr());
     let lens: [usize; GROUPS] = std::array::from_fn(|u| rows[u].len());
     let (strip, rest) = s.split_at_mut(72 * t);
@@ -420,9 +423,9 @@ fn input_transform_body(
         }
     }
     // Window column j of tile i (of `9 t`, in strip order) is `strip[8 i + j]` for j < 8:
-    // a four-way split (column j % 4 of pair of tiles) then two-way (j / 4), into the
-    // odd columns' streams (`xr[cx][r][t]`, cx 0..4: columns 1, 3, 5, 7) and the even
-    // columns (0, 2, 4, 6).
+    // split four ways by j % 4 (quarter k holds `strip[4 e + k]`, e = 2 i + j / 4), then
+    // each quarter two ways by j / 4, into the odd columns' streams (`xr[cx][r][t]`, cx
+    // 0..4: columns 1, 3, 5, 7) and the even columns (0, 2, 4, 6).
     let n9 = 9 * t;
     {
         let mut q = quad.chunks_exact_mut(18 * t);

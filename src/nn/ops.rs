@@ -329,10 +329,7 @@ fn max_pool_plane_body(ip: &[f32], g: &PoolGeom, tmp: &mut [f32], op: &mut [f32]
             &padded[..q]
         } else if s == 2 {
             let (e, o) = phases.split_at_mut(q);
-            for ((a, b), ch) in e.iter_mut().zip(o.iter_mut()).zip(padded.chunks_exact(2)) {
-                *a = ch[0];
-                *b = ch[1];
-            }
+            crate::nn::conv::split_pairs(padded, e, o);
             phases
         } else {
             for j in 0..s {

@@ -223,14 +223,7 @@ fn pad_channel_band_body(
                 let o = py * 2 * pq + r * wq;
                 let (p0, p1) = oc[o..o + pq + wq].split_at_mut(pq);
                 padded_row(plane, row0, h, w, (q0 + r) * g.sh + py, g, prow);
-                for ((a, b), pair) in p0[..wq]
-                    .iter_mut()
-                    .zip(p1[..wq].iter_mut())
-                    .zip(prow.chunks_exact(2))
-                {
-                    *a = pair[0];
-                    *b = pair[1];
-                }
+                super::split_pairs(prow, &mut p0[..wq], &mut p1[..wq]);
             }
         }
         return;

@@ -244,10 +244,7 @@ fn split_channel_body(
                 let o1 = o0 + pq;
                 let (a, b) = oc.split_at_mut(o1);
                 let (d0, d1) = (&mut a[o0..o0 + full], &mut b[..full]);
-                for ((x0, x1), pair) in d0.iter_mut().zip(d1.iter_mut()).zip(src.chunks_exact(2)) {
-                    *x0 = pair[0];
-                    *x1 = pair[1];
-                }
+                super::split_pairs(src, d0, d1);
             } else {
                 for px in 0..sw {
                     let o = (py * sw + px) * pq + qy * wq;

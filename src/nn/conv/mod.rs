@@ -174,6 +174,19 @@ pub fn conv2d_reference(
     }
 }
 
+/// `a[e] = src[2 e]`, `b[e] = src[2 e + 1]` for `e` below the shortest of `a`, `b` and half
+/// of `src`: the two column phases of a row (a loop the compiler vectorises with two-source
+/// permutes once inlined into a `target_feature` body).
+#[inline(always)]
+pub(crate) fn split_pairs(src: &[f32], a: &mut [f32], b: &mut [f32]) {
+    let n = a.len().min(b.len()).min(src.len() / 2);
+    let (a, b) = (&mut a[..n], &mut b[..n]);
+    for (e, c) in src[..2 * n].chunks_exact(2).enumerate() {
+        a[e] = c[0];
+        b[e] = c[1];
+    }
+}
+
 /// Copy without a call to `memcpy` for the short runs of a GEMM panel.
 #[inline(always)]
 pub(crate) fn copy_short(dst: &mut [f32], src: &[f32]) {

@@ -440,10 +440,10 @@ fn input_transform_body(
     let (c3, rest) = rest.split_at_mut(n9);
     let (c5, c7) = rest.split_at_mut(n9);
     let quarter = |k: usize| &quad[k * 18 * t..(k + 1) * 18 * t];
-    split2(quarter(0), &mut e0[..n9], &mut e4[..n9]);
-    split2(quarter(1), c1, c5);
-    split2(quarter(2), &mut e2[..n9], &mut e6[..n9]);
-    split2(quarter(3), c3, c7);
+    super::split_pairs(quarter(0), &mut e0[..n9], &mut e4[..n9]);
+    super::split_pairs(quarter(1), c1, c5);
+    super::split_pairs(quarter(2), &mut e2[..n9], &mut e6[..n9]);
+    super::split_pairs(quarter(3), c3, c7);
     // B^T over the even columns, the ninth column being the next tile's first (then the
     // last tile of each run corrected with its own).
     e0[n9] = 0.0;
@@ -499,18 +499,6 @@ fn input_transform_body(
             o7,
             o8,
         );
-    }
-}
-
-/// `a[e] = src[2 e]`, `b[e] = src[2 e + 1]` for `e` below the shorter of `a` and `b` (a loop
-/// the compiler vectorises with two-source permutes).
-#[inline(always)]
-fn split2(src: &[f32], a: &mut [f32], b: &mut [f32]) {
-    let n = a.len().min(b.len()).min(src.len() / 2);
-    let (a, b) = (&mut a[..n], &mut b[..n]);
-    for (e, c) in src[..2 * n].chunks_exact(2).enumerate() {
-        a[e] = c[0];
-        b[e] = c[1];
     }
 }
 

@@ -181,7 +181,22 @@ pub fn pad_band(
     assert_eq!(out.len(), pp.len(g), "pad_band: buffer size");
     let (npy, npx) = phases(g);
     let per_c = npy * npx * pp.hq * pp.wq;
+    // The image rows the band reads (padded rows `q0 * sh .. (q0 + hq - 1) * sh + npy`),
+    // counted from `x.row0`, for the next channel's prefetch.
+    let lo = (q0 * g.sh)
+        .saturating_sub(g.ph)
+        .clamp(x.row0, x.row0 + x.rows)
+        - x.row0;
+    let hi = ((q0 + pp.hq) * g.sh + npy)
+        .saturating_sub(g.sh + g.ph)
+        .clamp(x.row0, x.row0 + x.rows)
+        - x.row0;
+    let rows_of = |c: usize| &x.data[c * x.ch_stride + lo * w..c * x.ch_stride + hi * w];
+    let channels = out.len() / per_c;
     for (c, oc) in out.chunks_exact_mut(per_c).enumerate() {
+        if hi > lo && (hi - lo) * w * 4 <= PREFETCH_MAX_BYTES && c + 1 < channels {
+            kernels::prefetch_l2(rows_of(c + 1));
+        }
         let plane = &x.data[c * x.ch_stride..c * x.ch_stride + x.rows * w];
         pad_channel_band(plane, x.row0, h, w, q0, pp.hq, pp.wq, g, oc);
     }
@@ -237,6 +252,9 @@ fn pad_channel_band_body(
         }
     }
 }
+
+/// Largest run of a channel's band rows that [`pad_band`] prefetches one channel ahead.
+const PREFETCH_MAX_BYTES: usize = 8 * 1024;
 
 /// Longest padded row (floats) split into two column phases in one pass.
 const PAIR_ROW_MAX: usize = 1024;

@@ -404,7 +404,17 @@ impl WinogradF43 {
                     let len = input_scratch_len(rows, tw);
                     let vp = crate::nn::SendPtr(v.as_mut_ptr());
                     with_small_scratch(len, |s| {
+                        // The band's input rows of channel `c` (`iy0 .. iy1`), prefetched
+                        // one channel ahead: 12 rows of 80 floats per channel for 64->64 on
+                        // 80x80, short runs 25 KB apart (see `kernels::prefetch_l2`).
+                        let iy0 = (4 * ty0).saturating_sub(g.ph).min(h);
+                        let iy1 = (4 * ty1 + 2).saturating_sub(g.ph).min(h);
+                        let band_rows = |c: usize| &x[c * h * w + iy0 * w..c * h * w + iy1 * w];
+                        kernels::prefetch_l2(band_rows(0));
                         for c in 0..ic {
+                            if c + 1 < ic {
+                                kernels::prefetch_l2(band_rows(c + 1));
+                            }
                             let plane = &x[c * h * w..(c + 1) * h * w];
                             // SAFETY: channel c's rows of this band's `v`, this task's own.
                             let vr = unsafe { VRows::of_channel(vp, c, ic, tt, tp) };

@@ -921,6 +921,18 @@ fn process_kernels() -> &'static dispatch::Kernels {
     dispatch::kernels(family()).unwrap_or_else(|| dispatch::kernels(Family::Scalar).unwrap())
 }
 
+/// Hint the cache lines of `data` into L2 ahead of their use: for the short runs a layer
+/// reads from each channel plane of its input (a band's rows), which the hardware
+/// prefetchers pick up only after a few misses each. x86-64 only (`prefetcht1`); elsewhere
+/// a no-op (not measured on a Cortex-A72).
+#[inline]
+pub fn prefetch_l2(data: &[f32]) {
+    #[cfg(target_arch = "x86_64")]
+    x86_64::prefetch_l2(data);
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = data;
+}
+
 /// `d[k][e] = src[4e + k]` for `e < n = d[0].len()` (all four the same length, `src` at
 /// least `4n` floats): a 4-way de-interleave by column phase, vectorised with the process's
 /// kernel family (a per-element loop does not vectorise).

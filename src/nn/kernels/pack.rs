@@ -181,6 +181,16 @@ fn pack_b_body(
     let mut p0 = 0;
     while p0 < kc {
         let p1 = kc.min(p0 + ROWS);
+        if let BIn::Mat { b: bm, ldb } = *b
+            && ldb >= nc + 1024
+        {
+            // The next group's rows: short runs (`nc` floats of each channel plane, pages
+            // apart) that the hardware prefetchers catch only after a few misses each.
+            for p in p1..kc.min(p1 + ROWS) {
+                let r0 = (pc + p) * ldb + jc;
+                super::prefetch_l2(&bm[r0..(r0 + nc).min(bm.len())]);
+            }
+        }
         let mut j = 0;
         let mut q = 0;
         while j < nc {

@@ -906,7 +906,8 @@ unsafe fn rows_checked_raw(
         return;
     }
     let reach = (b.rows - 1) * b.row_stride + b.cols;
-    let far = b.offs.iter().copied().max().unwrap_or(0);
+    let mut far = 0;
+    max_offset(b.offs, &mut far);
     assert!(
         far + reach <= b.data.len(),
         "sgemm_packed_rows: a row at offset {far} reaches {} past {} floats of B",
@@ -914,6 +915,20 @@ unsafe fn rows_checked_raw(
         b.data.len()
     );
     gemm::run_rows(kern, a, (m, k), b, c, ldc, ep, parallel);
+}
+
+crate::nn::conv::multiversion! {
+    /// `*far` = the largest of `offs` (0 if empty). Compiled per x86-64 family: the
+    /// baseline's unsigned 64-bit max is a five-instruction SSE2 sequence per pair, and
+    /// this check runs once per product (36 per F(4,3) unit, up to 512 offsets each):
+    /// 2.7% of `twinchange --threads 1 bench conv --case yolov5s_c3_bottleneck_3x3_256`'s
+    /// samples, 0.5% of a yolov5s pass.
+    fn max_offset => max_offset_body(offs: &[usize], far: &mut usize)
+}
+
+#[inline(always)]
+fn max_offset_body(offs: &[usize], far: &mut usize) {
+    *far = offs.iter().copied().fold(0, usize::max);
 }
 
 /// The kernels of the process's family (scalar if that family were unavailable).

@@ -456,6 +456,47 @@ fn zero_sizes() {
     }
 }
 
+/// A B row offset past the end of B is refused before any kernel reads it, wherever the
+/// largest offset sits (first, middle, last), for every family.
+#[test]
+fn rows_b_offsets_past_b_are_refused() {
+    let (m, k, cols) = (3, 5, 7);
+    let a = vec![1.0f32; m * k];
+    let data = vec![1.0f32; 64];
+    for f in families() {
+        let pa = PackedA::new_for(f, m, k, &a, k).unwrap();
+        for far_at in [0, 2, k - 1] {
+            let mut offs: Vec<usize> = (0..k).map(|p| p * cols).collect();
+            offs[far_at] = data.len() - cols + 1;
+            let rb = RowsB {
+                data: &data,
+                offs: &offs,
+                rows: 1,
+                cols,
+                row_stride: cols,
+            };
+            let mut c = vec![0.0f32; m * cols];
+            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                sgemm_packed_rows(&pa, &rb, &mut c, cols, &Epilogue::default())
+            }));
+            let msg = r.expect_err("an offset past B must panic");
+            let msg = msg.downcast_ref::<String>().cloned().unwrap_or_default();
+            assert!(msg.contains("reaches"), "{f:?}, far at {far_at}: {msg}");
+            // In range, the same call runs: every row sums to k ones.
+            offs[far_at] = data.len() - cols;
+            let rb = RowsB {
+                data: &data,
+                offs: &offs,
+                rows: 1,
+                cols,
+                row_stride: cols,
+            };
+            sgemm_packed_rows(&pa, &rb, &mut c, cols, &Epilogue::default());
+            assert!(c.iter().all(|&x| x == k as f32), "{f:?}: {c:?}");
+        }
+    }
+}
+
 #[test]
 fn default_entry_points_match_reference() {
     let (m, n, k) = (37, 45, 61);

@@ -465,33 +465,30 @@ fn rows_b_offsets_past_b_are_refused() {
     let data = vec![1.0f32; 64];
     for f in families() {
         let pa = PackedA::new_for(f, m, k, &a, k).unwrap();
-        for far_at in [0, 2, k - 1] {
-            let mut offs: Vec<usize> = (0..k).map(|p| p * cols).collect();
-            offs[far_at] = data.len() - cols + 1;
+        // The product with B's rows at `offs`, or the panic's message.
+        let product = |offs: &[usize]| {
             let rb = RowsB {
                 data: &data,
-                offs: &offs,
+                offs,
                 rows: 1,
                 cols,
                 row_stride: cols,
             };
             let mut c = vec![0.0f32; m * cols];
-            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
                 sgemm_packed_rows(&pa, &rb, &mut c, cols, &Epilogue::default())
-            }));
-            let msg = r.expect_err("an offset past B must panic");
-            let msg = msg.downcast_ref::<String>().cloned().unwrap_or_default();
+            }))
+            .map(|()| c)
+            .map_err(|e| e.downcast_ref::<String>().cloned().unwrap_or_default())
+        };
+        for far_at in [0, 2, k - 1] {
+            let mut offs: Vec<usize> = (0..k).map(|p| p * cols).collect();
+            offs[far_at] = data.len() - cols + 1;
+            let msg = product(&offs).expect_err("an offset past B must panic");
             assert!(msg.contains("reaches"), "{f:?}, far at {far_at}: {msg}");
             // In range, the same call runs: every row sums to k ones.
             offs[far_at] = data.len() - cols;
-            let rb = RowsB {
-                data: &data,
-                offs: &offs,
-                rows: 1,
-                cols,
-                row_stride: cols,
-            };
-            sgemm_packed_rows(&pa, &rb, &mut c, cols, &Epilogue::default());
+            let c = product(&offs).expect("offsets inside B");
             assert!(c.iter().all(|&x| x == k as f32), "{f:?}: {c:?}");
         }
     }

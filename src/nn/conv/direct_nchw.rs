@@ -191,11 +191,12 @@ pub fn pad_band(
         .saturating_sub(g.sh + g.ph)
         .clamp(x.row0, x.row0 + x.rows)
         - x.row0;
-    let rows_of = |c: usize| &x.data[c * x.ch_stride + lo * w..c * x.ch_stride + hi * w];
+    let hint = hi > lo && (hi - lo) * w * 4 <= PREFETCH_MAX_BYTES;
     let channels = out.len() / per_c;
     for (c, oc) in out.chunks_exact_mut(per_c).enumerate() {
-        if hi > lo && (hi - lo) * w * 4 <= PREFETCH_MAX_BYTES && c + 1 < channels {
-            kernels::prefetch_l2(rows_of(c + 1));
+        if hint && c + 1 < channels {
+            let next = (c + 1) * x.ch_stride;
+            kernels::prefetch_l2(&x.data[next + lo * w..next + hi * w]);
         }
         let plane = &x.data[c * x.ch_stride..c * x.ch_stride + x.rows * w];
         pad_channel_band(plane, x.row0, h, w, q0, pp.hq, pp.wq, g, oc);

@@ -410,9 +410,6 @@ impl WinogradF43 {
                         let iy0 = (4 * ty0).saturating_sub(g.ph).min(h);
                         let iy1 = (4 * ty1 + 2).saturating_sub(g.ph).min(h);
                         let band_rows = |c: usize| &x[c * h * w + iy0 * w..c * h * w + iy1 * w];
-                        if ic > 0 {
-                            kernels::prefetch_l2(band_rows(0));
-                        }
                         for c in 0..ic {
                             if c + 1 < ic {
                                 kernels::prefetch_l2(band_rows(c + 1));

@@ -21,6 +21,10 @@ pub struct BenchResult {
     /// Peak resident memory of the process so far, in MB (cases that report memory).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub peak_rss_mb: Option<f64>,
+    /// For the settings of an alternating run ([`alternate`]): the median over rounds of
+    /// this setting's time over the first setting's in the same round.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub paired: Option<f64>,
 }
 
 impl BenchResult {
@@ -32,8 +36,12 @@ impl BenchResult {
                 serde_json::to_string(self).expect("BenchResult serialises")
             );
         } else {
+            let paired = self
+                .paired
+                .map(|p| format!("  paired {p:.4}"))
+                .unwrap_or_default();
             println!(
-                "{:<32} threads={:<2} median {:>9.3} ms  min {:>9.3} ms  max {:>9.3} ms  {:>8.2} GFLOP/s",
+                "{:<32} threads={:<2} median {:>9.3} ms  min {:>9.3} ms  max {:>9.3} ms  {:>8.2} GFLOP/s{paired}",
                 self.case, self.threads, self.median_ms, self.min_ms, self.max_ms, self.gflops
             );
         }
@@ -82,13 +90,7 @@ impl BenchResult {
     /// rounds); all NaN for no runs.
     pub fn from_times(case: &str, threads: usize, flops: f64, times_ms: &[f64]) -> BenchResult {
         let mut times = times_ms.to_vec();
-        times.sort_by(|a, b| a.total_cmp(b));
-        let n = times.len();
-        let median_ms = match n {
-            0 => f64::NAN,
-            _ if n % 2 == 1 => times[n / 2],
-            _ => 0.5 * (times[n / 2 - 1] + times[n / 2]),
-        };
+        let median_ms = median(&mut times);
         BenchResult {
             case: case.to_string(),
             threads,
@@ -101,8 +103,74 @@ impl BenchResult {
                 0.0
             },
             peak_rss_mb: None,
+            paired: None,
         }
     }
+}
+
+/// The median of `v` (NaN for none), which it sorts.
+pub fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    let n = v.len();
+    match n {
+        0 => f64::NAN,
+        _ if n % 2 == 1 => v[n / 2],
+        _ => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+    }
+}
+
+/// Time `f` under several settings taking turns, for A/B comparisons on a noisy machine:
+/// `settings.len()` settings, each put in force by `apply(i)` before its run. Each setting
+/// first runs twice untimed; then rounds run every setting once, in order and reversed
+/// every other round (so neither side always runs first), until both `min_rounds` rounds
+/// and `min_seconds` per setting have passed (capped at 10,000 rounds). Returns each
+/// setting's times in ms, round by round.
+pub fn alternate(
+    settings: usize,
+    min_rounds: usize,
+    min_seconds: f64,
+    mut apply: impl FnMut(usize),
+    mut f: impl FnMut(),
+) -> Vec<Vec<f64>> {
+    let mut times = vec![Vec::new(); settings];
+    if settings == 0 {
+        return times;
+    }
+    for i in 0..settings {
+        apply(i);
+        f();
+        f();
+    }
+    let start = Instant::now();
+    let mut round = 0;
+    while round < min_rounds.max(1)
+        || (start.elapsed().as_secs_f64() < min_seconds * settings as f64 && round < 10_000)
+    {
+        for j in 0..settings {
+            let i = if round % 2 == 0 { j } else { settings - 1 - j };
+            apply(i);
+            let t = Instant::now();
+            f();
+            times[i].push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        round += 1;
+    }
+    times
+}
+
+/// For each setting of an [`alternate`] run, the median over rounds of its time over the
+/// first setting's in the same round (1 for the first).
+pub fn paired_medians(times: &[Vec<f64>]) -> Vec<f64> {
+    let Some(base) = times.first() else {
+        return Vec::new();
+    };
+    times
+        .iter()
+        .map(|t| {
+            let mut r: Vec<f64> = t.iter().zip(base).map(|(a, b)| a / b).collect();
+            median(&mut r)
+        })
+        .collect()
 }
 
 /// This process's current and peak resident set size in bytes (`VmRSS`, `VmHWM` of
@@ -140,5 +208,29 @@ mod tests {
         for key in ["case", "threads", "median_ms", "min_ms", "max_ms", "gflops"] {
             assert!(line.contains(key), "{line}");
         }
+        assert!(!line.contains("paired"), "{line}");
+    }
+
+    /// Every setting runs once a round, the order reversing every other round; the paired
+    /// ratios compare each setting with the first in the same round.
+    #[test]
+    fn alternate_takes_turns_and_pairs_by_round() {
+        let mut order = Vec::new();
+        let current = std::cell::Cell::new(usize::MAX);
+        let times = alternate(3, 4, 0.0, |i| current.set(i), || order.push(current.get()));
+        // Two warm-up runs each, then rounds 0 1 2 | 2 1 0 | 0 1 2 | 2 1 0.
+        assert_eq!(&order[..6], &[0, 0, 1, 1, 2, 2]);
+        assert_eq!(&order[6..], &[0, 1, 2, 2, 1, 0, 0, 1, 2, 2, 1, 0]);
+        assert!(times.iter().all(|t| t.len() == 4));
+        // Pairs by round: setting 1 takes twice the first's time in every round however
+        // the rounds' times move; setting 2 is slower in one round of three.
+        let t = vec![
+            vec![10.0, 20.0, 15.0],
+            vec![20.0, 40.0, 30.0],
+            vec![10.0, 20.0, 30.0],
+        ];
+        assert_eq!(paired_medians(&t), vec![1.0, 2.0, 1.0]);
+        assert!(paired_medians(&[]).is_empty());
+        assert!(alternate(0, 3, 0.0, |_| {}, || {}).is_empty());
     }
 }

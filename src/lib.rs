@@ -16,6 +16,7 @@ pub mod nn;
 pub mod pose;
 pub mod runtime;
 pub mod scene;
+pub mod tuning;
 pub mod video;
 pub mod yolo;
 

@@ -1146,6 +1146,91 @@ fn bench_yolo_times_the_detection_of_an_image() {
     );
 }
 
+/// `bench yolo --alternate NAME=A,B` times the passes under each value in turn: one case
+/// per value plus A again as the control, each with its paired ratio to A (1 for A itself);
+/// a constant read only when layers are built, an unknown name, a single value and
+/// `--image` are refused by name.
+#[test]
+fn bench_yolo_alternates_a_tuning_constant() {
+    let bench = |extra: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_twinchange"))
+            .args(["--threads", "1", "bench", "yolo", "--config", "n"])
+            .args([
+                "--imgsz",
+                "96",
+                "--iters",
+                "3",
+                "--min-seconds",
+                "0",
+                "--json",
+            ])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let out = bench(&["--alternate", "winograd_s2_max_tiles=128,0"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rows: Vec<(String, f64)> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).unwrap();
+            assert!(v["median_ms"].as_f64().unwrap() > 0.0, "{l}");
+            let paired = v["paired"].as_f64().unwrap();
+            assert!(paired > 0.0 && paired.is_finite(), "{l}");
+            (v["case"].as_str().unwrap().to_string(), paired)
+        })
+        .collect();
+    let cases: Vec<&str> = rows.iter().map(|(c, _)| c.as_str()).collect();
+    assert_eq!(
+        cases,
+        [
+            "yolov5n_96x96@WINOGRAD_S2_MAX_TILES=128",
+            "yolov5n_96x96@WINOGRAD_S2_MAX_TILES=0",
+            "yolov5n_96x96@WINOGRAD_S2_MAX_TILES=128(control)"
+        ]
+    );
+    assert_eq!(rows[0].1, 1.0);
+    for (args, want) in [
+        (
+            &["--alternate", "WINOGRAD_MIN_CHANNELS=16,32"][..],
+            "is read when a layer is built",
+        ),
+        (
+            &["--alternate", "S2_TILES=1,2"][..],
+            "unknown tuning constant \"S2_TILES\"",
+        ),
+        (
+            &["--alternate", "WINOGRAD_T_MAX_TILES=16"][..],
+            "expected NAME=A,B",
+        ),
+        (
+            &["--alternate", "WINOGRAD_T_MAX_TILES=16,-1"][..],
+            "expected NAME=A,B",
+        ),
+        (
+            &[
+                "--alternate",
+                "WINOGRAD_T_MAX_TILES=0,16",
+                "--image",
+                "x.jpg",
+            ][..],
+            "drop --image and --profile",
+        ),
+    ] {
+        let out = bench(args);
+        assert!(!out.status.success(), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains(want) && !err.contains("panicked"),
+            "{args:?}: {err}"
+        );
+    }
+}
+
 /// `--visualize`, as detect.py's: per image a folder named after it (then `STEM2`, ... as
 /// its `increment_path` numbers them, one per video frame), per layer but Detect the
 /// `.npy` of the whole output and a `.png` grid; it needs a save folder; the detections are

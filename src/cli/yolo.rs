@@ -876,6 +876,39 @@ pub struct BenchArgs {
     /// After the timed runs, print where the time goes, layer by layer (to stderr).
     #[arg(long)]
     pub profile: bool,
+    /// A/B a tuning constant in one process: NAME=A,B[,...] (e.g.
+    /// WINOGRAD_S2_MAX_TILES=128,400) runs the passes under each value in turn, the order
+    /// reversing every round, with A repeated last as a control; one case per value, with
+    /// the median of its per-round ratios to A (`paired`). At least --iters rounds and
+    /// --min-seconds per value. Replaces the plain timing; not with --image or --profile.
+    #[arg(long, value_name = "NAME=A,B")]
+    pub alternate: Option<String>,
+}
+
+/// `--alternate`'s knob and values (at least two; the knob read on every call).
+fn parse_alternate(spec: &str) -> Result<(&'static twinchange::tuning::Knob, Vec<usize>)> {
+    let bad = || {
+        Error::invalid(format!(
+            "--alternate {spec:?}: expected NAME=A,B[,...] with sizes A, B (e.g. WINOGRAD_S2_MAX_TILES=128,400)"
+        ))
+    };
+    let (name, values) = spec.split_once('=').ok_or_else(bad)?;
+    let knob = twinchange::tuning::find(name)?;
+    let values: Vec<usize> = values
+        .split(',')
+        .map(|v| v.trim().parse::<usize>().map_err(|_| bad()))
+        .collect::<Result<_>>()?;
+    if values.len() < 2 {
+        return Err(bad());
+    }
+    if !knob.per_call {
+        return Err(Error::invalid(format!(
+            "--alternate: {} ({}) is read when a layer is built, not per pass; compare it \
+             in separate processes with TWINCHANGE_{}",
+            knob.name, knob.what, knob.name
+        )));
+    }
+    Ok((knob, values))
 }
 
 fn parse_hw(s: &str) -> Result<[usize; 2]> {
@@ -904,6 +937,17 @@ fn file_stem(p: &Path, default: &str) -> String {
 }
 
 pub fn bench(args: BenchArgs, threads: usize) -> Result<()> {
+    let alternate = match &args.alternate {
+        Some(spec) => {
+            if args.image.is_some() || args.profile {
+                return Err(Error::invalid(
+                    "--alternate times the forward pass alone: drop --image and --profile",
+                ));
+            }
+            Some(parse_alternate(spec)?)
+        }
+        None => None,
+    };
     let (w, name) = match &args.weights {
         Some(p) => (Weights::open(p)?, file_stem(p, "yolov5")),
         None => {
@@ -930,6 +974,19 @@ pub fn bench(args: BenchArgs, threads: usize) -> Result<()> {
         let x = Tensor::from_vec(&[1, 3, h, w], rng.fill(3 * h * w, 0.0, 1.0))?;
         let flops = model.flops(h, w);
         model.forward(&x)?; // plan + allocate once
+        if let Some((knob, values)) = &alternate {
+            bench_alternate(
+                model,
+                &x,
+                &format!("{name}_{h}x{w}"),
+                knob,
+                values,
+                flops,
+                &args,
+                threads,
+            )?;
+            continue;
+        }
         let mut err = None;
         let r = twinchange::bench::measure(
             &format!("{name}_{h}x{w}"),
@@ -976,6 +1033,55 @@ pub fn bench(args: BenchArgs, threads: usize) -> Result<()> {
         if let Some((img, stem)) = &image {
             bench_detect(&mut det, img, stem, &name, [h, w], &args, threads)?;
         }
+    }
+    Ok(())
+}
+
+/// `bench yolo --alternate`: the forward pass under each of `values` of `knob` in turn
+/// ([`twinchange::bench::alternate`]), the first value repeated last as a control; the knob
+/// is left as it was.
+#[allow(clippy::too_many_arguments)]
+fn bench_alternate(
+    model: &mut yolo::YoloModel,
+    x: &Tensor,
+    case: &str,
+    knob: &twinchange::tuning::Knob,
+    values: &[usize],
+    flops: f64,
+    args: &BenchArgs,
+    threads: usize,
+) -> Result<()> {
+    let before = knob.get();
+    let settings: Vec<usize> = values.iter().chain(values.first()).copied().collect();
+    let mut err = None;
+    let times = twinchange::bench::alternate(
+        settings.len(),
+        args.iters,
+        args.min_seconds,
+        |i| knob.set(settings[i]),
+        || {
+            if let Err(e) = model.forward(x) {
+                err.get_or_insert(e);
+            }
+        },
+    );
+    knob.set(before);
+    if let Some(e) = err {
+        return Err(e);
+    }
+    let paired = twinchange::bench::paired_medians(&times);
+    let last = settings.len() - 1;
+    for (i, (t, v)) in times.iter().zip(&settings).enumerate() {
+        let control = if i == last { "(control)" } else { "" };
+        let mut r = twinchange::bench::BenchResult::from_times(
+            &format!("{case}@{}={v}{control}", knob.name),
+            threads,
+            flops,
+            t,
+        );
+        r.paired = Some(paired[i]);
+        r.peak_rss_mb = twinchange::bench::rss_bytes().map(|(_, hwm)| hwm as f64 / 1e6);
+        r.print(args.json);
     }
     Ok(())
 }

@@ -6,7 +6,7 @@ use super::conv::{self, ConvGeom};
 use super::kernels::{self, Act, Epilogue, PackedA};
 use super::tensor::Tensor;
 use super::weights::Scope;
-use crate::{Error, Result};
+use crate::{Error, Result, tuning};
 use rayon::prelude::*;
 use std::cell::RefCell;
 
@@ -141,12 +141,14 @@ impl ConvAlgo {
     /// transformed weights never kept, see [`WINOGRAD_WHOLE_MAX_BYTES`]); the direct
     /// implicit GEMM otherwise. Per call, [`ConvAlgo::pick`] refines it with the image size.
     pub fn auto(g: &ConvGeom) -> ConvAlgo {
-        let wmin = winograd_min_channels();
+        let wmin = tuning::WINOGRAD_MIN_CHANNELS.get();
         if g.is_pointwise() {
             ConvAlgo::Direct1x1
         } else if ConvAlgo::WinogradF43.supports(g) && g.in_c >= wmin && g.out_c >= wmin {
             ConvAlgo::WinogradF43
-        } else if ConvAlgo::WinogradS2.supports(g) && g.in_c >= winograd_s2_min_channels() {
+        } else if ConvAlgo::WinogradS2.supports(g)
+            && g.in_c >= tuning::WINOGRAD_S2_MIN_CHANNELS.get()
+        {
             ConvAlgo::WinogradS2
         } else {
             ConvAlgo::Direct
@@ -168,7 +170,7 @@ impl ConvAlgo {
             let tiles = oh.div_ceil(4) * ow.div_ceil(4);
             let t_algo = match tiles {
                 t if t <= 4 => ConvAlgo::WinogradF23T,
-                t if t <= WINOGRAD_T_MAX_TILES => ConvAlgo::WinogradF43T,
+                t if t <= tuning::WINOGRAD_T_MAX_TILES.get() => ConvAlgo::WinogradF43T,
                 _ => return ConvAlgo::WinogradF43,
             };
             if crate::runtime::low_memory() {
@@ -185,7 +187,8 @@ impl ConvAlgo {
         }
         let tiles = oh.div_ceil(4) * ow.div_ceil(4);
         if chosen == ConvAlgo::WinogradS2
-            && !(WINOGRAD_S2_MIN_TILES..=winograd_s2_max_tiles()).contains(&tiles)
+            && !(tuning::WINOGRAD_S2_MIN_TILES.get()..=tuning::WINOGRAD_S2_MAX_TILES.get())
+                .contains(&tiles)
         {
             return ConvAlgo::Direct;
         }
@@ -253,44 +256,16 @@ pub struct Conv2d {
 /// each call into a pooled scratch buffer (about 0.03 ms for 64->64); larger ones make it per block
 /// inside the GEMMs (streamed, see [`conv::winograd_f43::WinogradF43::new`]). YOLOv5s at 640:
 /// 61.4 -> 29.0 MB of weights held, at the same speed within the noise of the machine it
-/// was measured on. `TWINCHANGE_WINOGRAD_WHOLE_MAX` (bytes) overrides it, for measurements.
+/// was measured on. [`tuning::WINOGRAD_WHOLE_MAX`] (`TWINCHANGE_WINOGRAD_WHOLE_MAX`, bytes) overrides it,
+/// for measurements.
 pub const WINOGRAD_WHOLE_MAX_BYTES: usize = 1 << 20;
-
-fn winograd_whole_max_bytes() -> usize {
-    static V: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
-    env_override(
-        &V,
-        "TWINCHANGE_WINOGRAD_WHOLE_MAX",
-        WINOGRAD_WHOLE_MAX_BYTES,
-    )
-}
-
-/// A tuning constant, or the environment variable `var` where it parses (read once into
-/// `cell`: for measurements, not a user setting).
-fn env_override(cell: &std::sync::OnceLock<usize>, var: &str, default: usize) -> usize {
-    *cell.get_or_init(|| {
-        std::env::var(var)
-            .ok()
-            .and_then(|s| s.trim().parse().ok())
-            .unwrap_or(default)
-    })
-}
 
 /// 3x3 stride-1 layers with at least this many input and output channels run Winograd
 /// F(4,3) under the automatic choice. Measured (interleaved minima, `twinchange --threads 2
 /// bench conv --case bottleneck_3x3 --algo direct|winograd_f43`, Intel Xeon VM): 32->32 on
 /// 80x80 0.35 ms vs 0.67 direct, on 160x160 1.48 vs 1.73; 16->16 on 160x160 0.57 vs 0.44
-/// direct. `TWINCHANGE_WINOGRAD_MIN_CHANNELS` overrides it, for measurements.
+/// direct. [`tuning::WINOGRAD_MIN_CHANNELS`] (`TWINCHANGE_WINOGRAD_MIN_CHANNELS`) overrides it, for measurements.
 pub const WINOGRAD_MIN_CHANNELS: usize = 32;
-
-fn winograd_min_channels() -> usize {
-    static V: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
-    env_override(
-        &V,
-        "TWINCHANGE_WINOGRAD_MIN_CHANNELS",
-        WINOGRAD_MIN_CHANNELS,
-    )
-}
 
 /// 3x3 stride-2 (pad 1) layers with at least this many input channels run
 /// [`ConvAlgo::WinogradS2`] under the automatic choice (on maps of
@@ -306,14 +281,19 @@ fn winograd_min_channels() -> usize {
 /// 1.73-1.93; inside yolov5n (`bench yolo --weights yolov5n.safetensors --profile` with
 /// `TWINCHANGE_WINOGRAD_S2_MIN_CHANNELS=64|128`) 1.62 vs 1.90-2.11 ms, its 64->64 on 80x80
 /// 1.00-1.03 vs 1.00-1.06.
-/// `TWINCHANGE_WINOGRAD_S2_MIN_CHANNELS` overrides it, for measurements.
+/// [`tuning::WINOGRAD_S2_MIN_CHANNELS`] (`TWINCHANGE_WINOGRAD_S2_MIN_CHANNELS`) overrides it, for measurements.
 pub const WINOGRAD_S2_MIN_CHANNELS: usize = 64;
 
 /// Fewest 4x4 output tiles on which the automatic choice runs [`ConvAlgo::WinogradS2`];
 /// smaller maps run `direct`. Measured (interleaved minima, `bench conv --act relu|silu
 /// --rotate 4 --algo direct|winograd_s2`, Zen 3 VM): ResNet-18 layer3 128->256 on 28x28 (16
 /// tiles, a quarter of them partial) 1.02-1.10x slower; YOLOv5s 256->512 and 256->256 on
-/// 40x30 (20 tiles) 0.65-0.89x.
+/// 40x30 (20 tiles) 0.65-0.89x. In YOLOv5s on the Zen 5 VM of session 38 (`twinchange
+/// --threads 2 bench yolo --config s --imgsz 640 --imgsz 640x480 --alternate
+/// WINOGRAD_S2_MIN_TILES=20,21,26 --min-seconds 3`, and a first run of the same alternation),
+/// paired against 20: 21 (the 40x30 layers direct) 1.010 and 1.018 at 640x480, level at
+/// 640x640; 26 (the 40x40 ones direct too) 1.010 and 1.028 at 640x480, 1.021 and 1.008 at
+/// 640x640; the controls 0.999-1.005. [`tuning::WINOGRAD_S2_MIN_TILES`] overrides it.
 pub const WINOGRAD_S2_MIN_TILES: usize = 20;
 
 /// Most 4x4 output tiles on which the automatic choice runs [`ConvAlgo::WinogradS2`]; larger
@@ -327,26 +307,12 @@ pub const WINOGRAD_S2_MIN_TILES: usize = 20;
 /// interleaved rounds, 2 threads), but in the network, where its direct form chains to the
 /// 1x1 before it, 1.02x (`bench yolo --config s --imgsz 640 --imgsz 640x480` with
 /// `TWINCHANGE_WINOGRAD_S2_MAX_TILES=400`, 10 rounds, paired medians 1.026 and 1.021).
-/// `TWINCHANGE_WINOGRAD_S2_MAX_TILES` overrides it, for measurements.
+/// Alternating pass by pass in one process (session 38, `twinchange --threads 2 bench yolo
+/// --config s --imgsz 640 --imgsz 640x480 --alternate WINOGRAD_S2_MAX_TILES=128,400
+/// --min-seconds 4`, and a first run of the same alternation with 10000): level, 0.996-0.998
+/// at 640x640 and 1.001-1.004 at 640x480 (where the layer has 300 tiles), controls
+/// 0.987-1.007. [`tuning::WINOGRAD_S2_MAX_TILES`] (`TWINCHANGE_WINOGRAD_S2_MAX_TILES`) overrides it, for measurements.
 pub const WINOGRAD_S2_MAX_TILES: usize = 128;
-
-fn winograd_s2_max_tiles() -> usize {
-    static V: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
-    env_override(
-        &V,
-        "TWINCHANGE_WINOGRAD_S2_MAX_TILES",
-        WINOGRAD_S2_MAX_TILES,
-    )
-}
-
-fn winograd_s2_min_channels() -> usize {
-    static V: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
-    env_override(
-        &V,
-        "TWINCHANGE_WINOGRAD_S2_MIN_CHANNELS",
-        WINOGRAD_S2_MIN_CHANNELS,
-    )
-}
 
 /// Outputs of at most this many pixels (a 7x7 or 8x8 map) run [`ConvAlgo::Im2colT`]
 /// under the automatic choice: pixels as the GEMM's rows (measured: ResNet-18 layer4 3x3
@@ -363,6 +329,7 @@ pub const SMALL_IMAGE_PIXELS: usize = 64;
 /// --case yolov5s_c3_bottleneck_3x3_256 --act silu --rotate 4`, two rounds: medians 0.83-0.97
 /// vs 1.01-1.02 ms), but F43T keeps its 9.4 MB of transformed weights, and yolov5s's two such
 /// layers would take its peak RSS from 70 MB past the 72.8 MB target: the bound stays.
+/// [`tuning::WINOGRAD_T_MAX_TILES`] overrides it, for measurements.
 pub const WINOGRAD_T_MAX_TILES: usize = 16;
 
 impl Conv2d {
@@ -476,7 +443,7 @@ impl Conv2d {
     /// streamed otherwise (nothing is kept, see [`WINOGRAD_WHOLE_MAX_BYTES`]).
     fn winograd_f43(&self) -> conv::winograd_f43::WinogradF43 {
         let g = &self.geom;
-        let whole = 36 * g.in_c * g.out_c * 4 <= winograd_whole_max_bytes();
+        let whole = 36 * g.in_c * g.out_c * 4 <= tuning::WINOGRAD_WHOLE_MAX.get();
         conv::winograd_f43::WinogradF43::new(g.in_c, g.out_c, whole)
     }
 

@@ -121,8 +121,66 @@ pub static WINOGRAD_T_MAX_TILES: Knob = Knob::new(
     "most 4x4 tiles for F(4,3) with the tiles as rows (kept weights)",
 );
 
+/// Cache-sized blocks (each constant's doc has its measurements; most were sized for a
+/// 512 KB L2): `nn::kernels::gemm::SINGLE_K_B_BYTES`.
+pub static GEMM_SINGLE_K_B_BYTES: Knob = Knob::new(
+    "GEMM_SINGLE_K_B_BYTES",
+    crate::nn::kernels::gemm::SINGLE_K_B_BYTES,
+    true,
+    "bytes of a packed B block when K fits one block (the 1x1 convolutions)",
+);
+/// `nn::kernels::gemm::IR_OUTER_B_BYTES`.
+pub static GEMM_IR_OUTER_B_BYTES: Knob = Knob::new(
+    "GEMM_IR_OUTER_B_BYTES",
+    crate::nn::kernels::gemm::IR_OUTER_B_BYTES,
+    true,
+    "largest packed B block each A micro-panel sweeps in turn",
+);
+/// `nn::kernels::gemm::ROWS_A_BLOCK_BYTES`.
+pub static GEMM_ROWS_A_BLOCK_BYTES: Knob = Knob::new(
+    "GEMM_ROWS_A_BLOCK_BYTES",
+    crate::nn::kernels::gemm::ROWS_A_BLOCK_BYTES,
+    true,
+    "bytes of A the in-place-B products keep in cache over their tiles",
+);
+/// `nn::conv::winograd_f43::STREAM_BLOCK_FLOATS`.
+pub static WINOGRAD_STREAM_BLOCK_FLOATS: Knob = Knob::new(
+    "WINOGRAD_STREAM_BLOCK_FLOATS",
+    crate::nn::conv::winograd_f43::STREAM_BLOCK_FLOATS,
+    true,
+    "floats of streamed F(4,3) U per block of output channels",
+);
+/// `nn::conv::winograd_s2::BLOCK_M_FLOATS`.
+pub static WINOGRAD_S2_BLOCK_M_FLOATS: Knob = Knob::new(
+    "WINOGRAD_S2_BLOCK_M_FLOATS",
+    crate::nn::conv::winograd_s2::BLOCK_M_FLOATS,
+    true,
+    "floats of the stride-2 Winograd's M per block of output channels",
+);
+/// `nn::conv::direct_nchw::BAND_FLOATS`.
+pub static DIRECT_BAND_FLOATS: Knob = Knob::new(
+    "DIRECT_BAND_FLOATS",
+    crate::nn::conv::direct_nchw::BAND_FLOATS,
+    true,
+    "scratch floats per band of the direct convolution",
+);
+/// `nn::conv::direct_nchw::BAND_FLOATS_BIG_A`.
+pub static DIRECT_BAND_FLOATS_BIG_A: Knob = Knob::new(
+    "DIRECT_BAND_FLOATS_BIG_A",
+    crate::nn::conv::direct_nchw::BAND_FLOATS_BIG_A,
+    true,
+    "scratch floats per band of the direct convolution with large weights",
+);
+/// `yolo::model::HEAD_BLOCK_BYTES`.
+pub static YOLO_HEAD_BLOCK_BYTES: Knob = Knob::new(
+    "YOLO_HEAD_BLOCK_BYTES",
+    crate::yolo::model::HEAD_BLOCK_BYTES,
+    true,
+    "bytes of gathered input per block of the Detect head",
+);
+
 /// Every knob, for lookup by name.
-pub fn knobs() -> [&'static Knob; 6] {
+pub fn knobs() -> [&'static Knob; 14] {
     [
         &WINOGRAD_WHOLE_MAX,
         &WINOGRAD_MIN_CHANNELS,
@@ -130,6 +188,14 @@ pub fn knobs() -> [&'static Knob; 6] {
         &WINOGRAD_S2_MIN_TILES,
         &WINOGRAD_S2_MAX_TILES,
         &WINOGRAD_T_MAX_TILES,
+        &GEMM_SINGLE_K_B_BYTES,
+        &GEMM_IR_OUTER_B_BYTES,
+        &GEMM_ROWS_A_BLOCK_BYTES,
+        &WINOGRAD_STREAM_BLOCK_FLOATS,
+        &WINOGRAD_S2_BLOCK_M_FLOATS,
+        &DIRECT_BAND_FLOATS,
+        &DIRECT_BAND_FLOATS_BIG_A,
+        &YOLO_HEAD_BLOCK_BYTES,
     ]
 }
 

@@ -49,7 +49,10 @@ enum UForm<'a> {
 /// as wide as that allows (128 channels of 128 inputs, 64 of 256); measured (`twinchange
 /// --threads 2 bench conv --case yolov5s_c3_bottleneck_3x3_128`, minima): blocks of 32 / 64
 /// / 128 channels 1.15 / 1.11 / 0.93 ms (weights kept transformed, as before: 0.84).
-const STREAM_BLOCK_FLOATS: usize = 96 * 1024;
+/// Session 38 on the Zen 5 VM (1 MB L2 per core), in the network, paired at 640x640 / 640x480
+/// (`twinchange --threads 2 bench yolo --config s --imgsz 640 --imgsz 640x480 --alternate WINOGRAD_STREAM_BLOCK_FLOATS=98304,196608 --min-seconds 3`):
+/// twice as many 1.004 / 1.007 (controls 1.007 / 1.011): level. [`crate::tuning::WINOGRAD_STREAM_BLOCK_FLOATS`] overrides it.
+pub(crate) const STREAM_BLOCK_FLOATS: usize = 96 * 1024;
 
 /// `G g` for one 3-vector: the 6 rows of the kernel transform.
 #[inline]
@@ -182,7 +185,7 @@ impl WinogradF43 {
         let (mr, _) = family.tile();
         let panel = 9 * ic * mr;
         let panels = oc.div_ceil(mr);
-        let per_block = (STREAM_BLOCK_FLOATS / (6 * ic * mr)).max(1);
+        let per_block = (crate::tuning::WINOGRAD_STREAM_BLOCK_FLOATS.get() / (6 * ic * mr)).max(1);
         let blocks = panels.div_ceil(per_block);
         let src = w.data();
         let mp = crate::nn::SendPtr(m.as_mut_ptr());

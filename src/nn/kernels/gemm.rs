@@ -31,6 +31,9 @@ const PARALLEL_MIN_FLOPS: usize = 1 << 21;
 pub(crate) const GEMV_MAX_N: usize = 4;
 
 /// Bytes of A [`run_rows`] keeps in cache while the tiles pass over it (an L2 share).
+/// Session 38 on the Zen 5 VM (1 MB L2 per core), in the network, paired at 640x640 / 640x480
+/// (`twinchange --threads 2 bench yolo --config s --imgsz 640 --imgsz 640x480 --alternate GEMM_ROWS_A_BLOCK_BYTES=262144,524288 --min-seconds 3`):
+/// 512 KB 0.999 / 0.998 (controls 0.989 / 0.998): level. [`crate::tuning::GEMM_ROWS_A_BLOCK_BYTES`] overrides it.
 pub(crate) const ROWS_A_BLOCK_BYTES: usize = 256 * 1024;
 
 // Per-thread scratch, taken out while in use (so a nested call on the same thread, e.g. a
@@ -234,11 +237,14 @@ fn ir_outer(b_bytes: usize) -> bool {
         Ok("0") => Some(false),
         _ => None,
     });
-    o.unwrap_or(b_bytes <= IR_OUTER_B_BYTES)
+    o.unwrap_or(b_bytes <= crate::tuning::GEMM_IR_OUTER_B_BYTES.get())
 }
 
 /// Bytes of a packed B block when K fits one block ([`single_k_nc`]): half of a 512 KB L2.
-const SINGLE_K_B_BYTES: usize = 256 * 1024;
+/// Session 38 on the Zen 5 VM (1 MB L2 per core), in the network, paired at 640x640 / 640x480
+/// (`twinchange --threads 2 bench yolo --config s --imgsz 640 --imgsz 640x480 --alternate GEMM_SINGLE_K_B_BYTES=262144,524288,131072 --min-seconds 3`):
+/// 512 KB 1.003 / 1.010, 128 KB 0.997 / 0.995 (controls 0.994 / 0.995): level. [`crate::tuning::GEMM_SINGLE_K_B_BYTES`] overrides it.
+pub(crate) const SINGLE_K_B_BYTES: usize = 256 * 1024;
 
 /// The B block width for a product whose K fits one block (the 1x1 convolutions: K = the
 /// input channels): narrow enough that the block packed from the activations stays in L2
@@ -254,13 +260,16 @@ const SINGLE_K_B_BYTES: usize = 256 * 1024;
 /// here) 0.98-1.03x with narrower blocks.
 pub(crate) fn single_k_nc(nc_max: usize, k: usize, nr: usize) -> usize {
     let nr = nr.max(1);
-    let cols = SINGLE_K_B_BYTES / (4 * k.max(1));
+    let cols = crate::tuning::GEMM_SINGLE_K_B_BYTES.get() / (4 * k.max(1));
     (cols / nr * nr).clamp(nr, nc_max.max(nr))
 }
 
 /// Packed B blocks up to this size are swept by each A micro-panel in turn ([`ir_outer`]):
 /// half of a 512 KB L2, KC x NC = 64 x 1024 floats.
-const IR_OUTER_B_BYTES: usize = 256 * 1024;
+/// Session 38 on the Zen 5 VM (1 MB L2 per core), in the network, paired at 640x640 / 640x480
+/// (`twinchange --threads 2 bench yolo --config s --imgsz 640 --imgsz 640x480 --alternate GEMM_IR_OUTER_B_BYTES=262144,524288 --min-seconds 3`):
+/// 512 KB 1.001 / 0.994 (controls 1.003 / 1.002): level. [`crate::tuning::GEMM_IR_OUTER_B_BYTES`] overrides it.
+pub(crate) const IR_OUTER_B_BYTES: usize = 256 * 1024;
 
 /// Small `n`: stream each packed A panel once against the compact `k x n` B.
 #[allow(clippy::too_many_arguments)]
@@ -415,8 +424,9 @@ pub(crate) fn run_rows(
     // minima 70.9 vs 71.0 ms), where the weights stay in its large L3; it bounds the traffic
     // on machines with less. Smaller A keeps the tile-major order, every panel in cache.
     let a_bytes = mp * mr * k * 4;
-    let mcp = if a_bytes > ROWS_A_BLOCK_BYTES {
-        (ROWS_A_BLOCK_BYTES / (mr * kc_max.min(k) * 4)).max(1)
+    let a_block = crate::tuning::GEMM_ROWS_A_BLOCK_BYTES.get();
+    let mcp = if a_bytes > a_block {
+        (a_block / (mr * kc_max.min(k) * 4)).max(1)
     } else {
         mp
     };
@@ -465,7 +475,7 @@ pub(crate) fn run_rows(
         // The task's panels of `tile` (it may share the first and last tile).
         let panels =
             |tile: usize| u0.max(tile * mp) - tile * mp..u1.min((tile + 1) * mp) - tile * mp;
-        if a_bytes <= ROWS_A_BLOCK_BYTES {
+        if a_bytes <= a_block {
             for tile in t0..=t1 {
                 let mut pc = 0;
                 while pc < k {

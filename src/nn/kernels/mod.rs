@@ -29,7 +29,7 @@
 mod aarch64;
 mod dispatch;
 mod emulated;
-mod gemm;
+pub(crate) mod gemm;
 mod pack;
 pub(crate) use pack::with_pooled;
 mod scalar;

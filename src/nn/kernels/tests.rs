@@ -390,7 +390,7 @@ fn single_k_cols(f: Family, k: usize) -> usize {
 fn rows_a_block(f: Family, k: usize) -> usize {
     let kc = super::gemm::even_kc(k, f.blocks().0);
     let mr = f.tile().0;
-    (super::gemm::ROWS_A_BLOCK_BYTES / (mr * kc.min(k) * 4)).max(1) * mr
+    (crate::tuning::GEMM_ROWS_A_BLOCK_BYTES.get() / (mr * kc.min(k) * 4)).max(1) * mr
 }
 
 #[test]

@@ -120,7 +120,7 @@ pub fn median(v: &mut [f64]) -> f64 {
 }
 
 /// Time `f` under several settings taking turns, for A/B comparisons on a noisy machine:
-/// `settings.len()` settings, each put in force by `apply(i)` before its run. Each setting
+/// `settings` of them, setting `i` put in force by `apply(i)` before each run. Each setting
 /// first runs twice untimed; then rounds run every setting once, in order and reversed
 /// every other round (so neither side always runs first), until both `min_rounds` rounds
 /// and `min_seconds` per setting have passed (capped at 10,000 rounds). Returns each

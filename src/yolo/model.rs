@@ -1200,7 +1200,7 @@ impl YoloModel {
     }
 
     /// Number of weights (after BN folding): the network's, as ultralytics counts a fused
-    /// model (a product split by [`YoloModel::fold_upsamples`] keeps one bias, in the part
+    /// model (a product split by `YoloModel::fold_upsamples` keeps one bias, in the part
     /// that is not upsampled).
     pub fn num_params(&self) -> usize {
         let head: usize = self

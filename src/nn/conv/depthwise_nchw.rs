@@ -2,7 +2,7 @@
 //! YOLOv5's `DWConv` and `GhostConv`'s cheap half compute. Each plane is independent: a
 //! rayon task per plane, and per output row one pass per filter tap over the row's valid
 //! span (`out[x] += w * in[x * s + kx - p]`), which the auto-vectoriser widens for stride 1
-//! (the body is plain Rust, compiled per kernel family by [`super::multiversion`]). Bias and
+//! (the body is plain Rust, compiled per kernel family by `conv::multiversion!`). Bias and
 //! the activation are applied in the same pass over the row.
 
 use crate::nn::kernels::Act;

@@ -77,139 +77,85 @@ impl Knob {
     }
 }
 
-/// F(4,3) layers whose `U` takes at most this many bytes make it whole per call
-/// ([`layers::WINOGRAD_WHOLE_MAX_BYTES`]).
-pub static WINOGRAD_WHOLE_MAX: Knob = Knob::new(
-    "WINOGRAD_WHOLE_MAX",
-    layers::WINOGRAD_WHOLE_MAX_BYTES,
-    true,
-    "bytes of F(4,3) U made whole per call",
-);
-/// [`layers::WINOGRAD_MIN_CHANNELS`] (read when a layer is built).
-pub static WINOGRAD_MIN_CHANNELS: Knob = Knob::new(
-    "WINOGRAD_MIN_CHANNELS",
-    layers::WINOGRAD_MIN_CHANNELS,
-    false,
-    "fewest channels each side for F(4,3)",
-);
-/// [`layers::WINOGRAD_S2_MIN_CHANNELS`] (read when a layer is built).
-pub static WINOGRAD_S2_MIN_CHANNELS: Knob = Knob::new(
-    "WINOGRAD_S2_MIN_CHANNELS",
-    layers::WINOGRAD_S2_MIN_CHANNELS,
-    false,
-    "fewest input channels for the stride-2 Winograd",
-);
-/// [`layers::WINOGRAD_S2_MIN_TILES`].
-pub static WINOGRAD_S2_MIN_TILES: Knob = Knob::new(
-    "WINOGRAD_S2_MIN_TILES",
-    layers::WINOGRAD_S2_MIN_TILES,
-    true,
-    "fewest 4x4 tiles for the stride-2 Winograd",
-);
-/// [`layers::WINOGRAD_S2_MAX_TILES`].
-pub static WINOGRAD_S2_MAX_TILES: Knob = Knob::new(
-    "WINOGRAD_S2_MAX_TILES",
-    layers::WINOGRAD_S2_MAX_TILES,
-    true,
-    "most 4x4 tiles for the stride-2 Winograd",
-);
-/// [`layers::WINOGRAD_T_MAX_TILES`].
-pub static WINOGRAD_T_MAX_TILES: Knob = Knob::new(
-    "WINOGRAD_T_MAX_TILES",
-    layers::WINOGRAD_T_MAX_TILES,
-    true,
-    "most 4x4 tiles for F(4,3) with the tiles as rows (kept weights)",
-);
+/// Declares each knob as a `pub static` named as its variable (without `TWINCHANGE_`) and
+/// lists them all in [`knobs`]: `NAME = (default, per_call, "what it bounds")`.
+macro_rules! knobs {
+    ($($(#[$doc:meta])* $name:ident = ($default:expr, $per_call:expr, $what:expr);)+) => {
+        $(
+            $(#[$doc])*
+            pub static $name: Knob = Knob::new(stringify!($name), $default, $per_call, $what);
+        )+
+        static ALL: &[&Knob] = &[$(&$name),+];
+        /// Every knob, for lookup by name.
+        pub fn knobs() -> &'static [&'static Knob] {
+            ALL
+        }
+    };
+}
 
-/// Cache-sized blocks (each constant's doc has its measurements; most were sized for a
-/// 512 KB L2): `nn::kernels::gemm::SINGLE_K_B_BYTES`.
-pub static GEMM_SINGLE_K_B_BYTES: Knob = Knob::new(
-    "GEMM_SINGLE_K_B_BYTES",
-    crate::nn::kernels::gemm::SINGLE_K_B_BYTES,
-    true,
-    "bytes of a packed B block when K fits one block (the 1x1 convolutions)",
-);
-/// `nn::kernels::gemm::IR_OUTER_B_BYTES`.
-pub static GEMM_IR_OUTER_B_BYTES: Knob = Knob::new(
-    "GEMM_IR_OUTER_B_BYTES",
-    crate::nn::kernels::gemm::IR_OUTER_B_BYTES,
-    true,
-    "largest packed B block each A micro-panel sweeps in turn",
-);
-/// `nn::kernels::gemm::ROWS_A_BLOCK_BYTES`.
-pub static GEMM_ROWS_A_BLOCK_BYTES: Knob = Knob::new(
-    "GEMM_ROWS_A_BLOCK_BYTES",
-    crate::nn::kernels::gemm::ROWS_A_BLOCK_BYTES,
-    true,
-    "bytes of A the in-place-B products keep in cache over their tiles",
-);
-/// `nn::conv::winograd_f43::STREAM_BLOCK_FLOATS`.
-pub static WINOGRAD_STREAM_BLOCK_FLOATS: Knob = Knob::new(
-    "WINOGRAD_STREAM_BLOCK_FLOATS",
-    crate::nn::conv::winograd_f43::STREAM_BLOCK_FLOATS,
-    true,
-    "floats of streamed F(4,3) U per block of output channels",
-);
-/// `nn::conv::winograd_s2::BLOCK_M_FLOATS`.
-pub static WINOGRAD_S2_BLOCK_M_FLOATS: Knob = Knob::new(
-    "WINOGRAD_S2_BLOCK_M_FLOATS",
-    crate::nn::conv::winograd_s2::BLOCK_M_FLOATS,
-    true,
-    "floats of the stride-2 Winograd's M per block of output channels",
-);
-/// `nn::conv::direct_nchw::BAND_FLOATS`.
-pub static DIRECT_BAND_FLOATS: Knob = Knob::new(
-    "DIRECT_BAND_FLOATS",
-    crate::nn::conv::direct_nchw::BAND_FLOATS,
-    true,
-    "scratch floats per band of the direct convolution",
-);
-/// `nn::conv::direct_nchw::BAND_FLOATS_BIG_A`.
-pub static DIRECT_BAND_FLOATS_BIG_A: Knob = Knob::new(
-    "DIRECT_BAND_FLOATS_BIG_A",
-    crate::nn::conv::direct_nchw::BAND_FLOATS_BIG_A,
-    true,
-    "scratch floats per band of the direct convolution with large weights",
-);
-/// `yolo::model::HEAD_BLOCK_BYTES`.
-pub static YOLO_HEAD_BLOCK_BYTES: Knob = Knob::new(
-    "YOLO_HEAD_BLOCK_BYTES",
-    crate::yolo::model::HEAD_BLOCK_BYTES,
-    true,
-    "bytes of gathered input per block of the Detect head",
-);
-
-/// Every knob, for lookup by name.
-pub fn knobs() -> [&'static Knob; 14] {
-    [
-        &WINOGRAD_WHOLE_MAX,
-        &WINOGRAD_MIN_CHANNELS,
-        &WINOGRAD_S2_MIN_CHANNELS,
-        &WINOGRAD_S2_MIN_TILES,
-        &WINOGRAD_S2_MAX_TILES,
-        &WINOGRAD_T_MAX_TILES,
-        &GEMM_SINGLE_K_B_BYTES,
-        &GEMM_IR_OUTER_B_BYTES,
-        &GEMM_ROWS_A_BLOCK_BYTES,
-        &WINOGRAD_STREAM_BLOCK_FLOATS,
-        &WINOGRAD_S2_BLOCK_M_FLOATS,
-        &DIRECT_BAND_FLOATS,
-        &DIRECT_BAND_FLOATS_BIG_A,
-        &YOLO_HEAD_BLOCK_BYTES,
-    ]
+knobs! {
+    /// F(4,3) layers whose `U` takes at most this many bytes make it whole per call
+    /// ([`layers::WINOGRAD_WHOLE_MAX_BYTES`]).
+    WINOGRAD_WHOLE_MAX = (layers::WINOGRAD_WHOLE_MAX_BYTES, true,
+        "bytes of F(4,3) U made whole per call");
+    /// [`layers::WINOGRAD_MIN_CHANNELS`] (read when a layer is built).
+    WINOGRAD_MIN_CHANNELS = (layers::WINOGRAD_MIN_CHANNELS, false,
+        "fewest channels each side for F(4,3)");
+    /// [`layers::WINOGRAD_S2_MIN_CHANNELS`] (read when a layer is built).
+    WINOGRAD_S2_MIN_CHANNELS = (layers::WINOGRAD_S2_MIN_CHANNELS, false,
+        "fewest input channels for the stride-2 Winograd");
+    /// [`layers::WINOGRAD_S2_MIN_TILES`].
+    WINOGRAD_S2_MIN_TILES = (layers::WINOGRAD_S2_MIN_TILES, true,
+        "fewest 4x4 tiles for the stride-2 Winograd");
+    /// [`layers::WINOGRAD_S2_MAX_TILES`].
+    WINOGRAD_S2_MAX_TILES = (layers::WINOGRAD_S2_MAX_TILES, true,
+        "most 4x4 tiles for the stride-2 Winograd");
+    /// [`layers::WINOGRAD_T_MAX_TILES`].
+    WINOGRAD_T_MAX_TILES = (layers::WINOGRAD_T_MAX_TILES, true,
+        "most 4x4 tiles for F(4,3) with the tiles as rows (kept weights)");
+    // Cache-sized blocks (each constant's doc has its measurements; most were sized for a
+    // 512 KB L2).
+    /// `nn::kernels::gemm::SINGLE_K_B_BYTES`.
+    GEMM_SINGLE_K_B_BYTES = (crate::nn::kernels::gemm::SINGLE_K_B_BYTES, true,
+        "bytes of a packed B block when K fits one block (the 1x1 convolutions)");
+    /// `nn::kernels::gemm::IR_OUTER_B_BYTES`.
+    GEMM_IR_OUTER_B_BYTES = (crate::nn::kernels::gemm::IR_OUTER_B_BYTES, true,
+        "largest packed B block each A micro-panel sweeps in turn");
+    /// `nn::kernels::gemm::ROWS_A_BLOCK_BYTES`.
+    GEMM_ROWS_A_BLOCK_BYTES = (crate::nn::kernels::gemm::ROWS_A_BLOCK_BYTES, true,
+        "bytes of A the in-place-B products keep in cache over their tiles");
+    /// `nn::conv::winograd_f43::STREAM_BLOCK_FLOATS`.
+    WINOGRAD_STREAM_BLOCK_FLOATS = (crate::nn::conv::winograd_f43::STREAM_BLOCK_FLOATS, true,
+        "floats of streamed F(4,3) U per block of output channels");
+    /// `nn::conv::winograd_s2::BLOCK_M_FLOATS`.
+    WINOGRAD_S2_BLOCK_M_FLOATS = (crate::nn::conv::winograd_s2::BLOCK_M_FLOATS, true,
+        "floats of the stride-2 Winograd's M per block of output channels");
+    /// `nn::conv::direct_nchw::BAND_FLOATS`.
+    DIRECT_BAND_FLOATS = (crate::nn::conv::direct_nchw::BAND_FLOATS, true,
+        "scratch floats per band of the direct convolution");
+    /// `nn::conv::direct_nchw::BAND_FLOATS_BIG_A`.
+    DIRECT_BAND_FLOATS_BIG_A = (crate::nn::conv::direct_nchw::BAND_FLOATS_BIG_A, true,
+        "scratch floats per band of the direct convolution with large weights");
+    /// `yolo::model::HEAD_BLOCK_BYTES`.
+    YOLO_HEAD_BLOCK_BYTES = (crate::yolo::model::HEAD_BLOCK_BYTES, true,
+        "bytes of gathered input per block of the Detect head");
 }
 
 /// The knob called `name` (with or without the `TWINCHANGE_` prefix, any case).
 pub fn find(name: &str) -> Result<&'static Knob> {
     let upper = name.trim().to_ascii_uppercase();
     let bare = upper.strip_prefix("TWINCHANGE_").unwrap_or(&upper);
-    knobs().into_iter().find(|k| k.name == bare).ok_or_else(|| {
-        let names: Vec<&str> = knobs().iter().map(|k| k.name).collect();
-        Error::invalid(format!(
-            "unknown tuning constant {name:?}; known: {}",
-            names.join(", ")
-        ))
-    })
+    knobs()
+        .iter()
+        .copied()
+        .find(|k| k.name == bare)
+        .ok_or_else(|| {
+            let names: Vec<&str> = knobs().iter().map(|k| k.name).collect();
+            Error::invalid(format!(
+                "unknown tuning constant {name:?}; known: {}",
+                names.join(", ")
+            ))
+        })
 }
 
 #[cfg(test)]
@@ -250,6 +196,10 @@ mod tests {
             e.contains("unknown tuning constant") && e.contains("WINOGRAD_T_MAX_TILES"),
             "{e}"
         );
+        let mut names: Vec<&str> = knobs().iter().map(|k| k.name).collect();
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(names.len(), knobs().len(), "knob names are unique");
         assert!(find("WINOGRAD_T_MAX_TILES").unwrap().per_call);
         assert!(!find("WINOGRAD_MIN_CHANNELS").unwrap().per_call);
     }

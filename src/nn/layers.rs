@@ -256,7 +256,8 @@ pub struct Conv2d {
 /// each call into a pooled scratch buffer (about 0.03 ms for 64->64); larger ones make it per block
 /// inside the GEMMs (streamed, see [`conv::winograd_f43::WinogradF43::new`]). YOLOv5s at 640:
 /// 61.4 -> 29.0 MB of weights held, at the same speed within the noise of the machine it
-/// was measured on. [`tuning::WINOGRAD_WHOLE_MAX`] (`TWINCHANGE_WINOGRAD_WHOLE_MAX`, bytes) overrides it,
+/// was measured on. [`tuning::WINOGRAD_WHOLE_MAX`] (`TWINCHANGE_WINOGRAD_WHOLE_MAX`, bytes)
+/// overrides it,
 /// for measurements.
 pub const WINOGRAD_WHOLE_MAX_BYTES: usize = 1 << 20;
 
@@ -264,7 +265,8 @@ pub const WINOGRAD_WHOLE_MAX_BYTES: usize = 1 << 20;
 /// F(4,3) under the automatic choice. Measured (interleaved minima, `twinchange --threads 2
 /// bench conv --case bottleneck_3x3 --algo direct|winograd_f43`, Intel Xeon VM): 32->32 on
 /// 80x80 0.35 ms vs 0.67 direct, on 160x160 1.48 vs 1.73; 16->16 on 160x160 0.57 vs 0.44
-/// direct. [`tuning::WINOGRAD_MIN_CHANNELS`] (`TWINCHANGE_WINOGRAD_MIN_CHANNELS`) overrides it, for measurements.
+/// direct. [`tuning::WINOGRAD_MIN_CHANNELS`] (`TWINCHANGE_WINOGRAD_MIN_CHANNELS`) overrides it,
+/// for measurements.
 pub const WINOGRAD_MIN_CHANNELS: usize = 32;
 
 /// 3x3 stride-2 (pad 1) layers with at least this many input channels run
@@ -281,7 +283,8 @@ pub const WINOGRAD_MIN_CHANNELS: usize = 32;
 /// 1.73-1.93; inside yolov5n (`bench yolo --weights yolov5n.safetensors --profile` with
 /// `TWINCHANGE_WINOGRAD_S2_MIN_CHANNELS=64|128`) 1.62 vs 1.90-2.11 ms, its 64->64 on 80x80
 /// 1.00-1.03 vs 1.00-1.06.
-/// [`tuning::WINOGRAD_S2_MIN_CHANNELS`] (`TWINCHANGE_WINOGRAD_S2_MIN_CHANNELS`) overrides it, for measurements.
+/// [`tuning::WINOGRAD_S2_MIN_CHANNELS`] (`TWINCHANGE_WINOGRAD_S2_MIN_CHANNELS`) overrides it,
+/// for measurements.
 pub const WINOGRAD_S2_MIN_CHANNELS: usize = 64;
 
 /// Fewest 4x4 output tiles on which the automatic choice runs [`ConvAlgo::WinogradS2`];
@@ -311,7 +314,8 @@ pub const WINOGRAD_S2_MIN_TILES: usize = 20;
 /// --config s --imgsz 640 --imgsz 640x480 --alternate WINOGRAD_S2_MAX_TILES=128,400
 /// --min-seconds 4`, and a first run of the same alternation with 10000): level, 0.996-0.998
 /// at 640x640 and 1.001-1.004 at 640x480 (where the layer has 300 tiles), controls
-/// 0.987-1.007. [`tuning::WINOGRAD_S2_MAX_TILES`] (`TWINCHANGE_WINOGRAD_S2_MAX_TILES`) overrides it, for measurements.
+/// 0.987-1.007. [`tuning::WINOGRAD_S2_MAX_TILES`] (`TWINCHANGE_WINOGRAD_S2_MAX_TILES`)
+/// overrides it, for measurements.
 pub const WINOGRAD_S2_MAX_TILES: usize = 128;
 
 /// Outputs of at most this many pixels (a 7x7 or 8x8 map) run [`ConvAlgo::Im2colT`]

@@ -1974,8 +1974,10 @@ impl ObjTest<'_> {
 /// Bytes of one block of the Detect head's transposed map (cells x channels): packed once
 /// per block and multiplied by every anchor's weights while it is in L2.
 /// Session 38 on the Zen 5 VM (1 MB L2 per core), in the network, paired at 640x640 / 640x480
-/// (`twinchange --threads 2 bench yolo --config s --imgsz 640 --imgsz 640x480 --alternate YOLO_HEAD_BLOCK_BYTES=262144,524288,131072 --min-seconds 3`):
-/// 512 KB 0.985 / 0.999, 128 KB 0.991 / 0.991 (controls 0.975 / 0.994): level. [`crate::tuning::YOLO_HEAD_BLOCK_BYTES`] overrides it.
+/// (`twinchange --threads 2 bench yolo --config s --imgsz 640 --imgsz 640x480 --alternate
+/// YOLO_HEAD_BLOCK_BYTES=262144,524288,131072 --min-seconds 3`): 512 KB 0.985 / 0.999, 128 KB
+/// 0.991 / 0.991 (controls 0.975 / 0.994): level. [`crate::tuning::YOLO_HEAD_BLOCK_BYTES`]
+/// overrides it.
 pub(crate) const HEAD_BLOCK_BYTES: usize = 256 * 1024;
 
 /// The lowest 64-byte aligned float offset where `need` floats overlap none of the `busy`

@@ -288,8 +288,10 @@ fn padded_row(
 
 /// Scratch floats per band of a banded direct convolution (see [`forward`]).
 /// Session 38 on the Zen 5 VM (1 MB L2 per core), in the network, paired at 640x640 / 640x480
-/// (`twinchange --threads 2 bench yolo --config s --imgsz 640 --imgsz 640x480 --alternate DIRECT_BAND_FLOATS=98304,196608,49152 --min-seconds 3`):
-/// twice as many 0.999 / 1.004, half 1.001 / 0.999 (controls 0.990 / 0.983): level. [`crate::tuning::DIRECT_BAND_FLOATS`] overrides it.
+/// (`twinchange --threads 2 bench yolo --config s --imgsz 640 --imgsz 640x480 --alternate
+/// DIRECT_BAND_FLOATS=98304,196608,49152 --min-seconds 3`): twice as many 0.999 / 1.004, half
+/// 1.001 / 0.999 (controls 0.990 / 0.983): level. [`crate::tuning::DIRECT_BAND_FLOATS`]
+/// overrides it.
 pub(crate) const BAND_FLOATS: usize = 96 * 1024;
 /// Scratch floats per band when the layer's packed weights exceed [`BIG_A_BYTES`]: more
 /// output rows per pass over the weights, and a smaller share of halo rows padded twice.
@@ -298,8 +300,9 @@ pub(crate) const BAND_FLOATS: usize = 96 * 1024;
 /// 1.96-1.99 -> 1.76 ms, 256->512 on 40x40 3.72-3.73 -> 3.63-3.66; the small-weight
 /// 32->64 and 64->128 unchanged, so they keep the smaller bands (and their RSS).
 /// Session 38 on the Zen 5 VM (1 MB L2 per core), in the network, paired at 640x640 / 640x480
-/// (`twinchange --threads 2 bench yolo --config s --imgsz 640 --imgsz 640x480 --alternate DIRECT_BAND_FLOATS_BIG_A=196608,393216 --min-seconds 3`):
-/// twice as many 1.018 / 1.002 (controls 1.000 / 1.002): level. [`crate::tuning::DIRECT_BAND_FLOATS_BIG_A`] overrides it.
+/// (`twinchange --threads 2 bench yolo --config s --imgsz 640 --imgsz 640x480 --alternate
+/// DIRECT_BAND_FLOATS_BIG_A=196608,393216 --min-seconds 3`): twice as many 1.018 / 1.002
+/// (controls 1.000 / 1.002): level. [`crate::tuning::DIRECT_BAND_FLOATS_BIG_A`] overrides it.
 pub(crate) const BAND_FLOATS_BIG_A: usize = 192 * 1024;
 /// See [`BAND_FLOATS_BIG_A`].
 const BIG_A_BYTES: usize = 512 * 1024;

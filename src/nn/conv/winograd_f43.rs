@@ -50,8 +50,10 @@ enum UForm<'a> {
 /// --threads 2 bench conv --case yolov5s_c3_bottleneck_3x3_128`, minima): blocks of 32 / 64
 /// / 128 channels 1.15 / 1.11 / 0.93 ms (weights kept transformed, as before: 0.84).
 /// Session 38 on the Zen 5 VM (1 MB L2 per core), in the network, paired at 640x640 / 640x480
-/// (`twinchange --threads 2 bench yolo --config s --imgsz 640 --imgsz 640x480 --alternate WINOGRAD_STREAM_BLOCK_FLOATS=98304,196608 --min-seconds 3`):
-/// twice as many 1.004 / 1.007 (controls 1.007 / 1.011): level. [`crate::tuning::WINOGRAD_STREAM_BLOCK_FLOATS`] overrides it.
+/// (`twinchange --threads 2 bench yolo --config s --imgsz 640 --imgsz 640x480 --alternate
+/// WINOGRAD_STREAM_BLOCK_FLOATS=98304,196608 --min-seconds 3`): twice as many 1.004 / 1.007
+/// (controls 1.007 / 1.011): level. [`crate::tuning::WINOGRAD_STREAM_BLOCK_FLOATS`] overrides
+/// it.
 pub(crate) const STREAM_BLOCK_FLOATS: usize = 96 * 1024;
 
 /// `G g` for one 3-vector: the 6 rows of the kernel transform.

@@ -228,8 +228,9 @@ impl WinogradS2 {
 /// Floats of one block's `M` (81 points of its output channels over all tiles) that the
 /// blocks of output channels are sized to: 512 KB, one core's L2.
 /// Session 38 on the Zen 5 VM (1 MB L2 per core), in the network, paired at 640x640 / 640x480
-/// (`twinchange --threads 2 bench yolo --config s --imgsz 640 --imgsz 640x480 --alternate WINOGRAD_S2_BLOCK_M_FLOATS=131072,262144 --min-seconds 3`):
-/// twice as many 1.010 / 1.014 (controls 1.009 / 1.000): level. [`crate::tuning::WINOGRAD_S2_BLOCK_M_FLOATS`] overrides it.
+/// (`twinchange --threads 2 bench yolo --config s --imgsz 640 --imgsz 640x480 --alternate
+/// WINOGRAD_S2_BLOCK_M_FLOATS=131072,262144 --min-seconds 3`): twice as many 1.010 / 1.014
+/// (controls 1.009 / 1.000): level. [`crate::tuning::WINOGRAD_S2_BLOCK_M_FLOATS`] overrides it.
 pub(crate) const BLOCK_M_FLOATS: usize = 128 * 1024;
 
 /// Taps and `G` coefficients of group `u`'s weight matrix: `U = sum coef[k] * w[tap[k]]`

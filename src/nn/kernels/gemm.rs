@@ -32,8 +32,9 @@ pub(crate) const GEMV_MAX_N: usize = 4;
 
 /// Bytes of A [`run_rows`] keeps in cache while the tiles pass over it (an L2 share).
 /// Session 38 on the Zen 5 VM (1 MB L2 per core), in the network, paired at 640x640 / 640x480
-/// (`twinchange --threads 2 bench yolo --config s --imgsz 640 --imgsz 640x480 --alternate GEMM_ROWS_A_BLOCK_BYTES=262144,524288 --min-seconds 3`):
-/// 512 KB 0.999 / 0.998 (controls 0.989 / 0.998): level. [`crate::tuning::GEMM_ROWS_A_BLOCK_BYTES`] overrides it.
+/// (`twinchange --threads 2 bench yolo --config s --imgsz 640 --imgsz 640x480 --alternate
+/// GEMM_ROWS_A_BLOCK_BYTES=262144,524288 --min-seconds 3`): 512 KB 0.999 / 0.998 (controls
+/// 0.989 / 0.998): level. [`crate::tuning::GEMM_ROWS_A_BLOCK_BYTES`] overrides it.
 pub(crate) const ROWS_A_BLOCK_BYTES: usize = 256 * 1024;
 
 // Per-thread scratch, taken out while in use (so a nested call on the same thread, e.g. a
@@ -242,8 +243,10 @@ fn ir_outer(b_bytes: usize) -> bool {
 
 /// Bytes of a packed B block when K fits one block ([`single_k_nc`]): half of a 512 KB L2.
 /// Session 38 on the Zen 5 VM (1 MB L2 per core), in the network, paired at 640x640 / 640x480
-/// (`twinchange --threads 2 bench yolo --config s --imgsz 640 --imgsz 640x480 --alternate GEMM_SINGLE_K_B_BYTES=262144,524288,131072 --min-seconds 3`):
-/// 512 KB 1.003 / 1.010, 128 KB 0.997 / 0.995 (controls 0.994 / 0.995): level. [`crate::tuning::GEMM_SINGLE_K_B_BYTES`] overrides it.
+/// (`twinchange --threads 2 bench yolo --config s --imgsz 640 --imgsz 640x480 --alternate
+/// GEMM_SINGLE_K_B_BYTES=262144,524288,131072 --min-seconds 3`): 512 KB 1.003 / 1.010, 128 KB
+/// 0.997 / 0.995 (controls 0.994 / 0.995): level. [`crate::tuning::GEMM_SINGLE_K_B_BYTES`]
+/// overrides it.
 pub(crate) const SINGLE_K_B_BYTES: usize = 256 * 1024;
 
 /// The B block width for a product whose K fits one block (the 1x1 convolutions: K = the
@@ -267,8 +270,9 @@ pub(crate) fn single_k_nc(nc_max: usize, k: usize, nr: usize) -> usize {
 /// Packed B blocks up to this size are swept by each A micro-panel in turn ([`ir_outer`]):
 /// half of a 512 KB L2, KC x NC = 64 x 1024 floats.
 /// Session 38 on the Zen 5 VM (1 MB L2 per core), in the network, paired at 640x640 / 640x480
-/// (`twinchange --threads 2 bench yolo --config s --imgsz 640 --imgsz 640x480 --alternate GEMM_IR_OUTER_B_BYTES=262144,524288 --min-seconds 3`):
-/// 512 KB 1.001 / 0.994 (controls 1.003 / 1.002): level. [`crate::tuning::GEMM_IR_OUTER_B_BYTES`] overrides it.
+/// (`twinchange --threads 2 bench yolo --config s --imgsz 640 --imgsz 640x480 --alternate
+/// GEMM_IR_OUTER_B_BYTES=262144,524288 --min-seconds 3`): 512 KB 1.001 / 0.994 (controls 1.003
+/// / 1.002): level. [`crate::tuning::GEMM_IR_OUTER_B_BYTES`] overrides it.
 pub(crate) const IR_OUTER_B_BYTES: usize = 256 * 1024;
 
 /// Small `n`: stream each packed A panel once against the compact `k x n` B.
